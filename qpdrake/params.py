@@ -1,0 +1,196 @@
+"""Physical parameters of the payload, the quadrotors and the cables.
+
+Plain dataclasses, so scenario files load them with
+``pydrake.common.yaml.yaml_load_typed``; ``SystemParams.validate()`` checks them
+and names the offending field (``quads[1].inertia``) in every error.
+
+Units are SI throughout: kg, m, s, N, N m, kg m^2.
+"""
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from pydrake.common.yaml import yaml_load_typed
+
+
+class ParameterError(ValueError):
+    """A parameter is physically impossible or inconsistent; the message names the field."""
+
+
+def _identity_inertia():
+    return [[1e-4, 0.0, 0.0], [0.0, 1e-4, 0.0], [0.0, 0.0, 1e-4]]
+
+
+@dataclass
+class PayloadParams:
+    """The rigid payload; its body frame has its origin at the centre of mass."""
+
+    # Human-readable label, used in logs and plots.
+    name: str = "payload"
+    # Mass m0, kg.
+    mass: float = 0.024
+    # Rotational inertia J0 about the centre of mass, body frame, kg m^2 (3x3).
+    inertia: list[list[float]] = field(default_factory=_identity_inertia)
+    # Cable attachment points rho_i in the body frame, m; one per cable/quad.
+    attachment_points: list[list[float]] = field(default_factory=list)
+
+
+@dataclass
+class QuadParams:
+    """One quadrotor, treated as a rigid body with collective thrust and body moments."""
+
+    # Human-readable label (a drone profile name, e.g. "plutox").
+    name: str = "quad"
+    # Mass m_i including battery, kg.
+    mass: float = 0.052
+    # Rotational inertia J_i about the centre of mass, body frame, kg m^2 (3x3).
+    inertia: list[list[float]] = field(default_factory=_identity_inertia)
+    # Largest collective thrust the motors can give, N.
+    max_thrust: float = 1.0
+    # Largest body moment magnitude about body x, y, z, N m.
+    max_moment: list[float] = field(default_factory=lambda: [0.01, 0.01, 0.002])
+    # Largest tilt the onboard controller accepts (firmware "max inclination"), deg.
+    max_tilt_deg: float = 20.0
+
+
+@dataclass
+class CableParams:
+    """One massless, inextensible cable between a quad and its attachment point."""
+
+    # Length l_i from the quad's centre of mass to the attachment point, m.
+    length: float = 0.5
+
+
+@dataclass
+class SystemParams:
+    """The whole mechanism: one payload, n quads, n cables (quad i on cable i on rho_i)."""
+
+    payload: PayloadParams = field(default_factory=PayloadParams)
+    # The quads, in the order of payload.attachment_points; quad 0 is the leader.
+    quads: list[QuadParams] = field(default_factory=list)
+    # The cables, in the same order.
+    cables: list[CableParams] = field(default_factory=list)
+    # Gravitational acceleration g (gravity is -g e3), m/s^2.
+    gravity: float = 9.81
+
+    @property
+    def n(self):
+        """Number of quads (= cables = attachment points)."""
+        return len(self.payload.attachment_points)
+
+    def validate(self):
+        """Raise ParameterError naming the first bad field; return self when all is well."""
+        _validate_system(self)
+        return self
+
+    # Array views used by the dynamics; computed on demand so the dataclass stays plain.
+    def arrays(self):
+        """The parameters as numpy arrays: m0, J0, rho (n,3), m (n,), J, J_inv (n,3,3), l (n,), g."""
+        a = dict(
+            m0=float(self.payload.mass),
+            J0=np.array(self.payload.inertia, dtype=float),
+            rho=np.array(self.payload.attachment_points, dtype=float).reshape(-1, 3),
+            m=np.array([q.mass for q in self.quads], dtype=float),
+            J=np.array([q.inertia for q in self.quads], dtype=float).reshape(-1, 3, 3),
+            l=np.array([c.length for c in self.cables], dtype=float),
+            g=float(self.gravity),
+        )
+        a["J_inv"] = np.linalg.inv(a["J"])
+        return a
+
+
+def load_system_params(filename=None, data=None, child_name=None):
+    """Load and validate SystemParams from a YAML file or string (Drake's typed loader)."""
+    params = yaml_load_typed(schema=SystemParams, filename=filename, data=data,
+                             child_name=child_name)
+    return params.validate()
+
+
+# --- validation ------------------------------------------------------------
+
+def _finite_number(value, where):
+    try:
+        x = float(value)
+    except (TypeError, ValueError):
+        raise ParameterError(f"{where}: expected a number, got {value!r}") from None
+    if not np.isfinite(x):
+        raise ParameterError(f"{where}: must be finite, got {value!r}")
+    return x
+
+
+def _positive(value, where):
+    x = _finite_number(value, where)
+    if x <= 0:
+        raise ParameterError(f"{where}: must be positive, got {value!r}")
+    return x
+
+
+def _matrix(value, shape, where):
+    try:
+        a = np.array(value, dtype=float)
+    except (TypeError, ValueError):
+        raise ParameterError(f"{where}: expected a {shape[0]}x{shape[1]} matrix of numbers, "
+                             f"got {value!r}") from None
+    if a.shape != shape:
+        raise ParameterError(f"{where}: expected shape {shape}, got {a.shape}")
+    if not np.all(np.isfinite(a)):
+        raise ParameterError(f"{where}: entries must be finite")
+    return a
+
+
+def validate_inertia(value, where):
+    """Check a 3x3 rotational inertia: symmetric, positive definite, triangle inequality."""
+    J = _matrix(value, (3, 3), where)
+    scale = max(np.max(np.abs(J)), 1e-300)
+    if np.max(np.abs(J - J.T)) > 1e-9 * scale:
+        raise ParameterError(f"{where}: inertia must be symmetric, got {J.tolist()}")
+    principal = np.linalg.eigvalsh(J)
+    if principal[0] <= 0:
+        raise ParameterError(f"{where}: inertia must be positive definite "
+                             f"(principal moments {principal.tolist()})")
+    # A real mass distribution has each principal moment <= the sum of the other two;
+    # a flat plate sits on the boundary, so allow rounding there.
+    a, b, c = principal
+    if c > (a + b) * (1 + 1e-9):
+        raise ParameterError(f"{where}: principal moments {principal.tolist()} break the "
+                             "triangle inequality (largest must not exceed the sum of the others)")
+    return J
+
+
+def _validate_system(p):
+    if not isinstance(p.payload, PayloadParams):
+        raise ParameterError("payload: expected a PayloadParams")
+    _positive(p.payload.mass, "payload.mass")
+    validate_inertia(p.payload.inertia, "payload.inertia")
+    pts = p.payload.attachment_points
+    if len(pts) < 1:
+        raise ParameterError("payload.attachment_points: need at least one (n >= 1)")
+    rho = np.array([_matrix(r, (3,), f"payload.attachment_points[{i}]")
+                    for i, r in enumerate(pts)])
+    for i in range(len(rho)):
+        for j in range(i):
+            if np.linalg.norm(rho[i] - rho[j]) < 1e-9:
+                raise ParameterError(f"payload.attachment_points[{i}]: duplicates "
+                                     f"attachment_points[{j}] ({rho[i].tolist()})")
+    n = len(pts)
+    if len(p.quads) != n:
+        raise ParameterError(f"quads: {len(p.quads)} given but payload.attachment_points "
+                             f"has {n}; need one quad per attachment point")
+    if len(p.cables) != n:
+        raise ParameterError(f"cables: {len(p.cables)} given but payload.attachment_points "
+                             f"has {n}; need one cable per attachment point")
+    for i, q in enumerate(p.quads):
+        _positive(q.mass, f"quads[{i}].mass")
+        validate_inertia(q.inertia, f"quads[{i}].inertia")
+        _positive(q.max_thrust, f"quads[{i}].max_thrust")
+        mm = _matrix(q.max_moment, (3,), f"quads[{i}].max_moment")
+        if np.any(mm <= 0):
+            raise ParameterError(f"quads[{i}].max_moment: must be positive, got {mm.tolist()}")
+        tilt = _positive(q.max_tilt_deg, f"quads[{i}].max_tilt_deg")
+        if tilt >= 90:
+            raise ParameterError(f"quads[{i}].max_tilt_deg: must be below 90, got {tilt}")
+    for i, c in enumerate(p.cables):
+        _positive(c.length, f"cables[{i}].length")
+    g = _finite_number(p.gravity, "gravity")
+    if g < 0:
+        raise ParameterError(f"gravity: must be >= 0 (gravity acts along -e3), got {g}")

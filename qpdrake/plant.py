@@ -1,0 +1,193 @@
+"""PayloadQuadsPlant: n quadrotors carrying one rigid payload on taut massless cables.
+
+A Drake LeafSystem, templated on the scalar type (float, AutoDiffXd)
+through TemplateSystem, so Drake can convert it for linearization. The
+equations of motion live in dynamics.py; this file only wires them to ports.
+
+Two input modes share those equations:
+  - "thrust_moment" (the flying model): input port ``thrust_moment`` (4n) =
+    [f_i (N), M_i (N m, quad body frame)] per quad; quad attitudes are states.
+  - "thrust_vector" (the paper's design model): input port ``thrust_vector``
+    (3n) = inertial thrust vectors u_i (N); no quad attitude states.
+"""
+
+import numpy as np
+from pydrake.autodiffutils import AutoDiffXd
+from pydrake.systems.framework import EventStatus, LeafSystem_
+from pydrake.systems.scalar_conversion import TemplateSystem
+
+from . import dynamics
+from .hover import hover_equilibrium
+from .state import PlantState, StateLayout
+
+INPUT_MODES = ("thrust_moment", "thrust_vector")
+
+
+# float and AutoDiffXd only: the 6x6 solve has no useful symbolic form, and
+# leaving Expression out tells Drake to trust the declared port prerequisites
+# for direct feedthrough instead of probing the system symbolically.
+@TemplateSystem.define("PayloadQuadsPlant_", T_list=(float, AutoDiffXd))
+def PayloadQuadsPlant_(T):
+
+    class Impl(LeafSystem_[T]):
+        """n quads + cables + rigid payload (see the module docstring for ports)."""
+
+        def _construct(self, params, input_mode="thrust_moment", stabilization_rate=10.0,
+                       converter=None):
+            LeafSystem_[T].__init__(self, converter)
+            if input_mode not in INPUT_MODES:
+                raise ValueError(f"input_mode: expected one of {INPUT_MODES}, got {input_mode!r}")
+            params.validate()
+            self.params = params
+            self.input_mode = input_mode
+            # Rate (1/s) pulling stored quaternions / cable vectors back to unit length.
+            self.stabilization_rate = float(stabilization_rate)
+            self._p = params.arrays()
+            n = params.n
+            self.n = n
+            self.layout = StateLayout(n, quad_attitudes=(input_mode == "thrust_moment"))
+            self.DeclareContinuousState(self.layout.size)
+            width = 4 if input_mode == "thrust_moment" else 3
+            # [f_i, M_i] per quad (N, N m body) or u_i per quad (N, world).
+            self._u_port = self.DeclareVectorInputPort(input_mode, width * n)
+            state_only = {self.all_state_ticket()}
+            # Full state vector, layout in state.py.
+            self.DeclareVectorOutputPort("state", self.layout.size, self._calc_state,
+                                         prerequisites_of_calc=state_only)
+            # [x0 (m, world), quat0 (w, x, y, z, unit)] of the payload.
+            self.DeclareVectorOutputPort("payload_pose", 7, self._calc_payload_pose,
+                                         prerequisites_of_calc=state_only)
+            # x_i, m, world, 3 per quad.
+            self.DeclareVectorOutputPort("quad_positions", 3 * n, self._calc_quad_positions,
+                                         prerequisites_of_calc=state_only)
+            # Unit q_i (quad -> attachment), world, 3 per cable.
+            self.DeclareVectorOutputPort("cable_directions", 3 * n, self._calc_cable_dirs,
+                                         prerequisites_of_calc=state_only)
+            # T_i, N, one per cable; negative where the cable would go slack.
+            self.DeclareVectorOutputPort("cable_tensions", n, self._calc_tensions)
+            # 1.0 where T_i < 0 (taut model invalid), else 0.0, one per cable.
+            self.DeclareVectorOutputPort("slack_cables", n, self._calc_slack)
+            # Total mechanical energy E (J), DESIGN.md section 2.
+            self.DeclareVectorOutputPort("energy", 1, self._calc_energy,
+                                         prerequisites_of_calc=state_only)
+
+        def _construct_copy(self, other, converter=None):
+            Impl._construct(self, other.params, other.input_mode, other.stabilization_rate,
+                            converter=converter)
+
+        # --- state access -------------------------------------------------
+
+        def SetState(self, context, state):
+            """Write a PlantState into the context's continuous state."""
+            if state.R is not None and not self.layout.quad_attitudes:
+                raise ValueError("PlantState.R: this plant (thrust_vector mode) has no "
+                                 "quad attitudes")
+            context.SetContinuousState(self.layout.pack(state))
+
+        def GetState(self, context):
+            """Read the context's continuous state as a PlantState."""
+            return self.layout.unpack(context.get_continuous_state_vector().CopyToVector())
+
+        def HoverState(self, x0=(0.0, 0.0, 1.0)):
+            """PlantState at rest at hover with the payload's centre of mass at x0 (m)."""
+            n = self.n
+            return PlantState(
+                x0=np.array(x0, float), R0=np.identity(3), v0=np.zeros(3),
+                Omega0=np.zeros(3), q=np.tile([0.0, 0.0, -1.0], (n, 1)),
+                omega=np.zeros((n, 3)),
+                R=np.tile(np.identity(3), (n, 1, 1)) if self.layout.quad_attitudes else None,
+                Omega=np.zeros((n, 3)) if self.layout.quad_attitudes else None)
+
+        def HoverInput(self):
+            """Input vector that holds the hover state (static tension split)."""
+            hover = hover_equilibrium(self.params, check_thrust_limits=False)
+            if self.layout.quad_attitudes:
+                u = np.zeros((self.n, 4))
+                u[:, 0] = hover.thrusts
+                return u.ravel()
+            return hover.thrust_vectors.ravel()
+
+        # --- dynamics -----------------------------------------------------
+
+        def _x(self, context):
+            return context.get_continuous_state_vector().CopyToVector()
+
+        def DoCalcTimeDerivatives(self, context, derivatives):
+            xdot = dynamics.state_derivative(self._p, self.layout, self._x(context),
+                                             self._u_port.Eval(context),
+                                             self.stabilization_rate)
+            derivatives.get_mutable_vector().SetFromVector(xdot)
+
+        # --- outputs ------------------------------------------------------
+
+        def _calc_state(self, context, output):
+            output.SetFromVector(self._x(context))
+
+        def _calc_payload_pose(self, context, output):
+            x = self._x(context)
+            quat = x[self.layout["quat0"]]
+            output.SetFromVector(np.concatenate([x[self.layout["x0"]],
+                                                 quat / np.sqrt(quat @ quat)]))
+
+        def _calc_quad_positions(self, context, output):
+            st = self.layout.unpack(self._x(context))
+            output.SetFromVector(dynamics.quad_positions(self._p, st).ravel())
+
+        def _calc_cable_dirs(self, context, output):
+            output.SetFromVector(self.layout.unpack(self._x(context)).q.ravel())
+
+        def _calc_tensions(self, context, output):
+            output.SetFromVector(dynamics.cable_tensions(
+                self._p, self.layout, self._x(context), self._u_port.Eval(context)))
+
+        def _calc_slack(self, context, output):
+            tension = self.GetOutputPort("cable_tensions").Eval(context)
+            output.SetFromVector(np.array([1.0 if t < 0 else 0.0 for t in tension]))
+
+        def _calc_energy(self, context, output):
+            st = self.layout.unpack(self._x(context))
+            output.SetFromVector(np.array([dynamics.energy(self._p, st)]))
+
+    return Impl
+
+
+PayloadQuadsPlant = PayloadQuadsPlant_[None]
+
+
+class SlackCableMonitor:
+    """Simulator monitor that stops (or warns) when a cable's tension goes negative.
+
+    The taut-cable model is wrong once T_i < 0, so a simulation must not carry
+    on silently. Use ``simulator.set_monitor(SlackCableMonitor(plant, ...))``;
+    every detection is kept in ``events`` as (time_s, cable_index, tension_N).
+    action: "stop" ends the simulation with a message naming time and cable;
+    "warn" records and prints once per cable, then carries on.
+    """
+
+    def __init__(self, plant, action="stop", printer=print):
+        if action not in ("stop", "warn"):
+            raise ValueError(f"action: expected 'stop' or 'warn', got {action!r}")
+        self._plant = plant
+        self._port = plant.GetOutputPort("cable_tensions")
+        self.action = action
+        self.events = []
+        self._warned = set()
+        self._printer = printer
+
+    def __call__(self, root_context):
+        context = self._plant.GetMyContextFromRoot(root_context)
+        tension = self._port.Eval(context)
+        t = root_context.get_time()
+        for i, Ti in enumerate(tension):
+            if Ti < 0:
+                self.events.append((t, i, float(Ti)))
+                message = (f"cable {i} went slack at t = {t:.4f} s (tension {Ti:.4g} N); "
+                           "the taut-cable model is no longer valid")
+                if self.action == "stop":
+                    return EventStatus.ReachedTermination(self._plant, message)
+                if i not in self._warned:
+                    self._warned.add(i)
+                    self._printer("warning: " + message)
+        return EventStatus.Succeeded()
+
+

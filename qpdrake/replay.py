@@ -1,0 +1,62 @@
+"""A standalone 3-D replay (Meshcat's static HTML) of a logged flight.
+
+The payload is drawn as a box (or a thin plate through its attachment points),
+each quad as a flat box, each cable as a cylinder scaled and turned to join its
+quad to its attachment point in every frame. The HTML inlines Meshcat's
+JavaScript, so it opens in a browser with no network.
+"""
+
+import numpy as np
+from pydrake.geometry import Box, Cylinder, Meshcat, MeshcatAnimation, MeshcatParams, Rgba, Sphere
+from pydrake.math import RigidTransform, RotationMatrix
+
+from . import dynamics
+
+
+def _payload_extent(rho):
+    span = rho.max(axis=0) - rho.min(axis=0)
+    return np.maximum(span, [0.015, 0.015, 0.003])
+
+
+def _cable_pose(start, end):
+    """Pose of a unit-length, z-aligned cylinder stretched from start to end (scaled later)."""
+    d = end - start
+    length = np.linalg.norm(d)
+    z = d / max(length, 1e-12)
+    # Any rotation taking e3 to z; the cylinder is round so its spin is irrelevant.
+    R = RotationMatrix.MakeFromOneVector(z, 2)
+    return RigidTransform(R, 0.5 * (start + end)), length
+
+
+def write_replay_html(path, params, layout, times, states, frame_rate=30.0):
+    """Write the replay to ``path``; ``states`` is (len(times), layout.size)."""
+    p = params.arrays()
+    meshcat = Meshcat(MeshcatParams(host="localhost", port=None))
+    try:
+        meshcat.SetObject("payload", Box(*_payload_extent(p["rho"])), Rgba(0.7, 0.5, 0.25, 1))
+        for i in range(params.n):
+            colour = Rgba(0.85, 0.2, 0.2, 1) if i == 0 else Rgba(0.2, 0.4, 0.85, 1)
+            meshcat.SetObject(f"quad{i}/body", Box(0.13, 0.13, 0.02), colour)
+            meshcat.SetObject(f"quad{i}/nose", Sphere(0.015), Rgba(1, 1, 1, 1))
+            meshcat.SetTransform(f"quad{i}/nose", RigidTransform([0.07, 0, 0]))
+            meshcat.SetObject(f"cable{i}", Cylinder(0.002, 1.0), Rgba(0.1, 0.1, 0.1, 1))
+        animation = MeshcatAnimation(frame_rate)
+        frame_times = np.arange(times[0], times[-1] + 1e-9, 1.0 / frame_rate)
+        for frame, t in enumerate(frame_times):
+            k = min(int(np.searchsorted(times, t)), len(times) - 1)
+            st = layout.unpack(states[k])
+            animation.SetTransform(frame, "payload",
+                                   RigidTransform(RotationMatrix(st.R0), st.x0))
+            xq = dynamics.quad_positions(p, st)
+            attach = st.x0 + p["rho"] @ st.R0.T
+            for i in range(params.n):
+                R_i = RotationMatrix(st.R[i]) if st.R is not None else RotationMatrix()
+                animation.SetTransform(frame, f"quad{i}", RigidTransform(R_i, xq[i]))
+                X, length = _cable_pose(xq[i], attach[i])
+                animation.SetTransform(frame, f"cable{i}", X)
+                animation.SetProperty(frame, f"cable{i}", "scale", [1.0, 1.0, length])
+        meshcat.SetAnimation(animation)
+        with open(path, "w") as f:
+            f.write(meshcat.StaticHtml())
+    finally:
+        del meshcat
