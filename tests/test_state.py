@@ -86,3 +86,11 @@ def test_constraints_hold_over_60_s():
     assert stabilised["s_stored"] * 5 < free["s_stored"], (stabilised, free)
     assert stabilised["quat_stored"] * 5 < free["quat_stored"], (stabilised, free)
     assert stabilised["s_stored"] < 1e-4
+
+
+@pytest.mark.slow
+def test_stored_coordinates_stay_close_at_tight_accuracy():
+    """Long-horizon: at accuracy 1e-6 the stored quaternions and cable vectors stay within 1e-7."""
+    worst = _drift_run(10.0, duration=60.0, accuracy=1e-6)
+    assert worst["q_out"] < 1e-12 and worst["R_out"] < 1e-12, worst
+    assert worst["s_stored"] < 1e-7 and worst["quat_stored"] < 1e-7, worst
