@@ -36,6 +36,25 @@ class PayloadParams:
 
 
 @dataclass
+class AttitudePidGains:
+    """The onboard attitude controller's gains, per body axis (roll, pitch, yaw).
+
+    Moments are M = kp * angle_error + ki * integral(angle_error) - kd * body_rate,
+    then clamped to the quad's max_moment. The defaults are the PlutoX estimate
+    (presets.plutox_quad): roll/pitch at 25 rad/s, yaw at 8 rad/s, damping 0.8.
+    """
+
+    # Proportional gain on roll, pitch, yaw angle error, N m/rad.
+    kp: list[float] = field(default_factory=lambda: [0.0399, 0.0399, 0.00721])
+    # Integral gain, N m/(rad s).
+    ki: list[float] = field(default_factory=lambda: [0.0199, 0.0199, 0.00180])
+    # Derivative gain on body rate, N m s/rad.
+    kd: list[float] = field(default_factory=lambda: [0.00255, 0.00255, 0.00144])
+    # Largest magnitude of each integral state, rad s (anti-windup).
+    integral_limit: list[float] = field(default_factory=lambda: [0.3, 0.3, 0.3])
+
+
+@dataclass
 class QuadParams:
     """One quadrotor, treated as a rigid body with collective thrust and body moments."""
 
@@ -51,6 +70,8 @@ class QuadParams:
     max_moment: list[float] = field(default_factory=lambda: [0.01, 0.01, 0.002])
     # Largest tilt the onboard controller accepts (firmware "max inclination"), deg.
     max_tilt_deg: float = 20.0
+    # Onboard attitude PID gains.
+    attitude_pid: AttitudePidGains = field(default_factory=AttitudePidGains)
 
 
 @dataclass
@@ -189,6 +210,11 @@ def _validate_system(p):
         tilt = _positive(q.max_tilt_deg, f"quads[{i}].max_tilt_deg")
         if tilt >= 90:
             raise ParameterError(f"quads[{i}].max_tilt_deg: must be below 90, got {tilt}")
+        for gain in ("kp", "ki", "kd", "integral_limit"):
+            where = f"quads[{i}].attitude_pid.{gain}"
+            value = _matrix(getattr(q.attitude_pid, gain), (3,), where)
+            if np.any(value < 0) or (gain in ("kp", "integral_limit") and np.any(value == 0)):
+                raise ParameterError(f"{where}: must be positive, got {value.tolist()}")
     for i, c in enumerate(p.cables):
         _positive(c.length, f"cables[{i}].length")
     g = _finite_number(p.gravity, "gravity")

@@ -7,7 +7,9 @@ the textbook thin-plate formulas otherwise (each says which).
 import numpy as np
 from pydrake.multibody.tree import UnitInertia
 
-from .params import CableParams, PayloadParams, QuadParams, SystemParams
+import copy
+
+from .params import AttitudePidGains, CableParams, PayloadParams, QuadParams, SystemParams
 
 
 def _box_inertia(mass, lx, ly, lz):
@@ -72,6 +74,20 @@ def point_payload(mass, inertia, attachment_points, name="payload"):
                          attachment_points=[list(map(float, p)) for p in attachment_points])
 
 
+def attitude_pid_for_bandwidth(inertia, natural_frequency=(25.0, 25.0, 8.0), damping=0.8,
+                               integral_rate=(0.5, 0.5, 0.25), integral_limit=0.3):
+    """PID gains placing each axis's closed loop (J s^2 + kd s + kp) at the given frequency.
+
+    kp = J w^2, kd = 2 zeta w J, ki = kp * integral_rate; J is the diagonal of the inertia.
+    """
+    J = np.diag(np.asarray(inertia, float))
+    w = np.asarray(natural_frequency, float)
+    kp = J * w**2
+    return AttitudePidGains(kp=kp.tolist(), ki=(kp * np.asarray(integral_rate)).tolist(),
+                            kd=(2 * damping * w * J).tolist(),
+                            integral_limit=[float(integral_limit)] * 3)
+
+
 def plutox_quad():
     """The PlutoX nano drone (52 g with battery, 13 cm frame), as used in the paper.
 
@@ -85,16 +101,21 @@ def plutox_quad():
         consistent with the stated 15 g maximum payload at a usable margin;
       - max moment: arm 0.046 m x the thrust of two motors for roll/pitch,
         yaw from rotor drag at about 1/5 of that;
-      - max tilt: the firmware's 20 deg maximum-inclination setting.
+      - max tilt: the firmware's 20 deg maximum-inclination setting;
+      - attitude PID: placed at 25 rad/s (roll, pitch) and 8 rad/s (yaw), damping
+        0.8 (attitude_pid_for_bandwidth), since the firmware's own gains are in
+        firmware units that no public source maps to N m/rad.
     """
     scale = (0.052 / 0.027) * (0.130 / 0.092) ** 2
+    inertia = np.diag(np.array([1.66e-5, 1.66e-5, 2.93e-5]) * scale)
     return QuadParams(
         name="plutox",
         mass=0.052,
-        inertia=np.diag(np.array([1.66e-5, 1.66e-5, 2.93e-5]) * scale).tolist(),
+        inertia=inertia.tolist(),
         max_thrust=0.95,
         max_moment=[0.011, 0.011, 0.0022],
         max_tilt_deg=20.0,
+        attitude_pid=attitude_pid_for_bandwidth(inertia),
     )
 
 
@@ -102,8 +123,7 @@ def make_system(payload, quad=None, cable_length=0.5, gravity=9.81):
     """One identical quad and cable per attachment point of ``payload``; validated."""
     quad = quad or plutox_quad()
     n = len(payload.attachment_points)
-    quads = [QuadParams(**{**quad.__dict__, "inertia": [list(r) for r in quad.inertia],
-                           "max_moment": list(quad.max_moment)}) for _ in range(n)]
+    quads = [copy.deepcopy(quad) for _ in range(n)]
     return SystemParams(payload=payload, quads=quads,
                         cables=[CableParams(length=cable_length) for _ in range(n)],
                         gravity=gravity).validate()
