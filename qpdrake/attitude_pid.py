@@ -1,0 +1,180 @@
+"""AttitudePid: the drones' onboard roll/pitch/yaw angle PID, for all n quads at once.
+
+It stands in for the flight controller's "angle mode": it takes attitude and
+thrust commands and gives the PayloadQuadsPlant its "thrust_moment" input.
+
+The helpers at the top (_value, _atan2, _clip, ...) work on float arrays and
+on object arrays of AutoDiffXd alike; thrust_map.py uses them too.
+"""
+
+import numpy as np
+import pydrake.math as drake_math
+from pydrake.autodiffutils import AutoDiffXd
+from pydrake.systems.framework import LeafSystem_
+from pydrake.systems.scalar_conversion import TemplateSystem
+
+from .state import StateLayout
+
+# --- scalar-generic helpers ---------------------------------------------------
+
+
+def _value(a):
+    """Float values of an array of float or AutoDiffXd (for branch decisions only)."""
+    a = np.asarray(a)
+    if a.dtype != object:
+        return a
+    return np.array([x.value() if hasattr(x, "value") else float(x) for x in a.flat],
+                    dtype=float).reshape(a.shape)
+
+
+def _atan2(y, x):
+    """Elementwise atan2; np.arctan2 on object arrays fails when y holds a plain float."""
+    y, x = np.broadcast_arrays(np.asarray(y), np.asarray(x))
+    if y.dtype != object and x.dtype != object:
+        return np.arctan2(y, x)
+    return np.array([drake_math.atan2(a, b) for a, b in zip(y.flat, x.flat)],
+                    dtype=object).reshape(y.shape)
+
+
+def _select(mask, a, b):
+    """np.where that keeps an object array homogeneous (constants become zero-gradient)."""
+    a, b = np.asarray(a), np.asarray(b)
+    if a.dtype == object or b.dtype == object:
+        zero = 0.0 * (a if a.dtype == object else b)
+        a, b = a + zero, b + zero
+    return np.where(mask, a, b)
+
+
+def _clip(x, lo, hi):
+    """Clamp x to [lo, hi]; the comparison uses values, so AutoDiff passes through."""
+    x = np.asarray(x)
+    if x.dtype != object:
+        return np.clip(x, lo, hi)
+    v = _value(x)
+    lo, hi = np.broadcast_to(lo, x.shape), np.broadcast_to(hi, x.shape)
+    return _select(v < lo, lo, _select(v > hi, hi, x))
+
+
+def wrap_angle(a):
+    """Angle(s) wrapped to (-pi, pi]; the shift is a constant, so gradients are kept."""
+    k = np.ceil((_value(a) - np.pi) / (2.0 * np.pi))
+    return a - 2.0 * np.pi * k
+
+
+def roll_pitch_yaw_from_quaternions(quats):
+    """Drake RollPitchYaw angles (k, 3) of quaternions (k, 4) [w, x, y, z], normalised first.
+
+    R_WB = Rz(yaw) Ry(pitch) Rx(roll); pitch is taken with atan2 against
+    cos(pitch) >= 0 so it stays accurate (and differentiable) near +-90 deg.
+    """
+    q = quats / np.sqrt((quats * quats).sum(-1))[..., None]
+    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    R00 = 1.0 - 2.0 * (y * y + z * z)
+    R10 = 2.0 * (x * y + w * z)
+    R20 = 2.0 * (x * z - w * y)
+    R21 = 2.0 * (y * z + w * x)
+    R22 = 1.0 - 2.0 * (x * x + y * y)
+    roll = _atan2(R21, R22)
+    pitch = _atan2(-R20, np.sqrt(R00 * R00 + R10 * R10))
+    yaw = _atan2(R10, R00)
+    return np.stack([roll, pitch, yaw], axis=-1)
+
+
+def _per_quad(quads, getter, name):
+    a = np.array([getter(q) for q in quads], dtype=float)
+    if a.shape != (len(quads), 3) or not np.all(np.isfinite(a)):
+        raise ValueError(f"quads[*].{name}: expected 3 finite numbers per quad, got {a.tolist()}")
+    return a
+
+
+# --- the system ---------------------------------------------------------------
+
+
+# float and AutoDiffXd only, like PayloadQuadsPlant, so the two convert together.
+@TemplateSystem.define("AttitudePid_", T_list=(float, AutoDiffXd))
+def AttitudePid_(T):
+
+    class Impl(LeafSystem_[T]):
+        """Onboard attitude PID of n quads: angle commands -> thrust and body moments.
+
+        Ports (n = number of quads, values per quad, quad after quad):
+          - input "commands" (4n): [roll_d (rad), pitch_d (rad), yaw_d (rad), thrust_d (N)].
+          - input "plant_state" (StateLayout(n, True).size): PayloadQuadsPlant "state";
+            the quad quaternions (w, x, y, z, any norm) and body rates (rad/s) are read.
+          - output "thrust_moment" (4n): [f (N), M_x, M_y, M_z (N m, quad body)], the
+            plant's "thrust_moment" input. Direct feedthrough from both inputs.
+
+        Per body axis: M = kp e + ki integral(e) - kd Omega, clamped to +-max_moment,
+        with e = desired - measured Drake roll/pitch/yaw (yaw error wrapped to
+        (-pi, pi]); f = thrust_d clamped to [0, max_thrust]. Like firmware angle
+        modes, the Euler-angle errors act directly on the body axes, which is
+        exact at level attitude and a good approximation within the tilt limit.
+
+        Continuous state (3n): the integrals of [e_roll, e_pitch, e_yaw] per quad,
+        rad s. Anti-windup: an integral stops growing at +-integral_limit when the
+        error pushes it further out. The integrator step that reaches the limit may
+        cross it by that step's worth (~1e-4 of the limit at default accuracy);
+        the value used in M is clamped, so the moment never sees the excess.
+
+        One system covers all quads so the arithmetic is vectorised over them;
+        n Python LeafSystems would multiply the per-step Python overhead by n,
+        which dominates simulation time for n = 16.
+        """
+
+        def _construct(self, quads, converter=None):
+            LeafSystem_[T].__init__(self, converter)
+            self.quads = list(quads)
+            n = len(self.quads)
+            if n < 1:
+                raise ValueError("AttitudePid: need at least one quad")
+            self.n = n
+            self.layout = StateLayout(n, quad_attitudes=True)
+            self._kp = _per_quad(self.quads, lambda q: q.attitude_pid.kp, "attitude_pid.kp")
+            self._ki = _per_quad(self.quads, lambda q: q.attitude_pid.ki, "attitude_pid.ki")
+            self._kd = _per_quad(self.quads, lambda q: q.attitude_pid.kd, "attitude_pid.kd")
+            self._limit = _per_quad(self.quads, lambda q: q.attitude_pid.integral_limit,
+                                    "attitude_pid.integral_limit")
+            self._max_moment = _per_quad(self.quads, lambda q: q.max_moment, "max_moment")
+            self._max_thrust = np.array([float(q.max_thrust) for q in self.quads])
+            self._commands = self.DeclareVectorInputPort("commands", 4 * n)
+            self._plant_state = self.DeclareVectorInputPort("plant_state", self.layout.size)
+            self.DeclareContinuousState(3 * n)
+            self.DeclareVectorOutputPort(
+                "thrust_moment", 4 * n, self._calc_thrust_moment,
+                prerequisites_of_calc={self._commands.ticket(), self._plant_state.ticket(),
+                                       self.xc_ticket()})
+
+        def _construct_copy(self, other, converter=None):
+            Impl._construct(self, other.quads, converter=converter)
+
+        def _integrals(self, context):
+            return context.get_continuous_state_vector().CopyToVector().reshape(self.n, 3)
+
+        def _errors_and_rates(self, context):
+            """Angle errors (n, 3) and measured body rates (n, 3)."""
+            cmd = self._commands.Eval(context).reshape(self.n, 4)
+            x = self._plant_state.Eval(context)
+            rpy = roll_pitch_yaw_from_quaternions(x[self.layout["quat"]].reshape(self.n, 4))
+            e = cmd[:, :3] - rpy
+            e[:, 2] = wrap_angle(e[:, 2])
+            return e, x[self.layout["Omega"]].reshape(self.n, 3)
+
+        def _calc_thrust_moment(self, context, output):
+            e, Omega = self._errors_and_rates(context)
+            integral = _clip(self._integrals(context), -self._limit, self._limit)
+            M = self._kp * e + self._ki * integral - self._kd * Omega
+            M = _clip(M, -self._max_moment, self._max_moment)
+            thrust = self._commands.Eval(context).reshape(self.n, 4)[:, 3]
+            f = _clip(thrust, 0.0, self._max_thrust)
+            output.SetFromVector(np.concatenate([f[:, None], M], axis=1).ravel())
+
+        def DoCalcTimeDerivatives(self, context, derivatives):
+            e, _ = self._errors_and_rates(context)
+            integral, ev = _value(self._integrals(context)), _value(e)
+            held = ((integral >= self._limit) & (ev > 0)) | ((integral <= -self._limit) & (ev < 0))
+            derivatives.get_mutable_vector().SetFromVector(_select(held, 0.0, e).ravel())
+
+    return Impl
+
+
+AttitudePid = AttitudePid_[None]
