@@ -8,5 +8,9 @@ from .presets import (attitude_pid_for_bandwidth, box_payload, make_system, mdf_
 from .hover import HoverEquilibrium, HoverInfeasibleError, hover_equilibrium, static_tension_split
 from .state import PlantState, StateLayout
 from .plant import PayloadQuadsPlant, PayloadQuadsPlant_, SlackCableMonitor
+from .attitude_pid import AttitudePid, AttitudePid_
+from .thrust_map import ThrustToAttitude, ThrustToAttitude_
+from .gains import FollowerGains, GainDesignSettings, LeaderModel
+from .scenario import Scenario, ScenarioError, load_scenario
 
 __version__ = "0.1.0"

@@ -26,11 +26,60 @@ def _parser():
     demo.add_argument("--accuracy", type=_positive_float, default=1e-8,
                       help="integrator target accuracy (default 1e-8)")
     demo.add_argument("--no_replay", action="store_true", help="skip the 3-D replay HTML")
+
+    lin = sub.add_parser("linearize", help="linearize a scenario at hover, design or load the "
+                         "PAC/CAC gains, verify the full closed loop")
+    _scenario_arguments(lin)
+    lin.add_argument("--json", action="store_true", help="print the report as JSON")
+    lin.add_argument("--margin", type=_positive_float, default=0.1,
+                     help="required stability margin, 1/s (default 0.1)")
+    lin.add_argument("--save_scenario", metavar="FILE",
+                     help="write the scenario with its gains filled in, to rerun exactly")
     return parser
+
+
+def _scenario_arguments(p):
+    p.add_argument("--scenario_file", default=None,
+                   help="scenario YAML (default: the packaged diagrams/paper.yaml)")
+    p.add_argument("--scenario_name", default=None, help="which named scenario in the file")
+    p.add_argument("--scenario_text", default=None,
+                   help="YAML applied on top, e.g. '{leader: {damping: [1, 1, 1]}}'")
+
+
+def _load(args):
+    from .scenario import DEFAULT_SCENARIO_FILE, load_scenario
+    file = args.scenario_file or DEFAULT_SCENARIO_FILE
+    return load_scenario(file, args.scenario_name, args.scenario_text)
+
+
+def _print_report(report):
+    def eigs(pairs, k=None):
+        pairs = pairs[:k] if k else pairs
+        return ", ".join(f"{re:+.4g}{im:+.4g}j" for re, im in pairs)
+    print(f"quads: {report['n']}, PAC/CAC {'on' if report['pac_cac'] else 'off'}, "
+          f"gains from {report['gain_source']}")
+    print(f"open loop (design model), rightmost: {eigs(report['open_loop_eigenvalues'], 6)}")
+    print(f"full closed loop, rightmost (controllable part): "
+          f"{eigs(report['closed_loop_controllable_eigenvalues'], 6)}")
+    print(f"spectral abscissa: {report['spectral_abscissa']:.4g} 1/s "
+          f"(required below {-report['margin']:.3g}): "
+          f"{'VERIFIED' if report['verified'] else 'NOT asymptotically stable'}")
+    slow = report["slowest_oscillatory_mode"]
+    if slow:
+        print(f"slowest oscillatory mode: {slow['eigenvalue'][0]:.4g} +- {slow['eigenvalue'][1]:.4g}j,"
+              f" damping ratio {slow['damping_ratio']:.3f}")
+    for m in report["uncontrollable_modes"]:
+        print(f"uncontrollable (excluded): {eigs(m['eigenvalues'])} in "
+              f"{', '.join(m['coordinates'])}: {m['reason']}")
+    for m in report["failing_modes"]:
+        re, im = m["eigenvalue"]
+        print(f"failing mode {re:+.4g}{im:+.4g}j in {m['main_coordinates']}")
 
 
 def main(argv=None):
     args = _parser().parse_args(argv)
+    if args.command == "linearize":
+        return _linearize(args)
     if args.command == "demo":
         from .demo import run_release_demo
         print(f"qpdrake demo: simulating {args.duration:g} s ...", file=sys.stderr)
@@ -39,6 +88,25 @@ def main(argv=None):
         print(json.dumps(metrics, indent=2))
         print(f"wrote {args.output_dir}/metrics.json, trajectory.npz, demo.png"
               + ("" if args.no_replay else ", replay.html"), file=sys.stderr)
+    return 0
+
+
+def _linearize(args):
+    from .closed_loop import analyze_scenario
+    from .scenario import ScenarioError, dump_scenario, with_gains
+    try:
+        scenario = _load(args)
+    except ScenarioError as e:
+        print(f"qpdrake linearize: {e}", file=sys.stderr)
+        return 2
+    report, gains = analyze_scenario(scenario, margin=args.margin)
+    if args.save_scenario:
+        with open(args.save_scenario, "w") as f:
+            f.write(dump_scenario(with_gains(scenario, gains), args.scenario_name or "scenario"))
+    if args.json:
+        print(json.dumps(report, indent=2))
+    else:
+        _print_report(report)
     return 0
 
 

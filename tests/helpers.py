@@ -79,3 +79,30 @@ def random_inputs(rng, plant):
     else:
         u = u.reshape(-1, 3) + rng.normal(size=(len(m), 3)) * (0.1 * m * g)[:, None]
     return u.ravel()
+
+
+def hoverable_asymmetric_system(n, seed):
+    """A random asymmetric layout (masses, inertias, lengths, points) that can hover.
+
+    Points are scattered in plan view with heights >= 0 (attachments at or above the
+    centre of mass), redrawn until the minimum-norm hover split is strictly positive.
+    """
+    from qpdrake import HoverInfeasibleError, hover_equilibrium, plutox_quad
+    rng = np.random.default_rng(seed)
+    for _ in range(1000):
+        angles = np.sort(rng.uniform(0, 2 * np.pi, n))
+        radius = rng.uniform(0.15, 0.4, n)
+        rho = np.stack([radius * np.cos(angles), radius * np.sin(angles),
+                        rng.uniform(0.0, 0.03, n)], axis=1)
+        rho[:, :2] -= rho[:, :2].mean(axis=0)   # centre of mass near the middle
+        payload = point_payload(rng.uniform(0.02, 0.06), random_inertia(rng, 1e-3), rho.tolist())
+        sysp = make_system(payload, plutox_quad())
+        for i in range(n):
+            sysp.quads[i].mass = float(rng.uniform(0.045, 0.06))
+            sysp.cables[i].length = float(rng.uniform(0.4, 0.6))
+        try:
+            hover_equilibrium(sysp.validate(), check_thrust_limits=False)
+            return sysp
+        except HoverInfeasibleError:
+            continue
+    raise RuntimeError("no hoverable layout found")

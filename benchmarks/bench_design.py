@@ -1,0 +1,96 @@
+"""How long linearizing and designing the PAC/CAC gains takes, for n = 2, 3, 8, 16 quads.
+
+For each n it times, once each (these are one-off steps of a run, not inner loops):
+
+* ``analytic``: the closed-form design model (M, G, B, A0, B0) and its Kalman decomposition;
+* ``drake``: Drake's AutoDiff ``Linearize`` of the design-model plant mapped to minimal
+  coordinates (the cross-check of the closed form);
+* ``design``: structured LQR on the design model;
+* ``refine``: structured LQR on Drake's linearization of the full loop (quad attitudes,
+  onboard PIDs, thrust map), started from the design-model gains;
+* ``verify``: building the full nonlinear closed loop, ``Linearize`` at hover, spectrum.
+
+Ratios are against the n = 2 row measured in the same run. Systems: the paper's rod for
+n = 2, the paper's triangle for n = 3, regular polygons of PlutoX quads otherwise.
+
+Usage: python benchmarks/bench_design.py [--sizes 2 3 8 16] [--json out.json]
+"""
+
+import argparse
+import json
+import time
+
+import numpy as np
+
+from qpdrake import make_system, paper_rod_system, paper_triangle_system, regular_polygon_payload
+from qpdrake.closed_loop import build_closed_loop, linearize_closed_loop, vehicles_kalman_decomposition
+from qpdrake.controllability import kalman_decomposition
+from qpdrake.gains import design_follower_gains
+from qpdrake.linearize import analytic_design_model, drake_design_model
+from qpdrake.loop_design import design_on_full_loop
+from qpdrake.scenario import Scenario, SystemSpec
+
+
+def _scenario(n):
+    if n == 2:
+        return Scenario(system=SystemSpec(preset="paper_rod")), paper_rod_system()
+    if n == 3:
+        return Scenario(system=SystemSpec(preset="paper_triangle")), paper_triangle_system()
+    side = 0.6 * np.sin(np.pi / n)        # circumradius 0.3 m
+    spec = SystemSpec(preset="regular_polygon", polygon_sides=n, polygon_mass=0.05,
+                      polygon_side=side)
+    return Scenario(system=spec), spec.build()
+
+
+def _timed(fn):
+    t = time.perf_counter()
+    out = fn()
+    return out, time.perf_counter() - t
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--sizes", type=int, nargs="+", default=[2, 3, 8, 16])
+    parser.add_argument("--json", default=None)
+    args = parser.parse_args()
+    rows = []
+    for n in args.sizes:
+        scenario, params = _scenario(n)
+        dm, t_analytic = _timed(lambda: (analytic_design_model(params),))
+        dm = dm[0]
+        _, t_dec = _timed(lambda: kalman_decomposition(dm.A0, dm.B0, dm.names))
+        _, t_drake = _timed(lambda: drake_design_model(params))
+        result, t_design = _timed(lambda: design_follower_gains(params, scenario.leader,
+                                                                scenario.gain_design))
+        (gains, refine), t_refine = _timed(lambda: design_on_full_loop(scenario, result.gains,
+                                                                       params))
+
+        def verify():
+            loop = build_closed_loop(scenario, params, gains)
+            A, _ = linearize_closed_loop(loop, scenario.target)
+            dec, _ = vehicles_kalman_decomposition(params, scenario.target)
+            return float(np.max(np.linalg.eigvals(dec.restrict(A)).real))
+
+        abscissa, t_verify = _timed(verify)
+        rows.append(dict(n=n, states_full_loop=int(2 * (6 + 5 * n) + 3 * n),
+                         analytic_s=t_analytic + t_dec, drake_s=t_drake, design_s=t_design,
+                         refine_s=t_refine, verify_s=t_verify, abscissa=abscissa,
+                         design_iterations=result.iterations,
+                         refine_iterations=refine["iterations"]))
+        r = rows[-1]
+        print(f"n={n:2d}: analytic {r['analytic_s']*1e3:7.1f} ms  drake {r['drake_s']*1e3:7.1f} ms"
+              f"  design {r['design_s']:6.2f} s  refine {r['refine_s']:7.2f} s  verify "
+              f"{r['verify_s']:5.2f} s  abscissa {abscissa:+.3f} 1/s", flush=True)
+    base = rows[0]
+    print("\nratio to the n=%d row:" % base["n"])
+    for r in rows:
+        print(f"n={r['n']:2d}: " + "  ".join(
+            f"{k[:-2]} x{r[k] / base[k]:.1f}" for k in ("analytic_s", "drake_s", "design_s",
+                                                        "refine_s", "verify_s")))
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(rows, f, indent=2)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,167 @@
+"""Linearization about hover in minimal coordinates (DESIGN.md section 2, docs/linearization.md).
+
+Minimal configuration x = [dx0 (3), eta0 (3), s_1 (2) .. s_n (2)] with
+R0 = exp(hat(eta0)), q_i = exp(hat(xi_i)) (-e3), xi_i = C s_i, C = [e1 e2];
+so xi_i is the cable's small rotation vector and, to first order,
+dq_i = xi_i x q_ie = e3 x xi_i, omega_i = xi_i', Omega0 = eta0'. (DESIGN.md
+writes dq_i = xi_i x e3, i.e. the opposite sign of xi_i; with ours the online
+error e_q_i = hat(q_di) q_i equals xi_i exactly.) With z = [x, x'] and
+du = [du_1 .. du_n] (thrust-vector deviations, N):
+
+    M x'' + G x = B du,      z' = A0 z + B0 du.
+
+``analytic_design_model`` gives M, G, B in closed form; ``drake_design_model``
+linearizes PayloadQuadsPlant (thrust-vector mode) with Drake's AutoDiff
+``Linearize`` and maps it to the same coordinates with ``TangentMap``.
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+from pydrake.systems.primitives import Linearize
+
+from ._math import hat
+from .hover import hover_equilibrium
+
+E3 = np.array([0.0, 0.0, 1.0])
+C = np.array([[1.0, 0.0], [0.0, 1.0], [0.0, 0.0]])
+# dq_i = e3 x (C s_i) = HAT_E3_C s_i.
+HAT_E3_C = hat(E3) @ C
+
+
+def minimal_names(n, quad_attitudes=False):
+    """Names of the minimal coordinates z (configuration, then rates)."""
+    conf = [f"dx0.{c}" for c in "xyz"] + [f"eta0.{c}" for c in "xyz"]
+    conf += [f"s[{i}].{c}" for i in range(n) for c in "xy"]
+    if quad_attitudes:
+        conf += [f"zeta[{i}].{c}" for i in range(n) for c in "xyz"]
+    rates = [f"{name}'" for name in conf]
+    return conf + rates
+
+
+@dataclass
+class DesignModel:
+    """Linear design model about hover: M x'' + G x = B du and z' = A0 z + B0 du."""
+
+    M: np.ndarray
+    G: np.ndarray
+    B: np.ndarray
+    A0: np.ndarray
+    B0: np.ndarray
+    names: list
+
+    @property
+    def nx(self):
+        return self.M.shape[0]
+
+
+def _state_space(M, G, B):
+    k = M.shape[0]
+    Minv = np.linalg.inv(M)
+    A0 = np.block([[np.zeros((k, k)), np.identity(k)], [-Minv @ G, np.zeros((k, k))]])
+    B0 = np.vstack([np.zeros((k, B.shape[1])), Minv @ B])
+    return A0, B0
+
+
+def quad_position_jacobians(params):
+    """P_i (n, 3, 6+2n): d x_i / d x at hover, so x_i' = P_i x' to first order."""
+    a, n = params.arrays(), params.n
+    P = np.zeros((n, 3, 6 + 2 * n))
+    for i in range(n):
+        P[i, :, 0:3] = np.identity(3)
+        P[i, :, 3:6] = -hat(a["rho"][i])        # d(R0 rho_i) = eta0 x rho_i
+        P[i, :, 6 + 2 * i:8 + 2 * i] = -a["l"][i] * HAT_E3_C   # -l_i dq_i
+    return P
+
+
+def analytic_design_model(params):
+    """M, G, B in closed form (derivation in docs/linearization.md).
+
+    M = diag(m0 I, J0, 0) + sum_i m_i P_i^T P_i  (kinetic energy at hover),
+    G = Hessian of the potential -sum_i T_i e3.x_i (gravity and the hover thrusts
+        together, whose gradient vanishes at hover):
+        G_eta eta = sum_i T_i rho_i,z (I - e3 e3^T),  G_s_i s_i = T_i l_i I_2,
+    B = [P_1^T .. P_n^T]  (virtual work of du_i at the quads).
+    """
+    a, n = params.arrays(), params.n
+    T = hover_equilibrium(params, check_thrust_limits=False).tensions
+    P = quad_position_jacobians(params)
+    k = 6 + 2 * n
+    M = np.zeros((k, k))
+    M[0:3, 0:3] = a["m0"] * np.identity(3)
+    M[3:6, 3:6] = a["J0"]
+    M += np.einsum("i,iak,ial->kl", a["m"], P, P)
+    G = np.zeros((k, k))
+    G[3:6, 3:6] = np.sum(T * a["rho"][:, 2]) * np.diag([1.0, 1.0, 0.0])
+    for i in range(n):
+        G[6 + 2 * i:8 + 2 * i, 6 + 2 * i:8 + 2 * i] = T[i] * a["l"][i] * np.identity(2)
+    B = np.concatenate([P[i].T for i in range(n)], axis=1)
+    A0, B0 = _state_space(M, G, B)
+    return DesignModel(M=M, G=G, B=B, A0=A0, B0=B0, names=minimal_names(n))
+
+
+class TangentMap:
+    """Maps between the plant's state vector and minimal coordinates at hover.
+
+    ``T`` (plant.layout.size x nz) takes a minimal deviation to a plant state
+    deviation; ``S`` (nz x size) is a left inverse (S T = I) that reads minimal
+    coordinates off a plant deviation. Because the constraint manifolds are
+    invariant under the flow, their tangent space at hover is invariant under the
+    linearized dynamics (A T = T A_min), so A_min = S A T for any left inverse.
+    """
+
+    def __init__(self, layout):
+        n, L = layout.n, layout
+        self.quad_attitudes = layout.quad_attitudes
+        k = 6 + 2 * n + (3 * n if self.quad_attitudes else 0)
+        self.nz = 2 * k
+        T = np.zeros((L.size, self.nz))
+
+        def put(rows, col, block):
+            T[rows, col:col + block.shape[1]] = block
+
+        for half, (pos, quat0, s, quat), in enumerate(
+                [(L["x0"], L["quat0"], L["s"], L["quat"] if self.quad_attitudes else None),
+                 (L["v0"], L["Omega0"], L["omega"], L["Omega"] if self.quad_attitudes else None)]):
+            off = half * k
+            put(pos, off, np.identity(3))
+            # Quaternion [1, eta/2] to first order; the body rate is eta'.
+            put(quat0, off + 3, np.vstack([np.zeros(3), 0.5 * np.identity(3)]) if half == 0
+                else np.identity(3))
+            cable = HAT_E3_C if half == 0 else C   # dq_i = e3 x xi_i; omega_i = xi_i'
+            for i in range(n):
+                rows = slice(s.start + 3 * i, s.start + 3 * i + 3)
+                put(rows, off + 6 + 2 * i, cable)
+                if self.quad_attitudes:
+                    width = 4 if half == 0 else 3
+                    rows = slice(quat.start + width * i, quat.start + width * (i + 1))
+                    block = np.vstack([np.zeros(3), 0.5 * np.identity(3)]) if half == 0 \
+                        else np.identity(3)
+                    put(rows, off + 6 + 2 * n + 3 * i, block)
+        self.T = T
+        self.S = np.linalg.pinv(T)
+
+    def reduce(self, A, B=None):
+        """A_min = S A T (and B_min = S B) for a linearization of the plant about hover."""
+        A_min = self.S @ A @ self.T
+        return (A_min, None if B is None else self.S @ B)
+
+
+def drake_design_model(params, stabilization_rate=10.0):
+    """A0, B0 from Drake's Linearize of PayloadQuadsPlant in thrust-vector mode.
+
+    Returns (A0, B0, invariance_error) where invariance_error = |A T - T A0|
+    (max abs), a check that the tangent map is right.
+    """
+    from .plant import PayloadQuadsPlant
+    plant = PayloadQuadsPlant(params, input_mode="thrust_vector",
+                              stabilization_rate=stabilization_rate)
+    context = plant.CreateDefaultContext()
+    plant.SetState(context, plant.HoverState())
+    plant.get_input_port().FixValue(context, plant.HoverInput())
+    lin = Linearize(plant, context, input_port_index=plant.get_input_port().get_index(),
+                    output_port_index=plant.GetOutputPort("state").get_index())
+    tangent = TangentMap(plant.layout)
+    A0, B0 = tangent.reduce(lin.A(), lin.B())
+    invariance = np.max(np.abs(lin.A() @ tangent.T - tangent.T @ A0))
+    return A0, B0, invariance

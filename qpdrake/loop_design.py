@@ -1,0 +1,155 @@
+"""PAC/CAC gains designed on the loop that flies, not only on the paper's design model.
+
+The design model assumes each thrust vector follows its command instantly. Real
+quads tilt through their onboard attitude PID (about 25 rad/s for the PlutoX),
+and design-model gains that are cheap in thrust can close a fast loop through
+that lag: the follower's roll rate goes unstable near 19 rad/s for the paper's
+rod. So the gains are refined on Drake's linearization of the full loop:
+
+    z' = (A_base - B_f K_err C_f) z
+
+where z are the reduced full-loop coordinates (closed_loop.full_loop_names),
+K_err holds PAC/CAC in exactly the paper's pattern acting on the online errors
+(FollowerErrors), B_f is the effect of the followers' thrust-vector deviations
+through ThrustToAttitude and the PIDs, and A_base is everything else (vehicles,
+PIDs, leader pilot). Every piece is a Drake ``Linearize`` of the real systems.
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+from pydrake.systems.framework import DiagramBuilder, OutputPortSelection
+from pydrake.systems.primitives import Linearize
+
+from .closed_loop import _full_tangent, _vehicles, full_loop_names, vehicles_kalman_decomposition
+from .follower import FollowerErrors, make_leader_pilot, pac_cac_matrices
+from .gains import FollowerGains, structured_lqr
+from .hover import hover_equilibrium
+from .plant import PayloadQuadsPlant
+from .thrust_map import ThrustToAttitude
+
+
+@dataclass
+class LoopModel:
+    """Linear full loop as a function of the PAC/CAC gains on the errors."""
+
+    A_base: np.ndarray   # reduced full loop with PAC/CAC off
+    B_f: np.ndarray      # followers' thrust-vector deviation (3(n-1)) -> z'
+    C_f: np.ndarray      # z -> online errors (6 + 4(n-1))
+    names: list
+    decomposition: object  # Kalman decomposition of the vehicles (uncontrollable modes)
+
+    def A(self, K_err):
+        return self.A_base - self.B_f @ K_err @ self.C_f
+
+
+def error_gain(gains, n):
+    """K_err (3(n-1) x (6 + 4(n-1))): [PAC | CAC] on the FollowerErrors output."""
+    pac, cac = pac_cac_matrices(gains, n)
+    return np.hstack([pac, cac])
+
+
+def gains_from_error_gain(K_err, n):
+    f = n - 1
+    g = FollowerGains()
+    for j in range(f):
+        rows = slice(3 * j, 3 * j + 3)
+        g.K_eta0.append(K_err[rows, 0:3].tolist())
+        g.K_eta0dot.append(K_err[rows, 3:6].tolist())
+        g.K_xi.append(K_err[rows, 6 + 4 * j:8 + 4 * j].tolist())
+        g.K_xidot.append(K_err[rows, 8 + 4 * j:10 + 4 * j].tolist())
+    return g
+
+
+def error_pattern(n):
+    f = n - 1
+    mask = np.zeros((3 * f, 6 + 4 * f), dtype=bool)
+    for j in range(f):
+        mask[3 * j:3 * j + 3, 0:6] = True
+        mask[3 * j:3 * j + 3, 6 + 4 * j:10 + 4 * j] = True
+    return mask
+
+
+def _stateless_jacobian(system, inputs, input_index=0):
+    """D = d output / d input ``input_index`` of a stateless system at the given inputs."""
+    context = system.CreateDefaultContext()
+    for k, value in enumerate(inputs):
+        system.get_input_port(k).FixValue(context, value)
+    lin = Linearize(system, context, input_port_index=system.get_input_port(input_index).get_index(),
+                    output_port_index=system.get_output_port(0).get_index())
+    return lin.D()
+
+
+def loop_model(scenario, params=None):
+    """Assemble LoopModel for a scenario from Drake linearizations of its systems."""
+    params = params or scenario.system.build()
+    n = params.n
+    target = np.asarray(scenario.target, float)
+    plant = PayloadQuadsPlant(params)
+    x_hover = plant.layout.pack(plant.HoverState(x0=target))
+    hover = hover_equilibrium(params, check_thrust_limits=False)
+    dec, A_v = vehicles_kalman_decomposition(params, target)
+    # Reduced coordinates -> plant state deviation (the plant rows of the full tangent map).
+    builder = DiagramBuilder()
+    vplant, pid = _vehicles(builder, params)
+    builder.ExportInput(pid.GetInputPort("commands"), "commands")
+    vehicles = builder.Build()
+    T, S = _full_tangent(vehicles, vplant)
+    context = vehicles.CreateDefaultContext()
+    vplant.SetState(vplant.GetMyMutableContextFromRoot(context), vplant.HoverState(x0=target))
+    commands = np.zeros((n, 4))
+    commands[:, 3] = hover.thrusts
+    vehicles.get_input_port().FixValue(context, commands.ravel())
+    lin = Linearize(vehicles, context, input_port_index=vehicles.get_input_port().get_index(),
+                    output_port_index=OutputPortSelection.kNoOutput)
+    B_v = S @ lin.B()
+    T_plant = T[:plant.layout.size]   # plant states come first in the vehicles diagram
+    leader = make_leader_pilot(params, scenario.leader, scenario.thrust_map)
+    D_leader = _stateless_jacobian(leader, [x_hover, target], 0)
+    errors = FollowerErrors(n)
+    C_e = _stateless_jacobian(errors, [x_hover], 0)
+    to_attitude = ThrustToAttitude(params.quads[1:], hover.thrusts[1:], mode=scenario.thrust_map)
+    D_map = _stateless_jacobian(to_attitude, [hover.thrust_vectors[1:].ravel()], 0)
+    A_base = A_v + B_v[:, :4] @ D_leader @ T_plant
+    B_f = B_v[:, 4:] @ D_map
+    C_f = C_e @ T_plant
+    return LoopModel(A_base=A_base, B_f=B_f, C_f=C_f, names=full_loop_names(n),
+                     decomposition=dec)
+
+
+def loop_weights(params, settings):
+    """Q on the reduced full-loop coordinates, R on the followers' thrust deviations."""
+    n = params.n
+    k = 6 + 2 * n + 3 * n
+    q = np.zeros(2 * k + 3 * n)
+    q[0:3] = settings.position ** -2
+    q[3:6] = settings.payload_attitude ** -2
+    q[6:6 + 2 * n] = settings.cable_angle ** -2
+    q[6 + 2 * n:k] = settings.quad_attitude ** -2
+    q[k:k + 3] = settings.velocity ** -2
+    q[k + 3:k + 6 + 2 * n] = settings.angular_rate ** -2
+    q[k + 6 + 2 * n:2 * k] = settings.quad_rate ** -2
+    q[2 * k:] = settings.quad_attitude ** -2     # PID integrals, rad s
+    return np.diag(q), np.identity(3 * (n - 1)) * settings.thrust ** -2
+
+
+def design_on_full_loop(scenario, start_gains, params=None, settings=None, margin=0.05):
+    """Refine PAC/CAC on the full loop; returns (FollowerGains, report dict)."""
+    params = params or scenario.system.build()
+    settings = settings or scenario.gain_design
+    n = params.n
+    model = loop_model(scenario, params)
+    Vc = model.decomposition.Vc
+    Q, R = loop_weights(params, settings)
+    A = Vc.T @ model.A_base @ Vc
+    B = Vc.T @ model.B_f
+    C = model.C_f @ Vc
+    Qc = Vc.T @ Q @ Vc
+    starts = [("design-model gains", error_gain(start_gains, n))]
+    K, J, J0, how, iterations, abscissa, beta = structured_lqr(
+        A, B, C, Qc, R, error_pattern(n), starts, settings.decay_rate, margin,
+        settings.refine_iterations, "the full loop")
+    report = dict(cost=J, initial_cost=J0, initialisation=how, iterations=iterations,
+                  full_loop_spectral_abscissa=abscissa, decay_rate=beta)
+    return gains_from_error_gain(K, n), report
+

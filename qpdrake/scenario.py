@@ -1,0 +1,232 @@
+"""Scenarios: everything a run needs, loaded from named YAML entries (Drake's hardware_sim style).
+
+    scenario = load_scenario(scenario_file="diagrams/paper.yaml",
+                             scenario_name="two_quad_rod",
+                             scenario_text="{leader: {damping: [1, 1, 1]}}")
+
+``scenario_text`` is YAML applied on top of the named entry, so a run can
+change one field without copying the file. Errors name the scenario, the field
+and the file.
+"""
+
+import dataclasses
+import os
+import typing
+from dataclasses import dataclass, field
+
+import numpy as np
+from pydrake.common.yaml import yaml_dump_typed, yaml_load, yaml_load_typed
+
+from .gains import FollowerGains, GainDesignSettings, LeaderModel
+from .params import ParameterError, SystemParams
+from .presets import (make_system, paper_rod_system, paper_triangle_system, plutox_quad,
+                      regular_polygon_payload)
+
+# The repository's scenario file (the package is installed in place, see pyproject.toml).
+DEFAULT_SCENARIO_FILE = os.path.normpath(os.path.join(os.path.dirname(__file__), os.pardir,
+                                                      "diagrams", "paper.yaml"))
+
+
+class ScenarioError(ValueError):
+    """A scenario file, name or field is wrong; the message says which and where."""
+
+
+@dataclass
+class SystemSpec:
+    """Which mechanism to fly: a preset with a few overrides, or full parameters."""
+
+    # "paper_rod", "paper_triangle", "regular_polygon", or "custom" (use `custom`).
+    preset: str = "paper_rod"
+    # Number of corners (= quads) for "regular_polygon".
+    polygon_sides: int = 6
+    # Payload mass for "regular_polygon", kg.
+    polygon_mass: float = 0.05
+    # Side length for "regular_polygon", m.
+    polygon_side: float = 0.35
+    # Cable length for every preset, m (the paper's 0.5 m).
+    cable_length: float = 0.5
+    # Full parameters when preset is "custom".
+    custom: typing.Optional[SystemParams] = None
+
+    def build(self):
+        """The validated SystemParams this spec names."""
+        if self.preset == "custom":
+            if self.custom is None:
+                raise ScenarioError("system.custom: preset 'custom' needs the full parameters")
+            return self.custom.validate()
+        if self.preset == "paper_rod":
+            sysp = paper_rod_system()
+        elif self.preset == "paper_triangle":
+            sysp = paper_triangle_system()
+        elif self.preset == "regular_polygon":
+            if self.polygon_sides < 3:
+                raise ScenarioError(f"system.polygon_sides: must be >= 3, got {self.polygon_sides}")
+            sysp = make_system(regular_polygon_payload(self.polygon_sides, self.polygon_mass,
+                                                       self.polygon_side), plutox_quad())
+        else:
+            raise ScenarioError("system.preset: expected paper_rod, paper_triangle, "
+                                f"regular_polygon or custom, got {self.preset!r}")
+        if not self.cable_length > 0:
+            raise ScenarioError(f"system.cable_length: must be positive, got {self.cable_length}")
+        for c in sysp.cables:
+            c.length = self.cable_length
+        return sysp.validate()
+
+
+@dataclass
+class Scenario:
+    """One run: the mechanism, the modelled pilot, the follower gains and their design."""
+
+    # Short description shown in reports.
+    description: str = ""
+    # The mechanism.
+    system: SystemSpec = field(default_factory=SystemSpec)
+    # The pilot model on the leader (quad 0).
+    leader: LeaderModel = field(default_factory=LeaderModel)
+    # Payload target for the leader, m, world (also the hover point).
+    target: list[float] = field(default_factory=lambda: [0.0, 0.0, 1.0])
+    # Gain design settings (used when `gains` is empty).
+    gain_design: GainDesignSettings = field(default_factory=GainDesignSettings)
+    # Saved PAC/CAC gains; empty means "design them from gain_design".
+    gains: FollowerGains = field(default_factory=FollowerGains)
+    # False: followers only hold hover thrust and level attitude (the paper's failing case).
+    pac_cac: bool = True
+    # Thrust vector to attitude map: "small_angle" (the paper's) or "exact".
+    thrust_map: str = "small_angle"
+
+    def validate(self):
+        """Check the fields a run depends on; returns self."""
+        if self.thrust_map not in ("small_angle", "exact"):
+            raise ScenarioError(f"thrust_map: expected 'small_angle' or 'exact', got "
+                                f"{self.thrust_map!r}")
+        if len(self.target) != 3:
+            raise ScenarioError(f"target: expected 3 numbers (m), got {self.target!r}")
+        if self.leader.feedback not in ("leader_position", "payload_position"):
+            raise ScenarioError("leader.feedback: expected 'leader_position' or "
+                                f"'payload_position', got {self.leader.feedback!r}")
+        for name in ("natural_frequency", "damping"):
+            values = getattr(self.leader, name)
+            if len(values) != 3 or min(values) <= 0:
+                raise ScenarioError(f"leader.{name}: expected 3 positive numbers, got {values!r}")
+        try:
+            params = self.system.build()
+        except ParameterError as e:
+            raise ScenarioError(f"system.custom.{e}" if self.system.preset == "custom"
+                                else f"system: {e}") from None
+        g = self.gains
+        if g.num_followers or g.K_eta0dot or g.K_xi or g.K_xidot:
+            for name, shape in (("K_eta0", (3, 3)), ("K_eta0dot", (3, 3)), ("K_xi", (3, 2)),
+                                ("K_xidot", (3, 2))):
+                blocks = getattr(g, name)
+                if len(blocks) != params.n - 1:
+                    raise ScenarioError(f"gains.{name}: {len(blocks)} followers saved, the "
+                                        f"system has {params.n - 1}")
+                for j, block in enumerate(blocks):
+                    a = np.asarray(block, float)
+                    if a.shape != shape or not np.all(np.isfinite(a)):
+                        raise ScenarioError(f"gains.{name}[{j}]: expected a finite "
+                                            f"{shape[0]}x{shape[1]} matrix, got {block!r}")
+        return self
+
+
+def _yaml_error(e, where):
+    return ScenarioError(f"{where}: {e}")
+
+
+def check_fields(data, schema, path=""):
+    """Walk raw YAML data against a dataclass schema; raise ScenarioError naming the field.
+
+    Drake's typed loader reports an unknown field or a bad number without saying
+    where it sits; this finds it first and says e.g. ``leader.dampin``.
+    """
+    if data is None:
+        return
+    origin = typing.get_origin(schema)
+    args = typing.get_args(schema)
+    if origin is typing.Union:   # Optional[X]
+        inner = [a for a in args if a is not type(None)]
+        return check_fields(data, inner[0], path)
+    if dataclasses.is_dataclass(schema):
+        if not isinstance(data, dict):
+            raise ScenarioError(f"{path or 'scenario'}: expected a mapping of fields, got {data!r}")
+        hints = typing.get_type_hints(schema)
+        for key, value in data.items():
+            where = f"{path}.{key}" if path else str(key)
+            if key not in hints:
+                raise ScenarioError(f"{where}: unknown field (known: {', '.join(hints)})")
+            check_fields(value, hints[key], where)
+        return
+    if origin is list:
+        if not isinstance(data, list):
+            raise ScenarioError(f"{path}: expected a list, got {data!r}")
+        for k, item in enumerate(data):
+            check_fields(item, args[0] if args else typing.Any, f"{path}[{k}]")
+        return
+    if schema is float or schema is int:
+        if isinstance(data, bool) or not isinstance(data, (int, float)):
+            raise ScenarioError(f"{path}: expected a number, got {data!r}")
+        if schema is int and isinstance(data, float) and not data.is_integer():
+            raise ScenarioError(f"{path}: expected a whole number, got {data!r}")
+    elif schema is bool and not isinstance(data, bool):
+        raise ScenarioError(f"{path}: expected true or false, got {data!r}")
+    elif schema is str and not isinstance(data, str):
+        raise ScenarioError(f"{path}: expected text, got {data!r}")
+
+
+def load_scenario(scenario_file=None, scenario_name=None, scenario_text=None):
+    """Load a named scenario, apply YAML overrides, validate; errors say where."""
+    scenario = Scenario()
+    where = "defaults"
+    if scenario_file is not None:
+        if not os.path.exists(scenario_file):
+            raise ScenarioError(f"--scenario_file: no such file {scenario_file!r}")
+        where = f"{scenario_file}" + (f" [{scenario_name}]" if scenario_name else "")
+        try:
+            raw = yaml_load(filename=scenario_file)
+        except RuntimeError as e:
+            raise ScenarioError(f"{scenario_file}: not valid YAML: {e}") from None
+        if scenario_name is not None:
+            if not isinstance(raw, dict) or scenario_name not in raw:
+                names = list(raw) if isinstance(raw, dict) else []
+                raise ScenarioError(f"--scenario_name: {scenario_name!r} is not in "
+                                    f"{scenario_file} (it has {', '.join(names) or 'none'})")
+            raw = raw[scenario_name]
+        check_fields(raw, Scenario, "")
+        try:
+            scenario = yaml_load_typed(schema=Scenario, filename=scenario_file,
+                                       child_name=scenario_name, defaults=scenario)
+        except (RuntimeError, ValueError, TypeError) as e:
+            raise _yaml_error(e, where) from None
+    if scenario_text:
+        try:
+            raw = yaml_load(data=scenario_text)
+        except RuntimeError as e:
+            raise ScenarioError(f"--scenario_text: not valid YAML: {e}") from None
+        try:
+            check_fields(raw, Scenario, "")
+        except ScenarioError as e:
+            raise ScenarioError(f"--scenario_text: {e}") from None
+        try:
+            scenario = yaml_load_typed(schema=Scenario, data=scenario_text, defaults=scenario)
+        except (RuntimeError, ValueError, TypeError) as e:
+            raise _yaml_error(e, "--scenario_text") from None
+    try:
+        return scenario.validate()
+    except ScenarioError as e:
+        raise ScenarioError(f"{where}: {e}") from None
+
+
+def scenario_names(scenario_file):
+    """The top-level names in a scenario file."""
+    data = yaml_load(filename=scenario_file) or {}
+    return list(data) if isinstance(data, dict) else []
+
+
+def dump_scenario(scenario, name):
+    """YAML text of one named scenario (e.g. with designed gains filled in)."""
+    return yaml_dump_typed(data=scenario, schema=Scenario, child_name=name)
+
+
+def with_gains(scenario, gains):
+    """A copy of the scenario with the given follower gains saved in it."""
+    return dataclasses.replace(scenario, gains=gains)

@@ -1,0 +1,70 @@
+"""The loop that flies (quad attitudes, onboard PIDs, thrust map, PAC/CAC, pilot) at hover."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from qpdrake.closed_loop import (analyze_scenario, build_closed_loop, linearize_closed_loop,
+                                 resolve_gains)
+from qpdrake.loop_design import error_gain, loop_model
+from qpdrake.scenario import DEFAULT_SCENARIO_FILE, load_scenario
+
+
+@pytest.fixture(scope="module")
+def reports():
+    out = {}
+    for name in ["two_quad_rod", "three_quad_triangle", "two_quad_rod_uncontrolled"]:
+        out[name] = analyze_scenario(load_scenario(DEFAULT_SCENARIO_FILE, name), margin=0.1)
+    return out
+
+
+@pytest.mark.parametrize("name", ["two_quad_rod", "three_quad_triangle"])
+def test_full_closed_loop_is_verified(reports, name):
+    report, _ = reports[name]
+    assert report["verified"] and report["failing_modes"] == []
+    assert report["spectral_abscissa"] < -0.1
+    assert report["tangent_invariance_error"] < 1e-9
+    everything = np.array(report["closed_loop_eigenvalues"])
+    # Every eigenvalue not in the controllable part is a named uncontrollable one.
+    excluded = len(everything) - len(report["closed_loop_controllable_eigenvalues"])
+    named = sum(len(m["eigenvalues"]) for m in report["uncontrollable_modes"])
+    assert excluded == named == (2 if name == "two_quad_rod" else 0)
+    if named:
+        assert np.allclose(report["full_loop_uncontrollable_eigenvalues"], 0, atol=1e-6)
+
+
+def test_paper_negative_case_is_not_asymptotically_stable(reports):
+    """PAC/CAC off: followers hold hover thrust and level attitude; the loop does not settle."""
+    report, _ = reports["two_quad_rod_uncontrolled"]
+    assert not report["verified"]
+    assert report["spectral_abscissa"] > -1e-6
+    failing = report["failing_modes"]
+    # Which modes fail: the payload's pitch and yaw are left without any restoring
+    # action (eigenvalues at zero), and a cable/yaw swing near 8 rad/s is barely damped.
+    at_zero = [m for m in failing if abs(m["eigenvalue"][0]) < 1e-6 and abs(m["eigenvalue"][1]) < 1e-6]
+    assert any({"eta0.y", "eta0.z"} & set(m["main_coordinates"]) for m in at_zero)
+    swing = [m for m in failing if m["eigenvalue"][1] > 1.0]
+    assert swing and any(k.startswith("s[") for m in swing for k in m["main_coordinates"])
+
+
+def test_loop_model_matches_drake_linearization():
+    scenario = load_scenario(DEFAULT_SCENARIO_FILE, "three_quad_triangle")
+    params = scenario.system.build()
+    gains, _ = resolve_gains(dataclasses.replace(
+        scenario, gain_design=dataclasses.replace(scenario.gain_design,
+                                                  refine_on_full_loop=False)), params)
+    A_drake, _ = linearize_closed_loop(build_closed_loop(scenario, params, gains), scenario.target)
+    A_model = loop_model(scenario, params).A(error_gain(gains, params.n))
+    assert np.max(np.abs(A_drake - A_model)) < 1e-9 * np.max(np.abs(A_drake))
+
+
+def test_design_model_gains_alone_destabilise_the_attitude_loop():
+    """Why the gains are refined on the full loop: without it, a follower's roll goes unstable."""
+    scenario = load_scenario(DEFAULT_SCENARIO_FILE, "two_quad_rod",
+                             "{gain_design: {refine_on_full_loop: false}}")
+    report, _ = analyze_scenario(scenario)
+    assert not report["verified"]
+    worst = report["failing_modes"][0]
+    assert worst["eigenvalue"][1] > 10          # fast: the attitude loop's band
+    assert any(k.startswith("zeta[1]") for k in worst["main_coordinates"])

@@ -1,0 +1,117 @@
+"""Controllability, PAC/CAC structure, the structured LQR design, and its Hurwitz checks."""
+
+import numpy as np
+import pytest
+import scipy.linalg
+from pydrake.systems.primitives import ControllabilityMatrix, LinearSystem
+
+from helpers import hoverable_asymmetric_system
+from qpdrake import make_system, paper_rod_system, paper_triangle_system, regular_polygon_payload
+from qpdrake.controllability import controllable_subspace, kalman_decomposition
+from qpdrake.gains import (FollowerGains, GainDesignSettings, LeaderModel, _cost_and_grad,
+                           baseline_follower_gains, design_closed_loop, design_follower_gains,
+                           follower_pattern, leader_gain, leader_step_response)
+from qpdrake.linearize import analytic_design_model
+
+
+def test_rod_spin_is_the_only_uncontrollable_mode():
+    sysp = paper_rod_system()
+    dm = analytic_design_model(sysp)
+    dec = kalman_decomposition(dm.A0, dm.B0, dm.names, sysp.arrays()["rho"])
+    assert dec.num_uncontrollable == 2
+    (mode,) = dec.modes
+    assert set(mode.coordinates) == {"eta0.x", "eta0.x'"}
+    assert np.allclose(mode.eigenvalues, 0.0, atol=1e-6)
+    assert "collinear attachment points" in mode.reason
+    # Drake's controllability matrix agrees on the rank.
+    lin = LinearSystem(dm.A0, dm.B0, np.zeros((0, dm.A0.shape[0])), np.zeros((0, dm.B0.shape[1])))
+    rank = np.linalg.matrix_rank(ControllabilityMatrix(lin), tol=1e-6 * np.linalg.norm(dm.B0))
+    assert rank == dm.A0.shape[0] - 2
+
+
+@pytest.mark.parametrize("n", [3, 4, 6, 8, 16])
+def test_polygons_are_controllable(n):
+    sysp = make_system(regular_polygon_payload(n, 0.05, 0.3 if n < 8 else 0.12))
+    dm = analytic_design_model(sysp)
+    assert controllable_subspace(dm.A0, dm.B0).shape[1] == dm.A0.shape[0]
+
+
+def test_gradient_matches_finite_differences():
+    sysp = paper_triangle_system()
+    dm = analytic_design_model(sysp)
+    Vc = np.identity(dm.A0.shape[0])
+    Q = np.identity(dm.A0.shape[0])
+    K_L = leader_gain(sysp, LeaderModel())
+    A = dm.A0 - dm.B0[:, :3] @ K_L
+    ctx = (Vc, A, dm.B0[:, 3:], Q, np.identity(6) * 100, np.identity(dm.A0.shape[0]))
+    K = baseline_follower_gains(sysp).matrix(3)
+    J, grad = _cost_and_grad(K, ctx)
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        r, c = np.argwhere(follower_pattern(3))[rng.integers(np.sum(follower_pattern(3)))]
+        h = 1e-6 * max(1.0, abs(K[r, c]))
+        Kp, Km = K.copy(), K.copy()
+        Kp[r, c] += h
+        Km[r, c] -= h
+        fd = (_cost_and_grad(Kp, ctx)[0] - _cost_and_grad(Km, ctx)[0]) / (2 * h)
+        assert grad[r, c] == pytest.approx(fd, rel=1e-5, abs=1e-6 * abs(J))
+
+
+def _design_systems():
+    yield "rod", paper_rod_system()
+    yield "triangle", paper_triangle_system()
+    for n in range(4, 9):
+        yield f"polygon{n}", make_system(regular_polygon_payload(n, 0.05, 0.3 if n < 7 else 0.2))
+        yield f"asymmetric{n}", hoverable_asymmetric_system(n, seed=100 + n)
+
+
+DESIGNS = dict(_design_systems())
+
+
+@pytest.mark.parametrize("name", list(DESIGNS))
+def test_design_model_is_hurwitz_on_the_stabilizable_subspace(name):
+    sysp = DESIGNS[name]
+    leader = LeaderModel()
+    result = design_follower_gains(sysp, leader)
+    K = result.gains.matrix(sysp.n)
+    assert np.all(K[~follower_pattern(sysp.n)] == 0)      # the paper's PAC/CAC pattern
+    A_cl, dec, dm = design_closed_loop(sysp, leader, result.gains)
+    ev = np.linalg.eigvals(dec.restrict(A_cl))
+    assert np.max(ev.real) < -0.2, np.max(ev.real)
+    # The excluded part is exactly the named uncontrollable modes (none off the rod).
+    assert dec.num_uncontrollable == (2 if name == "rod" else 0)
+    if dec.num_uncontrollable:
+        assert np.allclose(np.linalg.eigvals(dec.uncontrollable_block(A_cl)), 0, atol=1e-6)
+
+
+@pytest.mark.parametrize("make", [paper_rod_system, paper_triangle_system])
+def test_design_beats_the_hand_tuned_baseline(make):
+    sysp = make()
+    leader = LeaderModel()
+    base = baseline_follower_gains(sysp)
+    designed = design_follower_gains(sysp, leader).gains
+    decay = {}
+    for label, g in [("base", base), ("designed", designed)]:
+        A_cl, dec, _ = design_closed_loop(sysp, leader, g)
+        decay[label] = -np.max(np.linalg.eigvals(dec.restrict(A_cl)).real)
+    assert decay["base"] > 0                        # the baseline is a fair, stable one
+    assert decay["designed"] > 2 * decay["base"], decay
+    _, _, peak_base = leader_step_response(sysp, leader, base)
+    _, _, peak_designed = leader_step_response(sysp, leader, designed)
+    assert np.max(peak_designed[1:]) < 0.9 * np.max(peak_base[1:]), (peak_base, peak_designed)
+    assert np.max(peak_designed) <= np.max(peak_base)
+
+
+def test_payload_position_leader_is_non_collocated():
+    """PD on the payload position through the leader alone drives the leader's cable unstable."""
+    sysp = paper_rod_system()
+    leader = LeaderModel(feedback="payload_position")
+    zero = FollowerGains.from_matrix(np.zeros((3, 20)), 2)
+    A_cl, dec, dm = design_closed_loop(sysp, leader, zero)
+    ev, V = np.linalg.eig(dec.restrict(A_cl))
+    j = np.argmax(ev.real)
+    assert ev[j].real > 0.3
+    weights = np.abs(dec.Vc @ V[:, j]) ** 2
+    assert dm.names[np.argmax(weights)].startswith("s[0]")   # the leader's own cable
+    # Structured LQR can still stabilise it from the followers' side.
+    assert design_follower_gains(sysp, leader).spectral_abscissa < -0.2
