@@ -321,20 +321,28 @@ def structured_lqr(A, B, C, Q, R, mask, starts, decay_rate, margin=0.05, max_ite
     K = np.where(mask, K, 0.0)
     total = rounds = 0
     beta = float(decay_rate)
+    inner = 100
     while abscissa(K) > -beta - margin:
         rounds += 1
         before = abscissa(K)
         if rounds > 60:
             raise RuntimeError(f"structured LQR: could not stabilise {what} (spectral "
                                f"abscissa still {before:.3g} 1/s)")
-        K, _, it = minimise(K, before + 0.3, 100)
+        K_new, _, it = minimise(K, before + 0.3, inner)
         total += it
-        if abscissa(K) > before - 1e-3:
-            if abscissa(K) < -margin:
-                beta = -abscissa(K) - margin
+        if abscissa(K_new) > before - 1e-3:
+            if inner < 1600:          # slow progress: let the optimiser run longer
+                inner *= 2
+                K = K_new
+                continue
+            if abscissa(K_new) < -margin:
+                # Stable, but the requested decay is out of reach with this leader:
+                # settle for the fastest decay found (reported as decay_rate).
+                K, beta = K_new, -abscissa(K_new) - margin
                 break
             raise RuntimeError(f"structured LQR: stabilising {what} stalled at spectral "
-                               f"abscissa {abscissa(K):.3g} 1/s")
+                               f"abscissa {abscissa(K_new):.3g} 1/s")
+        K = K_new
     if rounds:
         how += f", stabilised in {rounds} shifted rounds"
     J0, _ = _cost_and_grad(K, (C, A + beta * eye, B, Q, R, eye))
