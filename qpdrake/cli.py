@@ -99,7 +99,11 @@ def _linearize(args):
     except ScenarioError as e:
         print(f"qpdrake linearize: {e}", file=sys.stderr)
         return 2
-    report, gains = analyze_scenario(scenario, margin=args.margin)
+    try:
+        report, gains = analyze_scenario(scenario, margin=args.margin)
+    except (RuntimeError, ValueError) as e:
+        print(f"qpdrake linearize: {e}", file=sys.stderr)
+        return 1
     if args.save_scenario:
         with open(args.save_scenario, "w") as f:
             f.write(dump_scenario(with_gains(scenario, gains), args.scenario_name or "scenario"))

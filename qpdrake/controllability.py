@@ -86,22 +86,24 @@ def kalman_decomposition(A, B, names=None, rho=None, rtol=1e-9):
 
 def _explain(Vu, names, rho):
     """A sentence on why these directions cannot be reached, where the geometry says."""
+    generic = "not reachable from any thrust input"
     if rho is None or "eta0.x" not in names:
-        return "not reachable from any thrust input"
-    i0 = names.index("eta0.x")
-    eta_part = Vu[i0:i0 + 3]
+        return generic
     rho = np.asarray(rho, float)
-    centred = rho - rho.mean(axis=0)
-    _, s, Vt = np.linalg.svd(centred) if len(rho) > 1 else (None, np.zeros(3), np.identity(3))
-    if len(rho) > 1 and s[1] < 1e-9 * max(s[0], 1e-300):
-        axis = Vt[0]
-        through_com = np.linalg.norm(np.cross(rho[0], axis)) < 1e-9
-        if np.linalg.norm(axis @ eta_part) > 0.99 * np.sqrt(min(2, Vu.shape[1])) / np.sqrt(2) \
-                and through_com:
-            return (f"payload rotation about body axis {np.round(axis, 6).tolist()}, the line "
-                    "through the collinear attachment points (and the centre of mass): no "
-                    "cable force has a moment about it")
+    i0 = names.index("eta0.x")
+    eta_part = Vu[i0:i0 + 3]                      # payload-rotation rows of the basis
     if len(rho) == 1:
-        return ("rotation of the payload about the single cable's attachment point that no "
-                "cable force can produce")
-    return "not reachable from any thrust input"
+        return ("rotation of the payload about its single attachment point that no cable "
+                "force can produce")
+    _, s, Vt = np.linalg.svd(rho - rho.mean(axis=0))
+    collinear = s[1] < 1e-9 * max(s[0], 1e-300)
+    axis = Vt[0] * np.sign(Vt[0][np.argmax(np.abs(Vt[0]))])
+    through_com = np.linalg.norm(np.cross(rho[0], axis)) < 1e-9
+    # The basis spans the rotation about `axis` (and its rate) when projecting the
+    # payload-rotation rows on that axis keeps all of their weight.
+    along = np.linalg.norm(axis @ eta_part)
+    if collinear and through_com and along > 0.99 * np.linalg.norm(eta_part):
+        return (f"payload rotation about body axis {(np.round(axis, 6) + 0.0).tolist()}, the line "
+                "through the collinear attachment points (and the centre of mass): no "
+                "cable force has a moment about it")
+    return generic

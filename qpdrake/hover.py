@@ -56,8 +56,8 @@ def static_tension_split(rho, m0, g):
         i = int(np.argmin(T))
         raise HoverInfeasibleError(
             f"payload.attachment_points[{i}]: hover would need tension {T[i]:.4g} N in "
-            "cable {i}, which a cable cannot give (the centre of mass lies outside "
-            "what the attachment points can hold)".replace("{i}", str(i)))
+            f"cable {i}, which a cable cannot give (the centre of mass lies outside "
+            "what the attachment points can hold)")
     return T
 
 

@@ -145,7 +145,11 @@ def design_on_full_loop(scenario, start_gains, params=None, settings=None, margi
     B = Vc.T @ model.B_f
     C = model.C_f @ Vc
     Qc = Vc.T @ Q @ Vc
-    starts = [("design-model gains", error_gain(start_gains, n))]
+    # The design-model gains can be too stiff for the attitude loop; scaled-down copies
+    # are often stable on the full loop already, which spares the shifted rounds.
+    K0 = error_gain(start_gains, n)
+    starts = [("design-model gains" + (f" x{f:g}" if f != 1 else ""), f * K0)
+              for f in (1.0, 0.5, 0.25, 0.125)]
     K, J, J0, how, iterations, abscissa, beta = structured_lqr(
         A, B, C, Qc, R, error_pattern(n), starts, settings.decay_rate, margin,
         settings.refine_iterations, "the full loop")

@@ -18,6 +18,7 @@ import numpy as np
 from pydrake.common.yaml import yaml_dump_typed, yaml_load, yaml_load_typed
 
 from .gains import FollowerGains, GainDesignSettings, LeaderModel
+from .hover import HoverInfeasibleError, hover_equilibrium
 from .params import ParameterError, SystemParams
 from .presets import (make_system, paper_rod_system, paper_triangle_system, plutox_quad,
                       regular_polygon_payload)
@@ -110,7 +111,8 @@ class Scenario:
                 raise ScenarioError(f"leader.{name}: expected 3 positive numbers, got {values!r}")
         try:
             params = self.system.build()
-        except ParameterError as e:
+            hover_equilibrium(params)      # the scenario starts and ends at hover
+        except (ParameterError, HoverInfeasibleError) as e:
             raise ScenarioError(f"system.custom.{e}" if self.system.preset == "custom"
                                 else f"system: {e}") from None
         g = self.gains
@@ -163,6 +165,12 @@ def check_fields(data, schema, path=""):
             check_fields(item, args[0] if args else typing.Any, f"{path}[{k}]")
         return
     if schema is float or schema is int:
+        if isinstance(data, str):
+            # YAML 1.1 reads "1e-5" (no decimal point) as text; Drake's loader accepts it.
+            try:
+                data = float(data)
+            except ValueError:
+                raise ScenarioError(f"{path}: expected a number, got {data!r}") from None
         if isinstance(data, bool) or not isinstance(data, (int, float)):
             raise ScenarioError(f"{path}: expected a number, got {data!r}")
         if schema is int and isinstance(data, float) and not data.is_integer():
