@@ -46,7 +46,9 @@ def FollowerErrors_(T):
             self.n = n
             self.layout = StateLayout(n, quad_attitudes=True)
             self.DeclareVectorInputPort("measured_state", self.layout.size)
-            self.DeclareVectorOutputPort("errors", _error_size(n), self._calc)
+            # Depends on the input only (not time), so Drake caches it between mocap frames.
+            self.DeclareVectorOutputPort("errors", _error_size(n), self._calc,
+                                         prerequisites_of_calc={self.all_input_ports_ticket()})
 
         def _construct_copy(self, other, converter=None):
             Impl._construct(self, other.n, converter=converter)
@@ -144,7 +146,8 @@ def LeaderPd_(T):
             self.layout = StateLayout(params.n, quad_attitudes=True)
             self.DeclareVectorInputPort("measured_state", self.layout.size)
             self.DeclareVectorInputPort("target", 3)
-            self.DeclareVectorOutputPort("thrust_vector", 3, self._calc)
+            self.DeclareVectorOutputPort("thrust_vector", 3, self._calc,
+                                         prerequisites_of_calc={self.all_input_ports_ticket()})
 
         def _construct_copy(self, other, converter=None):
             Impl._construct(self, other.params, other.leader, converter=converter)
