@@ -35,6 +35,14 @@ def _parser():
                      help="required stability margin, 1/s (default 0.1)")
     lin.add_argument("--save_scenario", metavar="FILE",
                      help="write the scenario with its gains filled in, to rerun exactly")
+
+    sim = sub.add_parser("simulate", help="fly a scenario (pilot model or recorded input on the "
+                         "leader, PAC/CAC on the followers) and write metrics, logs, plots, "
+                         "a 3-D replay and the block diagram")
+    _scenario_arguments(sim)
+    sim.add_argument("--output_dir", required=True, help="folder for the results")
+    sim.add_argument("--no_replay", action="store_true", help="skip the 3-D replay HTML")
+    sim.add_argument("--quiet", action="store_true", help="no progress bar")
     return parser
 
 
@@ -80,6 +88,8 @@ def main(argv=None):
     args = _parser().parse_args(argv)
     if args.command == "linearize":
         return _linearize(args)
+    if args.command == "simulate":
+        return _simulate(args)
     if args.command == "demo":
         from .demo import run_release_demo
         print(f"qpdrake demo: simulating {args.duration:g} s ...", file=sys.stderr)
@@ -88,6 +98,32 @@ def main(argv=None):
         print(json.dumps(metrics, indent=2))
         print(f"wrote {args.output_dir}/metrics.json, trajectory.npz, demo.png"
               + ("" if args.no_replay else ", replay.html"), file=sys.stderr)
+    return 0
+
+
+def _simulate(args):
+    from .outputs import write_outputs
+    from .scenario import ScenarioError
+    from .simulate import fly
+    try:
+        scenario = _load(args)
+    except ScenarioError as e:
+        print(f"qpdrake simulate: {e}", file=sys.stderr)
+        return 2
+    name = args.scenario_name or "scenario"
+    print(f"qpdrake simulate: {name}, {scenario.simulation.duration:g} s", file=sys.stderr)
+    try:
+        flight, logs, info = fly(scenario, progress=not args.quiet)
+    except (RuntimeError, ValueError) as e:
+        print(f"qpdrake simulate: {e}", file=sys.stderr)
+        return 1
+    metrics, note = write_outputs(args.output_dir, scenario, name, flight, logs, info,
+                                  replay=not args.no_replay)
+    if note:
+        print(f"qpdrake simulate: {note}", file=sys.stderr)
+    print(json.dumps(metrics, indent=2))
+    print(f"wrote {args.output_dir}/ (metrics.json, trajectory.npz, *.png, "
+          f"{'' if args.no_replay else 'replay.html, '}diagram, scenario.yaml)", file=sys.stderr)
     return 0
 
 

@@ -97,6 +97,10 @@ class MocapEstimator(LeafSystem):
         return np.concatenate([[context.get_time()],
                                np.hstack([bodies_p, bodies_R.reshape(-1, 9)]).ravel()])
 
+    def InitializeFrames(self, context):
+        """Fill every kept frame with a measurement of the current input (as at start-up)."""
+        context.SetDiscreteState(np.tile(self._measure(context), self._k))
+
     def _initialize(self, context, discrete_state):
         frame = self._measure(context)
         discrete_state.get_mutable_vector().SetFromVector(np.tile(frame, self._k))

@@ -19,6 +19,8 @@ from pydrake.common.yaml import yaml_dump_typed, yaml_load, yaml_load_typed
 
 from .gains import FollowerGains, GainDesignSettings, LeaderModel
 from .hover import HoverInfeasibleError, hover_equilibrium
+from .human_input import Waypoint, waypoint_trajectory
+from .mocap import MocapSettings
 from .params import ParameterError, SystemParams
 from .presets import (make_system, paper_rod_system, paper_triangle_system, plutox_quad,
                       regular_polygon_payload)
@@ -75,6 +77,38 @@ class SystemSpec:
 
 
 @dataclass
+class PilotInput:
+    """Who flies the leader: the pilot model through waypoints, or a recorded flight."""
+
+    # "pilot_model" (PD through `waypoints`, see `leader`) or "recorded" (`recorded_file`).
+    kind: str = "pilot_model"
+    # Payload targets and switch times for the pilot model; empty holds `target`.
+    waypoints: list[Waypoint] = field(default_factory=list)
+    # CSV of stick samples (human_input.py), relative to the scenario file's folder.
+    recorded_file: str = ""
+
+
+@dataclass
+class SimulationSettings:
+    """How long and how precisely to simulate, and what counts as a crash."""
+
+    # Simulated time, s.
+    duration: float = 20.0
+    # Drake integrator name and its target accuracy and largest step (s).
+    integrator: str = "runge_kutta3"
+    accuracy: float = 1e-4
+    max_step: float = 0.01
+    # Sample period of the logs, s.
+    log_period: float = 0.01
+    # Height of the floor, m: a quad or the payload below it has crashed.
+    floor_z: float = 0.0
+    # A quad tilted this far past its max_tilt_deg has crashed, deg.
+    tilt_margin_deg: float = 10.0
+    # A cable slack (tension < 0) for longer than this has crashed, s.
+    max_slack_s: float = 0.05
+
+
+@dataclass
 class Scenario:
     """One run: the mechanism, the modelled pilot, the follower gains and their design."""
 
@@ -94,6 +128,18 @@ class Scenario:
     pac_cac: bool = True
     # Thrust vector to attitude map: "small_angle" (the paper's) or "exact".
     thrust_map: str = "small_angle"
+    # The person on the leader.
+    pilot: PilotInput = field(default_factory=PilotInput)
+    # Motion capture (rate, latency, noise).
+    mocap: MocapSettings = field(default_factory=MocapSettings)
+    # Rate at which the ground station sends attitude commands to every drone, Hz.
+    command_rate_hz: float = 100.0
+    # Time from a mocap frame to the commands computed from it being sent, s.
+    compute_delay_s: float = 0.002
+    # "sim" (simulated vehicles); "hardware" arrives with the hardware issue.
+    vehicles: str = "sim"
+    # Length, integrator and crash rules of `qpdrake simulate`.
+    simulation: SimulationSettings = field(default_factory=SimulationSettings)
 
     def validate(self):
         """Check the fields a run depends on; returns self."""
@@ -102,6 +148,32 @@ class Scenario:
                                 f"{self.thrust_map!r}")
         if len(self.target) != 3:
             raise ScenarioError(f"target: expected 3 numbers (m), got {self.target!r}")
+        if self.vehicles != "sim":
+            raise ScenarioError(f"vehicles: only 'sim' is available so far, got {self.vehicles!r}")
+        if self.pilot.kind not in ("pilot_model", "recorded"):
+            raise ScenarioError("pilot.kind: expected 'pilot_model' or 'recorded', got "
+                                f"{self.pilot.kind!r}")
+        if self.pilot.kind == "recorded" and not self.pilot.recorded_file:
+            raise ScenarioError("pilot.recorded_file: needed when pilot.kind is 'recorded'")
+        try:
+            waypoint_trajectory(self.pilot.waypoints, self.target)
+        except ValueError as e:
+            raise ScenarioError(str(e)) from None
+        sim = self.simulation
+        for name in ("duration", "accuracy", "max_step", "log_period", "max_slack_s"):
+            if not getattr(sim, name) > 0:
+                raise ScenarioError(f"simulation.{name}: must be positive, got "
+                                    f"{getattr(sim, name)!r}")
+        if not 0 <= self.compute_delay_s < 1.0 / max(self.command_rate_hz, 1e-9):
+            raise ScenarioError("compute_delay_s: must be >= 0 and below one command period, "
+                                f"got {self.compute_delay_s!r}")
+        if not self.command_rate_hz > 0:
+            raise ScenarioError(f"command_rate_hz: must be positive, got {self.command_rate_hz!r}")
+        if not self.mocap.rate_hz > 0:
+            raise ScenarioError(f"mocap.rate_hz: must be positive, got {self.mocap.rate_hz!r}")
+        if self.mocap.latency_frames < 0:
+            raise ScenarioError("mocap.latency_frames: must be >= 0, got "
+                                f"{self.mocap.latency_frames!r}")
         if self.leader.feedback not in ("leader_position", "payload_position"):
             raise ScenarioError("leader.feedback: expected 'leader_position' or "
                                 f"'payload_position', got {self.leader.feedback!r}")
@@ -218,6 +290,10 @@ def load_scenario(scenario_file=None, scenario_name=None, scenario_text=None):
             scenario = yaml_load_typed(schema=Scenario, data=scenario_text, defaults=scenario)
         except (RuntimeError, ValueError, TypeError) as e:
             raise _yaml_error(e, "--scenario_text") from None
+    recorded = scenario.pilot.recorded_file
+    if recorded and scenario_file and not os.path.isabs(recorded):
+        scenario.pilot.recorded_file = os.path.join(os.path.dirname(os.path.abspath(
+            scenario_file)), recorded)
     try:
         return scenario.validate()
     except ScenarioError as e:

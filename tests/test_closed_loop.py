@@ -68,3 +68,48 @@ def test_design_model_gains_alone_destabilise_the_attitude_loop():
     worst = report["failing_modes"][0]
     assert worst["eigenvalue"][1] > 10          # fast: the attitude loop's band
     assert any(k.startswith("zeta[1]") for k in worst["main_coordinates"])
+
+
+def _nonlinear_vs_linear(eps, duration=3.0):
+    import scipy.linalg
+    from pydrake.systems.analysis import ResetIntegratorFromFlags, Simulator
+    from qpdrake.closed_loop import _full_tangent
+    scenario = load_scenario(DEFAULT_SCENARIO_FILE, "two_quad_rod")
+    params = scenario.system.build()
+    gains, _ = resolve_gains(scenario, params)
+    loop = build_closed_loop(scenario, params, gains)
+    A, _ = linearize_closed_loop(loop, scenario.target)
+    T, S = _full_tangent(loop.diagram, loop.plant)
+    simulator = Simulator(loop.diagram)
+    context = simulator.get_mutable_context()
+    plant = loop.plant
+    pc = plant.GetMyMutableContextFromRoot(context)
+    plant.SetState(pc, plant.HoverState(x0=scenario.target))
+    x_hover = context.get_continuous_state_vector().CopyToVector()
+    # A real (nonlinear) perturbation: follower cable tilted, payload yawed.
+    st = plant.HoverState(x0=scenario.target)
+    c, s = np.cos(eps), np.sin(eps)
+    st.q[1] = [0.0, s, -c]
+    st.R0 = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
+    plant.SetState(pc, st)
+    dz0 = S @ (context.get_continuous_state_vector().CopyToVector() - x_hover)
+    ResetIntegratorFromFlags(simulator, "runge_kutta5", 0.01)
+    simulator.get_mutable_integrator().set_target_accuracy(1e-10)
+    errors = []
+    for t in np.linspace(0.5, duration, 6):
+        simulator.AdvanceTo(t)
+        dz = S @ (context.get_continuous_state_vector().CopyToVector() - x_hover)
+        errors.append(np.linalg.norm(dz - scipy.linalg.expm(A * t) @ dz0))
+    return max(errors) / np.linalg.norm(dz0)
+
+
+def test_simulated_loop_agrees_with_the_linear_loop():
+    """Relative trajectory error is small and shrinks in proportion to the perturbation.
+
+    The error is second order, so relative to the perturbation it halves when the
+    perturbation halves (measured: about 88 x eps, since the follower's stiff
+    attitude loop reaches its tilt and moment clamps quickly).
+    """
+    big, small = _nonlinear_vs_linear(0.001), _nonlinear_vs_linear(0.0005)
+    assert big < 0.15, big
+    assert 0.4 * big < small < 0.6 * big, (small, big)

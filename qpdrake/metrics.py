@@ -1,0 +1,72 @@
+"""What a flight is judged on (DESIGN.md section 2 performance functions), from the logs.
+
+Psi_q_i = 1 - q_di . q_i (q_di = -e3) and Psi_R0 = 1/2 tr(I - R0d^T R0) (R0d = I):
+zero when cable i hangs straight and the payload is level, 2 and 2 at worst.
+"""
+
+import numpy as np
+
+from . import dynamics
+
+
+def uncontrollable_axis(params):
+    """Body axis of the payload's uncontrollable spin (collinear attachment points through
+    the centre of mass, as for the paper's rod), or None."""
+    rho = params.arrays()["rho"]
+    if len(rho) < 2:
+        return None
+    _, s, Vt = np.linalg.svd(rho - rho.mean(axis=0))
+    axis = Vt[0]
+    if s[1] < 1e-9 * s[0] and np.linalg.norm(np.cross(rho[0], axis)) < 1e-9:
+        return axis
+    return None
+
+
+def performance(layout, params, states):
+    """Psi_q (k, n), Psi_R0 (k,), quad positions (k, n, 3), tilt (k, n) in deg from true states.
+
+    For a payload with an uncontrollable spin (a rod), Psi_R0 measures only the
+    attitude the cables can correct: with a the rod's axis, Psi_R0 = 1 - a . R0 a
+    (the spin about a is named and excluded, never hidden: metrics say so).
+    """
+    p = params.arrays()
+    axis = uncontrollable_axis(params)
+    psi_q, psi_R, xq, tilt = [], [], [], []
+    for x in states:
+        st = layout.unpack(x)
+        psi_q.append(1.0 + st.q[:, 2])
+        if axis is None:
+            psi_R.append(0.5 * (3.0 - np.trace(st.R0)))
+        else:
+            psi_R.append(1.0 - axis @ st.R0 @ axis)
+        xq.append(dynamics.quad_positions(p, st))
+        tilt.append(np.degrees(np.arccos(np.clip(st.R[:, 2, 2], -1, 1))))
+    return np.array(psi_q), np.array(psi_R), np.array(xq), np.array(tilt)
+
+
+def flight_metrics(layout, params, logs, info):
+    """metrics.json's content (names and units in docs/outputs.md)."""
+    t, X = logs["true_state"]
+    psi_q, psi_R, xq, tilt = performance(layout, params, X)
+    t_tension, tension = logs["tension"]
+    last = t >= (t[-1] - 1.0)
+    offsets = [(xq[:, i] - xq[:, 0]).mean(axis=0).tolist() for i in range(1, params.n)]
+    return dict(
+        duration_s=info["duration_s"],
+        wall_s=info["wall_s"],
+        realtime_factor=info["duration_s"] / info["wall_s"] if info["wall_s"] > 0 else None,
+        max_cable_error=float(psi_q.max()),
+        max_payload_error=float(psi_R.max()),
+        final_cable_error=float(psi_q[last].max()),
+        final_payload_error=float(psi_R[last].max()),
+        min_tension_N=float(tension.min()),
+        max_tilt_deg=float(tilt.max()),
+        leader_follower_offset_m=offsets,
+        crashed=bool(info["crashed"]),
+        crash_reason=info["crash_reason"],
+        crash_time_s=info["crash_time_s"],
+        payload_error_note=None if uncontrollable_axis(params) is None else (
+            "the payload's spin about its axis "
+            f"{(np.round(uncontrollable_axis(params), 6) + 0.0).tolist()} is uncontrollable "
+            "(collinear attachment points) and excluded: Psi_R0 = 1 - a . R0 a"),
+    )

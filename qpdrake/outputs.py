@@ -1,0 +1,109 @@
+"""Everything ``qpdrake simulate`` writes into its output folder (docs/outputs.md)."""
+
+import json
+import os
+import shutil
+import subprocess
+
+import numpy as np
+
+from .metrics import flight_metrics, performance
+from .scenario import dump_scenario, with_gains
+
+
+def write_diagram_picture(diagram, folder):
+    """diagram.svg through Graphviz's ``dot``; diagram.dot (with a message) when it is missing."""
+    dot_text = diagram.GetGraphvizString(max_depth=2)
+    dot_path = os.path.join(folder, "diagram.dot")
+    with open(dot_path, "w") as f:
+        f.write(dot_text)
+    if shutil.which("dot") is None:
+        return ("Graphviz 'dot' not found: wrote diagram.dot only (install Debian's graphviz "
+                "for diagram.svg)")
+    result = subprocess.run(["dot", "-Tsvg", dot_path, "-o", os.path.join(folder, "diagram.svg")],
+                            capture_output=True, text=True, timeout=60)
+    if result.returncode != 0:
+        return f"dot failed ({result.stderr.strip()[:200]}): wrote diagram.dot only"
+    return None
+
+
+def _plots(folder, params, layout, logs):
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    t, X = logs["true_state"]
+    psi_q, psi_R, xq, _ = performance(layout, params, X)
+    n = params.n
+    names = ["leader"] + [f"follower {i}" for i in range(1, n)]
+    fig, ax = plt.subplots(3, 1, figsize=(9, 8), sharex=True, constrained_layout=True)
+    for k, axis in enumerate("e1 e2 e3".split()):
+        for i in range(n):
+            ax[k].plot(t, xq[:, i, k], label=names[i], ls="-" if i == 0 else "--")
+        ax[k].set_ylabel(f"{axis} [m]")
+    ax[0].legend(ncol=min(n, 4))
+    ax[0].set_title("quad positions: leader and followers")
+    ax[2].set_xlabel("t [s]")
+    fig.savefig(os.path.join(folder, "positions.png"), dpi=100)
+    plt.close(fig)
+
+    fig, ax = plt.subplots(2, 1, figsize=(9, 6), sharex=True, constrained_layout=True)
+    for i in range(n):
+        ax[0].plot(t, psi_q[:, i], label=f"cable {i}")
+    ax[0].set(ylabel="Psi_q", title="cable attitude error Psi_q = 1 - q_d . q")
+    ax[0].legend(ncol=min(n, 4))
+    ax[1].plot(t, psi_R)
+    ax[1].set(ylabel="Psi_R0", xlabel="t [s]", title="payload attitude error Psi_R0")
+    fig.savefig(os.path.join(folder, "errors.png"), dpi=100)
+    plt.close(fig)
+
+    angles = [np.degrees(np.arccos(np.clip(-layout.unpack(x).q[:, 2], -1, 1))) for x in X]
+    e_R = []
+    for x in X:
+        R0 = layout.unpack(x).R0
+        e_R.append(0.5 * np.array([R0[2, 1] - R0[1, 2], R0[0, 2] - R0[2, 0], R0[1, 0] - R0[0, 1]]))
+    fig, ax = plt.subplots(2, 1, figsize=(9, 6), sharex=True, constrained_layout=True)
+    ax[0].plot(t, np.degrees(np.array(e_R)))
+    ax[0].set(ylabel="deg", title="payload attitude error e_R0")
+    ax[0].legend(["roll", "pitch", "yaw"])
+    ax[1].plot(t, np.array(angles))
+    ax[1].set(ylabel="deg", xlabel="t [s]", title="cable angle from vertical")
+    ax[1].legend([f"cable {i}" for i in range(n)], ncol=min(n, 4))
+    fig.savefig(os.path.join(folder, "attitudes.png"), dpi=100)
+    plt.close(fig)
+
+    x0 = np.array([layout.unpack(x).x0 for x in X])
+    fig = plt.figure(figsize=(7, 6), constrained_layout=True)
+    ax3 = fig.add_subplot(projection="3d")
+    ax3.plot(*x0.T, label="payload")
+    ax3.plot(*xq[:, 0].T, label="leader", ls="--")
+    ax3.set(xlabel="e1 [m]", ylabel="e2 [m]", zlabel="e3 [m]", title="payload path")
+    ax3.legend()
+    fig.savefig(os.path.join(folder, "path3d.png"), dpi=100)
+    plt.close(fig)
+
+
+def write_outputs(folder, scenario, scenario_name, flight, logs, info, replay=True):
+    """Write metrics.json, trajectory.npz, the plots, replay.html, the diagram, scenario.yaml."""
+    os.makedirs(folder, exist_ok=True)
+    layout = flight.plant.layout
+    metrics = flight_metrics(layout, flight.params, logs, info)
+    metrics["scenario"] = scenario_name
+    t, X = logs["true_state"]
+    psi_q, psi_R, _, _ = performance(layout, flight.params, X)
+    arrays = dict(t=t, true_state=X, state_names=np.array(layout.names()), psi_q=psi_q,
+                  psi_R0=psi_R)
+    for name in ("measured_state", "tension", "commands"):
+        arrays[f"{name}_t"], arrays[name] = logs[name]
+    np.savez(os.path.join(folder, "trajectory.npz"), **arrays)
+    _plots(folder, flight.params, layout, logs)
+    if replay:
+        from .replay import write_replay_html
+        write_replay_html(os.path.join(folder, "replay.html"), flight.params, layout, t, X)
+    message = write_diagram_picture(flight.diagram, folder)
+    if message:
+        metrics["diagram_note"] = message
+    with open(os.path.join(folder, "scenario.yaml"), "w") as f:
+        f.write(dump_scenario(with_gains(scenario, flight.gains), scenario_name or "scenario"))
+    with open(os.path.join(folder, "metrics.json"), "w") as f:
+        json.dump(metrics, f, indent=2)
+    return metrics, message

@@ -1,0 +1,153 @@
+"""The main job: the paper's experiments flown in the full nonlinear Diagram (mocap at 100 Hz).
+
+Each scenario is flown once per test session (module fixture); the tests then
+read what happened. Corners are the waypoint times where the pilot changes
+direction; errors must peak right after them and die out before the next.
+"""
+
+import shutil
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from qpdrake.metrics import performance
+from qpdrake.outputs import write_outputs
+from qpdrake.scenario import DEFAULT_SCENARIO_FILE, load_scenario
+from qpdrake.simulate import fly
+
+
+def _flown(name, tmp_path_factory):
+    scenario = load_scenario(DEFAULT_SCENARIO_FILE, name)
+    flight, logs, info = fly(scenario, progress=False)
+    folder = tmp_path_factory.mktemp(name)
+    metrics, _ = write_outputs(str(folder), scenario, name, flight, logs, info, replay=False)
+    t, X = logs["true_state"]
+    psi_q, psi_R, _, _ = performance(flight.plant.layout, flight.params, X)
+    corners = [w.time for w in scenario.pilot.waypoints[1:]]
+    return dict(metrics=metrics, t=t, psi_q=psi_q.max(axis=1), psi_R=psi_R, corners=corners,
+                folder=folder)
+
+
+@pytest.fixture(scope="module")
+def rod(tmp_path_factory):
+    return _flown("two_quad_rod", tmp_path_factory)
+
+
+@pytest.fixture(scope="module")
+def triangle(tmp_path_factory):
+    return _flown("three_quad_triangle", tmp_path_factory)
+
+
+def _check_corners(run, fraction=0.1, peak_window=3.0, settle=4.0):
+    """Each error peaks within peak_window s after a corner, and is below `fraction` of that
+    peak from `settle` s after the corner until the next corner (or the end)."""
+    t = run["t"]
+    corners = run["corners"]
+    ends = corners[1:] + [t[-1]]
+    for name in ("psi_q", "psi_R"):
+        psi = run[name]
+        global_peak_t = t[np.argmax(psi)]
+        assert any(0 <= global_peak_t - c <= peak_window for c in corners), (name, global_peak_t)
+        for c, end in zip(corners, ends):
+            peak = psi[(t >= c) & (t <= c + peak_window)].max()
+            later = psi[(t >= c + settle) & (t < end)]
+            assert later.max() < fraction * peak, (name, c, later.max() / peak)
+
+
+def test_two_quad_rod_flies_like_the_paper(rod):
+    m = rod["metrics"]
+    assert not m["crashed"], m["crash_reason"]
+    # The follower trails the leader by the strip's length along e1, level in e2-e3
+    # (the leader holds the +e1 end, so follower minus leader is -0.60 m in e1).
+    np.testing.assert_allclose(m["leader_follower_offset_m"][0], [-0.60, 0.0, 0.0], atol=0.05)
+    assert "uncontrollable" in m["payload_error_note"]
+    _check_corners(rod)
+    for name in ("metrics.json", "trajectory.npz", "positions.png", "errors.png",
+                 "attitudes.png", "path3d.png", "diagram.dot", "scenario.yaml"):
+        assert (rod["folder"] / name).exists(), name
+    # With Graphviz the picture is drawn; without it the run says so in the metrics.
+    if shutil.which("dot"):
+        assert (rod["folder"] / "diagram.svg").read_text().lstrip().startswith(("<?xml", "<svg"))
+    else:
+        assert "Graphviz" in m["diagram_note"]
+    log = np.load(rod["folder"] / "trajectory.npz")
+    assert log["true_state"].shape == (len(log["t"]), len(log["state_names"]))
+
+
+def test_uncontrolled_rod_fails(rod, tmp_path_factory):
+    """PAC/CAC off: the paper's hardware crashed. Report what the physics does here."""
+    bad = _flown("two_quad_rod_uncontrolled", tmp_path_factory)
+    m, good = bad["metrics"], rod["metrics"]
+    if m["crashed"]:
+        assert m["crash_reason"]
+        return
+    # Not crashed: then its oscillations do not decay. The rod swings round behind the
+    # leader like a trailer (its yaw is left to itself) and the cables keep swinging.
+    assert m["final_cable_error"] >= 10 * good["final_cable_error"], (m, good)
+    assert m["final_payload_error"] >= 10 * good["final_payload_error"], (m, good)
+
+
+def test_three_quad_triangle_errors_peak_at_corners_and_decay(triangle):
+    m = triangle["metrics"]
+    assert not m["crashed"], m["crash_reason"]
+    _check_corners(triangle)
+    assert m["min_tension_N"] > 0
+
+
+def test_malformed_scenario_writes_nothing(tmp_path):
+    out = tmp_path / "out"
+    for text, field in [("{simulation: {duratoin: 3}}", "simulation.duratoin"),
+                        ("{system: {preset: custom, custom: {payload: {mass: -1, "
+                         "attachment_points: [[0, 0, 0]]}, quads: [{}], cables: [{}]}}}",
+                         "system.custom.payload.mass"),
+                        ("{simulation: {duration: fast}}", "simulation.duration")]:
+        result = subprocess.run([sys.executable, "-m", "qpdrake.cli", "simulate",
+                                 "--scenario_name", "two_quad_rod", "--scenario_text", text,
+                                 "--output_dir", str(out)], capture_output=True, text=True)
+        assert result.returncode == 2 and field in result.stderr, result.stderr
+        assert not out.exists()
+
+
+def test_recorded_flight_replays_exactly(tmp_path):
+    """Record the leader's commands of a pilot-model flight, replay them: same flight."""
+    from qpdrake.human_input import read_recorded_input, write_recorded_input
+    short = "{simulation: {duration: 6.0}}"
+    scenario = load_scenario(DEFAULT_SCENARIO_FILE, "two_quad_rod", short)
+    _, logs, _ = fly(scenario, progress=False)
+    t_cmd, commands = logs["commands"]
+    # The command link ticks at tau_j = delay + j T (T = 10 ms) and holds what it sampled;
+    # the log row at t_k = k T (k >= 1) shows the command sampled at tau_(k-1) =
+    # t_k - T + delay. Record each row a little before the tick that sent it, so the
+    # replayed link samples exactly the same commands.
+    T, delay = 1.0 / scenario.command_rate_hz, scenario.compute_delay_s
+    path = tmp_path / "sticks.csv"
+    sent_times = np.concatenate([[0.0], t_cmd[1:] - T + delay - 0.1 * T])
+    sent = commands[:, :4]
+    write_recorded_input(path, sent_times, sent)
+    times, back = read_recorded_input(path)
+    np.testing.assert_array_equal(back, sent)
+    replay = load_scenario(DEFAULT_SCENARIO_FILE, "two_quad_rod",
+                           "{simulation: {duration: 6.0}, pilot: {kind: recorded, "
+                           f"recorded_file: '{path}'}}}}")
+    _, logs2, _ = fly(replay, progress=False)
+    X1, X2 = logs["true_state"][1], logs2["true_state"][1]
+    assert X1.shape == X2.shape
+    moved = np.max(np.abs(X1[:, :3] - X1[0, :3]))
+    assert moved > 0.1                                  # the flight went somewhere
+    assert np.max(np.abs(X1 - X2)) < 1e-6, np.max(np.abs(X1 - X2))
+
+
+def test_bad_recording_names_row_and_column(tmp_path):
+    from qpdrake.human_input import RecordedInputError, read_recorded_input
+    path = tmp_path / "bad.csv"
+    path.write_text("t,roll,pitch,yaw,thrust\n0,0,0,0,0.6\n0.01,0,abc,0,0.6\n")
+    with pytest.raises(RecordedInputError, match=r"bad.csv:3: column pitch"):
+        read_recorded_input(path)
+    path.write_text("t,roll,pitch,yaw,thrust\n0,0,0,0,0.6\n0,0,0,0,0.6\n")
+    with pytest.raises(RecordedInputError, match="times must increase"):
+        read_recorded_input(path)
+    with pytest.raises(RecordedInputError, match="header"):
+        path.write_text("time,roll\n")
+        read_recorded_input(path)
