@@ -101,15 +101,22 @@ def main(argv=None):
     return 0
 
 
+def _load_or_report(args):
+    """(scenario, None), or (None, 2) after printing what is wrong with it."""
+    from .scenario import ScenarioError
+    try:
+        return _load(args), None
+    except ScenarioError as e:
+        print(f"qpdrake {args.command}: {e}", file=sys.stderr)
+        return None, 2
+
+
 def _simulate(args):
     from .outputs import write_outputs
-    from .scenario import ScenarioError
     from .simulate import fly
-    try:
-        scenario = _load(args)
-    except ScenarioError as e:
-        print(f"qpdrake simulate: {e}", file=sys.stderr)
-        return 2
+    scenario, status = _load_or_report(args)
+    if scenario is None:
+        return status
     name = args.scenario_name or "scenario"
     print(f"qpdrake simulate: {name}, {scenario.simulation.duration:g} s", file=sys.stderr)
     try:
@@ -129,12 +136,10 @@ def _simulate(args):
 
 def _linearize(args):
     from .closed_loop import analyze_scenario
-    from .scenario import ScenarioError, dump_scenario, with_gains
-    try:
-        scenario = _load(args)
-    except ScenarioError as e:
-        print(f"qpdrake linearize: {e}", file=sys.stderr)
-        return 2
+    from .scenario import dump_scenario, with_gains
+    scenario, status = _load_or_report(args)
+    if scenario is None:
+        return status
     try:
         report, gains = analyze_scenario(scenario, margin=args.margin)
     except (RuntimeError, ValueError) as e:
