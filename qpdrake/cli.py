@@ -124,8 +124,13 @@ def _simulate(args):
     except (RuntimeError, ValueError) as e:
         print(f"qpdrake simulate: {e}", file=sys.stderr)
         return 1
-    metrics, note = write_outputs(args.output_dir, scenario, name, flight, logs, info,
-                                  replay=not args.no_replay)
+    try:
+        metrics, note = write_outputs(args.output_dir, scenario, name, flight, logs, info,
+                                      replay=not args.no_replay)
+    except OSError as e:
+        print(f"qpdrake simulate: --output_dir: cannot write {args.output_dir!r} ({e.strerror})",
+              file=sys.stderr)
+        return 1
     if note:
         print(f"qpdrake simulate: {note}", file=sys.stderr)
     print(json.dumps(metrics, indent=2))

@@ -153,8 +153,12 @@ class Scenario:
         if self.pilot.kind not in ("pilot_model", "recorded"):
             raise ScenarioError("pilot.kind: expected 'pilot_model' or 'recorded', got "
                                 f"{self.pilot.kind!r}")
-        if self.pilot.kind == "recorded" and not self.pilot.recorded_file:
-            raise ScenarioError("pilot.recorded_file: needed when pilot.kind is 'recorded'")
+        if self.pilot.kind == "recorded":
+            if not self.pilot.recorded_file:
+                raise ScenarioError("pilot.recorded_file: needed when pilot.kind is 'recorded'")
+            if not os.path.isfile(self.pilot.recorded_file):
+                raise ScenarioError(f"pilot.recorded_file: no such file "
+                                    f"{self.pilot.recorded_file!r}")
         try:
             waypoint_trajectory(self.pilot.waypoints, self.target)
         except ValueError as e:

@@ -32,6 +32,11 @@ def test_named_scenarios_load():
     ("{leader: {feedback: eyes}}", r"leader\.feedback"),
     ("{gains: {K_eta0: [[[1, 0, 0]]]}}", r"gains\.K_eta0"),
     ("{pac_cac: maybe}", r"pac_cac: expected true or false"),
+    ("{pilot: {kind: recorded, recorded_file: nope.csv}}", r"pilot\.recorded_file: no such file"),
+    ("{pilot: {waypoints: [{time: 0, position: [0, 0, 1]}, {time: 0, position: [1, 0, 1]}]}}",
+     r"pilot\.waypoints\[1\]\.time: must increase"),
+    ("{simulation: {duration: -1}}", r"simulation\.duration: must be positive"),
+    ("{mocap: {rate_hz: 0}}", r"mocap\.rate_hz: must be positive"),
 ])
 def test_bad_fields_are_named(text, message):
     with pytest.raises(ScenarioError, match=message):
