@@ -81,6 +81,11 @@ class GainDesignSettings:
     # (Anderson & Moore's prescribed degree of stability), so every controllable
     # mode decays at least this fast.
     decay_rate: float = 0.3
+    # Measurement-to-command delay the full-loop refinement must tolerate, s (0: none).
+    # Mocap sampling, differenced rates, computation and the command link add about
+    # 15 ms at 100 Hz before any mocap latency; a first-order Pade model of this delay
+    # sits on every error the followers read.
+    design_delay_s: float = 0.03
     # Optimiser iteration limits: design model, and the (costlier) full-loop refinement.
     max_iterations: int = 2000
     refine_iterations: int = 150

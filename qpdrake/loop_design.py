@@ -145,6 +145,14 @@ def design_on_full_loop(scenario, start_gains, params=None, settings=None, margi
     B = Vc.T @ model.B_f
     C = model.C_f @ Vc
     Qc = Vc.T @ Q @ Vc
+    tau = float(settings.design_delay_s)
+    if tau > 0:
+        # Pade(1,1) of the delay on each error e: y = 2 v - e, v' = (2/tau)(e - v).
+        m, k = C.shape[0], A.shape[0]
+        A = np.block([[A, np.zeros((k, m))], [(2 / tau) * C, -(2 / tau) * np.identity(m)]])
+        B = np.vstack([B, np.zeros((m, B.shape[1]))])
+        C = np.hstack([-C, 2 * np.identity(m)])
+        Qc = np.block([[Qc, np.zeros((k, m))], [np.zeros((m, k)), np.zeros((m, m))]])
     # The design-model gains can be too stiff for the attitude loop; scaled-down copies
     # are often stable on the full loop already, which spares the shifted rounds.
     K0 = error_gain(start_gains, n)
