@@ -22,8 +22,8 @@ import time
 
 import numpy as np
 
-from qpdrake import make_system, paper_rod_system, paper_triangle_system, regular_polygon_payload
-from qpdrake.closed_loop import build_closed_loop, linearize_closed_loop, vehicles_kalman_decomposition
+from qpdrake import paper_rod_system, paper_triangle_system
+from qpdrake.closed_loop import build_closed_loop, linearize_closed_loop, linearize_vehicles
 from qpdrake.controllability import kalman_decomposition
 from qpdrake.gains import design_follower_gains
 from qpdrake.linearize import analytic_design_model, drake_design_model
@@ -68,7 +68,7 @@ def main():
         def verify():
             loop = build_closed_loop(scenario, params, gains)
             A, _ = linearize_closed_loop(loop, scenario.target)
-            dec, _ = vehicles_kalman_decomposition(params, scenario.target)
+            dec = linearize_vehicles(params, scenario.target).decomposition
             return float(np.max(np.linalg.eigvals(dec.restrict(A)).real))
 
         abscissa, t_verify = _timed(verify)

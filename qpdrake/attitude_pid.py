@@ -10,7 +10,8 @@ on object arrays of AutoDiffXd alike; thrust_map.py uses them too.
 import numpy as np
 import pydrake.math as drake_math
 from pydrake.autodiffutils import AutoDiffXd
-from pydrake.systems.framework import LeafSystem_
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import LeafSystem_, ValueProducer
 from pydrake.systems.scalar_conversion import TemplateSystem
 
 from .state import StateLayout
@@ -139,6 +140,14 @@ def AttitudePid_(T):
             self._commands = self.DeclareVectorInputPort("commands", 4 * n)
             self._plant_state = self.DeclareVectorInputPort("plant_state", self.layout.size)
             self.DeclareContinuousState(3 * n)
+            # The output and the derivatives both need the angle errors; cache them so
+            # each integrator stage converts the quaternions once, not twice.
+            self._errors_cache = self.DeclareCacheEntry(
+                description="angle errors and body rates",
+                value_producer=ValueProducer(
+                    allocate=AbstractValue.Make((np.zeros((n, 3)), np.zeros((n, 3)))).Clone,
+                    calc=self._calc_errors_and_rates),
+                prerequisites_of_calc={self._commands.ticket(), self._plant_state.ticket()})
             self.DeclareVectorOutputPort(
                 "thrust_moment", 4 * n, self._calc_thrust_moment,
                 prerequisites_of_calc={self._commands.ticket(), self._plant_state.ticket(),
@@ -150,14 +159,17 @@ def AttitudePid_(T):
         def _integrals(self, context):
             return context.get_continuous_state_vector().CopyToVector().reshape(self.n, 3)
 
-        def _errors_and_rates(self, context):
-            """Angle errors (n, 3) and measured body rates (n, 3)."""
+        def _calc_errors_and_rates(self, context, value):
             cmd = self._commands.Eval(context).reshape(self.n, 4)
             x = self._plant_state.Eval(context)
             rpy = roll_pitch_yaw_from_quaternions(x[self.layout["quat"]].reshape(self.n, 4))
             e = cmd[:, :3] - rpy
             e[:, 2] = wrap_angle(e[:, 2])
-            return e, x[self.layout["Omega"]].reshape(self.n, 3)
+            value.set_value((e, x[self.layout["Omega"]].reshape(self.n, 3)))
+
+        def _errors_and_rates(self, context):
+            """Angle errors (n, 3) and measured body rates (n, 3), from the cache."""
+            return self._errors_cache.Eval(context)
 
         def _calc_thrust_moment(self, context, output):
             e, Omega = self._errors_and_rates(context)

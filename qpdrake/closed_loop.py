@@ -13,15 +13,15 @@ from dataclasses import dataclass
 
 import numpy as np
 from pydrake.systems.framework import DiagramBuilder, InputPortSelection, OutputPortSelection
-from pydrake.systems.primitives import ConstantVectorSource, Linearize, Multiplexer
+from pydrake.systems.primitives import (ConstantVectorSource, Demultiplexer, Linearize,
+                                        Multiplexer)
 
-from .attitude_pid import AttitudePid
 from .controllability import kalman_decomposition
 from .follower import make_follower_controller, make_leader_pilot
 from .gains import FollowerGains, design_follower_gains, baseline_follower_gains
 from .hover import hover_equilibrium
 from .linearize import TangentMap, analytic_design_model, minimal_names
-from .plant import PayloadQuadsPlant
+from .vehicles import add_plant_and_pids
 
 
 @dataclass
@@ -66,12 +66,20 @@ def resolve_gains(scenario, params):
     return gains, report
 
 
-def _vehicles(builder, params):
-    plant = builder.AddNamedSystem("plant", PayloadQuadsPlant(params))
-    pid = builder.AddNamedSystem("attitude_pid", AttitudePid(params.quads))
-    builder.Connect(pid.GetOutputPort("thrust_moment"), plant.get_input_port())
-    builder.Connect(plant.GetOutputPort("state"), pid.GetInputPort("plant_state"))
-    return plant, pid
+def connect_followers(builder, params, gains, scenario, measured_state, mux):
+    """Add the FollowerController fed by ``measured_state`` (an output port) and route its
+    commands to inputs 1..n-1 of ``mux``; returns the controller (None for n = 1)."""
+    n = params.n
+    if n < 2:
+        return None
+    follower = builder.AddSystem(make_follower_controller(params, gains, scenario.thrust_map,
+                                                          enabled=scenario.pac_cac))
+    builder.Connect(measured_state, follower.GetInputPort("measured_state"))
+    split = builder.AddNamedSystem("follower_commands", Demultiplexer(4 * (n - 1), 4))
+    builder.Connect(follower.GetOutputPort("commands"), split.get_input_port())
+    for j in range(n - 1):
+        builder.Connect(split.get_output_port(j), mux.get_input_port(j + 1))
+    return follower
 
 
 def build_closed_loop(scenario, params=None, gains=None):
@@ -79,31 +87,17 @@ def build_closed_loop(scenario, params=None, gains=None):
     params = params or scenario.system.build()
     if gains is None:
         gains, _ = resolve_gains(scenario, params)
-    n = params.n
     builder = DiagramBuilder()
-    plant, pid = _vehicles(builder, params)
+    plant, pid = add_plant_and_pids(builder, params)
     leader = builder.AddSystem(make_leader_pilot(params, scenario.leader, scenario.thrust_map))
     target = builder.AddNamedSystem("target", ConstantVectorSource(np.asarray(scenario.target,
                                                                               float)))
-    mux = builder.AddNamedSystem("commands", Multiplexer([4] + [4] * (n - 1)) if n > 1
-                                 else Multiplexer([4]))
+    mux = builder.AddNamedSystem("commands", Multiplexer([4] * params.n))
     builder.Connect(plant.GetOutputPort("state"), leader.GetInputPort("measured_state"))
     builder.Connect(target.get_output_port(), leader.GetInputPort("target"))
     builder.Connect(leader.GetOutputPort("commands"), mux.get_input_port(0))
-    follower = None
-    if n > 1:
-        follower = builder.AddSystem(make_follower_controller(params, gains, scenario.thrust_map,
-                                                              enabled=scenario.pac_cac))
-        builder.Connect(plant.GetOutputPort("state"), follower.GetInputPort("measured_state"))
-        demux_sizes = 4 * (n - 1)
-        if n > 2:
-            from pydrake.systems.primitives import Demultiplexer
-            split = builder.AddNamedSystem("follower_commands", Demultiplexer(demux_sizes, 4))
-            builder.Connect(follower.GetOutputPort("commands"), split.get_input_port())
-            for j in range(n - 1):
-                builder.Connect(split.get_output_port(j), mux.get_input_port(j + 1))
-        else:
-            builder.Connect(follower.GetOutputPort("commands"), mux.get_input_port(1))
+    follower = connect_followers(builder, params, gains, scenario, plant.GetOutputPort("state"),
+                                 mux)
     builder.Connect(mux.get_output_port(), pid.GetInputPort("commands"))
     diagram = builder.Build()
     diagram.set_name("closed_loop")
@@ -122,7 +116,7 @@ def _full_tangent(diagram, plant):
     tangent = TangentMap(plant.layout)
     offsets, start = {}, 0
     for system in diagram.GetSystems():
-        size = system.CreateDefaultContext().num_continuous_states()
+        size = system.num_continuous_states()
         offsets[system.get_name()] = (start, size)
         start += size
     p0, psize = offsets[plant.get_name()]
@@ -143,10 +137,24 @@ def full_loop_names(n):
         f"pid_integral[{i}].{axis}" for i in range(n) for axis in ("roll", "pitch", "yaw")]
 
 
-def vehicles_kalman_decomposition(params, target=(0.0, 0.0, 1.0)):
-    """Controllable subspace of plant + onboard PIDs from the attitude commands (reduced coords)."""
+@dataclass
+class VehiclesLinearization:
+    """Plant + onboard PIDs linearized at hover from the attitude commands, reduced coords."""
+
+    A: np.ndarray
+    B: np.ndarray                # commands (4n) -> reduced state rates
+    T_plant: np.ndarray          # reduced coordinates -> plant state deviation
+    decomposition: object        # Kalman decomposition (the uncontrollable modes)
+
+
+def linearize_vehicles(params, target=(0.0, 0.0, 1.0)):
+    """Drake Linearize of plant + onboard PIDs at hover, in full-loop reduced coordinates.
+
+    No ground-side feedback can move its uncontrollable modes, so the verification
+    excludes exactly these.
+    """
     builder = DiagramBuilder()
-    plant, pid = _vehicles(builder, params)
+    plant, pid = add_plant_and_pids(builder, params)
     builder.ExportInput(pid.GetInputPort("commands"), "commands")
     diagram = builder.Build()
     context = _hover_context(diagram, plant, target)
@@ -158,7 +166,11 @@ def vehicles_kalman_decomposition(params, target=(0.0, 0.0, 1.0)):
                     output_port_index=OutputPortSelection.kNoOutput)
     T, S = _full_tangent(diagram, plant)
     A, B = S @ lin.A() @ T, S @ lin.B()
-    return kalman_decomposition(A, B, full_loop_names(params.n), params.arrays()["rho"]), A
+    # The plant is added first, so its states lead the diagram's state vector.
+    return VehiclesLinearization(
+        A=A, B=B, T_plant=T[:plant.layout.size],
+        decomposition=kalman_decomposition(A, B, full_loop_names(params.n),
+                                           params.arrays()["rho"]))
 
 
 def linearize_closed_loop(loop, target):
@@ -203,7 +215,7 @@ def analyze_scenario(scenario, margin=0.1):
     design_dec = kalman_decomposition(dm.A0, dm.B0, dm.names, params.arrays()["rho"])
     loop = build_closed_loop(scenario, params, gains)
     A, invariance = linearize_closed_loop(loop, scenario.target)
-    dec, _ = vehicles_kalman_decomposition(params, scenario.target)
+    dec = linearize_vehicles(params, scenario.target).decomposition
     names = full_loop_names(params.n)
     controllable = np.linalg.eigvals(dec.restrict(A))
     abscissa = float(np.max(controllable.real))

@@ -84,26 +84,37 @@ def kalman_decomposition(A, B, names=None, rho=None, rtol=1e-9):
     return decomposition
 
 
+def collinear_spin_axis(rho):
+    """Unit body axis of the line through the attachment points when they are collinear
+    and the line passes through the centre of mass (the paper's rod), else None.
+
+    Rotation about that line is the one no cable force can produce.
+    """
+    rho = np.asarray(rho, float).reshape(-1, 3)
+    if len(rho) < 2:
+        return None
+    _, s, Vt = np.linalg.svd(rho - rho.mean(axis=0))
+    axis = Vt[0] * np.sign(Vt[0][np.argmax(np.abs(Vt[0]))])
+    if s[1] < 1e-9 * max(s[0], 1e-300) and np.linalg.norm(np.cross(rho[0], axis)) < 1e-9:
+        return axis + 0.0
+    return None
+
+
 def _explain(Vu, names, rho):
     """A sentence on why these directions cannot be reached, where the geometry says."""
     generic = "not reachable from any thrust input"
     if rho is None or "eta0.x" not in names:
         return generic
-    rho = np.asarray(rho, float)
-    i0 = names.index("eta0.x")
-    eta_part = Vu[i0:i0 + 3]                      # payload-rotation rows of the basis
-    if len(rho) == 1:
+    if len(np.asarray(rho).reshape(-1, 3)) == 1:
         return ("rotation of the payload about its single attachment point that no cable "
                 "force can produce")
-    _, s, Vt = np.linalg.svd(rho - rho.mean(axis=0))
-    collinear = s[1] < 1e-9 * max(s[0], 1e-300)
-    axis = Vt[0] * np.sign(Vt[0][np.argmax(np.abs(Vt[0]))])
-    through_com = np.linalg.norm(np.cross(rho[0], axis)) < 1e-9
+    axis = collinear_spin_axis(rho)
+    i0 = names.index("eta0.x")
+    eta_part = Vu[i0:i0 + 3]                      # payload-rotation rows of the basis
     # The basis spans the rotation about `axis` (and its rate) when projecting the
     # payload-rotation rows on that axis keeps all of their weight.
-    along = np.linalg.norm(axis @ eta_part)
-    if collinear and through_com and along > 0.99 * np.linalg.norm(eta_part):
-        return (f"payload rotation about body axis {(np.round(axis, 6) + 0.0).tolist()}, the line "
+    if axis is not None and np.linalg.norm(axis @ eta_part) > 0.99 * np.linalg.norm(eta_part):
+        return (f"payload rotation about body axis {np.round(axis, 6).tolist()}, the line "
                 "through the collinear attachment points (and the centre of mass): no "
                 "cable force has a moment about it")
     return generic

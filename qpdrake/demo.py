@@ -8,7 +8,6 @@ trajectory log and a 3-D replay.
 
 import json
 import os
-import sys
 import time
 
 import numpy as np
@@ -19,6 +18,7 @@ from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput
 from . import dynamics
 from .plant import PayloadQuadsPlant, SlackCableMonitor
 from .presets import paper_rod_system
+from .simulate import Progress
 
 
 def swinging_state(plant, swing_deg=15.0, twist_rate=0.4):
@@ -33,20 +33,6 @@ def swinging_state(plant, swing_deg=15.0, twist_rate=0.4):
     st.omega[:] = 0.0
     st.Omega0 = np.array([0.0, 0.0, twist_rate])
     return st
-
-
-class _Progress:
-    """Prints simulated time every few seconds of wall time (the run can be long)."""
-
-    def __init__(self, duration, stream=sys.stderr, every_s=2.0):
-        self.duration, self.stream, self.every = duration, stream, every_s
-        self.last = time.perf_counter()
-
-    def __call__(self, t):
-        now = time.perf_counter()
-        if now - self.last >= self.every:
-            self.last = now
-            print(f"  simulated {t:6.2f} / {self.duration:.2f} s", file=self.stream, flush=True)
 
 
 def run_release_demo(output_dir, duration=10.0, accuracy=1e-8, params=None, replay=True):
@@ -72,7 +58,7 @@ def run_release_demo(output_dir, duration=10.0, accuracy=1e-8, params=None, repl
     plant_context = plant.GetMyContextFromRoot(context)
     plant.SetState(plant_context, swinging_state(plant))
     slack = SlackCableMonitor(plant, action="stop")
-    progress = _Progress(duration)
+    progress = Progress(duration)
 
     def monitor(root_context):
         progress(root_context.get_time())
@@ -92,6 +78,7 @@ def run_release_demo(output_dir, duration=10.0, accuracy=1e-8, params=None, repl
     simulator.Initialize()
     wall = time.perf_counter()
     simulator.AdvanceTo(duration)
+    progress.close()
     wall = time.perf_counter() - wall
 
     slog = state_log.FindLog(context)

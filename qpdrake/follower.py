@@ -17,7 +17,7 @@ from pydrake.systems.primitives import Adder, ConstantVectorSource, MatrixGain
 from pydrake.systems.scalar_conversion import TemplateSystem
 
 from . import dynamics
-from ._math import cross
+from ._math import cross, vee
 from .hover import hover_equilibrium
 from .state import StateLayout
 from .thrust_map import ThrustToAttitude
@@ -56,7 +56,7 @@ def FollowerErrors_(T):
         def _calc(self, context, output):
             st = self.layout.unpack(self.get_input_port().Eval(context))
             R0 = st.R0
-            e_R = 0.5 * np.array([R0[2, 1] - R0[1, 2], R0[0, 2] - R0[2, 0], R0[1, 0] - R0[0, 1]])
+            e_R = 0.5 * vee(R0 - R0.T)
             q_d = np.array([0.0, 0.0, -1.0])
             e_q = cross(q_d, st.q[1:])
             per = np.concatenate([e_q[:, :2], st.omega[1:, :2]], axis=1).ravel()

@@ -24,7 +24,6 @@ import scipy.linalg
 from scipy.linalg.lapack import dtrsyl as _trsyl
 
 from .controllability import kalman_decomposition
-from .hover import hover_equilibrium
 from .linearize import analytic_design_model, quad_position_jacobians
 
 

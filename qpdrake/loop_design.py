@@ -18,10 +18,9 @@ PIDs, leader pilot). Every piece is a Drake ``Linearize`` of the real systems.
 from dataclasses import dataclass
 
 import numpy as np
-from pydrake.systems.framework import DiagramBuilder, OutputPortSelection
 from pydrake.systems.primitives import Linearize
 
-from .closed_loop import _full_tangent, _vehicles, full_loop_names, vehicles_kalman_decomposition
+from .closed_loop import full_loop_names, linearize_vehicles
 from .follower import FollowerErrors, make_leader_pilot, pac_cac_matrices
 from .gains import FollowerGains, structured_lqr
 from .hover import hover_equilibrium
@@ -88,22 +87,8 @@ def loop_model(scenario, params=None):
     plant = PayloadQuadsPlant(params)
     x_hover = plant.layout.pack(plant.HoverState(x0=target))
     hover = hover_equilibrium(params, check_thrust_limits=False)
-    dec, A_v = vehicles_kalman_decomposition(params, target)
-    # Reduced coordinates -> plant state deviation (the plant rows of the full tangent map).
-    builder = DiagramBuilder()
-    vplant, pid = _vehicles(builder, params)
-    builder.ExportInput(pid.GetInputPort("commands"), "commands")
-    vehicles = builder.Build()
-    T, S = _full_tangent(vehicles, vplant)
-    context = vehicles.CreateDefaultContext()
-    vplant.SetState(vplant.GetMyMutableContextFromRoot(context), vplant.HoverState(x0=target))
-    commands = np.zeros((n, 4))
-    commands[:, 3] = hover.thrusts
-    vehicles.get_input_port().FixValue(context, commands.ravel())
-    lin = Linearize(vehicles, context, input_port_index=vehicles.get_input_port().get_index(),
-                    output_port_index=OutputPortSelection.kNoOutput)
-    B_v = S @ lin.B()
-    T_plant = T[:plant.layout.size]   # plant states come first in the vehicles diagram
+    vehicles = linearize_vehicles(params, target)
+    A_v, B_v, T_plant = vehicles.A, vehicles.B, vehicles.T_plant
     leader = make_leader_pilot(params, scenario.leader, scenario.thrust_map)
     D_leader = _stateless_jacobian(leader, [x_hover, target], 0)
     errors = FollowerErrors(n)
@@ -114,7 +99,7 @@ def loop_model(scenario, params=None):
     B_f = B_v[:, 4:] @ D_map
     C_f = C_e @ T_plant
     return LoopModel(A_base=A_base, B_f=B_f, C_f=C_f, names=full_loop_names(n),
-                     decomposition=dec)
+                     decomposition=vehicles.decomposition)
 
 
 def loop_weights(params, settings):

@@ -7,19 +7,7 @@ zero when cable i hangs straight and the payload is level, 2 and 2 at worst.
 import numpy as np
 
 from . import dynamics
-
-
-def uncontrollable_axis(params):
-    """Body axis of the payload's uncontrollable spin (collinear attachment points through
-    the centre of mass, as for the paper's rod), or None."""
-    rho = params.arrays()["rho"]
-    if len(rho) < 2:
-        return None
-    _, s, Vt = np.linalg.svd(rho - rho.mean(axis=0))
-    axis = Vt[0]
-    if s[1] < 1e-9 * s[0] and np.linalg.norm(np.cross(rho[0], axis)) < 1e-9:
-        return axis
-    return None
+from .controllability import collinear_spin_axis
 
 
 def performance(layout, params, states):
@@ -30,7 +18,7 @@ def performance(layout, params, states):
     (the spin about a is named and excluded, never hidden: metrics say so).
     """
     p = params.arrays()
-    axis = uncontrollable_axis(params)
+    axis = collinear_spin_axis(params.arrays()["rho"])
     psi_q, psi_R, xq, tilt = [], [], [], []
     for x in states:
         st = layout.unpack(x)
@@ -51,6 +39,7 @@ def flight_metrics(layout, params, logs, info):
     t_tension, tension = logs["tension"]
     last = t >= (t[-1] - 1.0)
     offsets = [(xq[:, i] - xq[:, 0]).mean(axis=0).tolist() for i in range(1, params.n)]
+    axis = collinear_spin_axis(params.arrays()["rho"])
     return dict(
         duration_s=info["duration_s"],
         wall_s=info["wall_s"],
@@ -65,8 +54,7 @@ def flight_metrics(layout, params, logs, info):
         crashed=bool(info["crashed"]),
         crash_reason=info["crash_reason"],
         crash_time_s=info["crash_time_s"],
-        payload_error_note=None if uncontrollable_axis(params) is None else (
-            "the payload's spin about its axis "
-            f"{(np.round(uncontrollable_axis(params), 6) + 0.0).tolist()} is uncontrollable "
-            "(collinear attachment points) and excluded: Psi_R0 = 1 - a . R0 a"),
+        payload_error_note=None if axis is None else (
+            f"the payload's spin about its axis {np.round(axis, 6).tolist()} is "
+            "uncontrollable (collinear attachment points) and excluded: Psi_R0 = 1 - a . R0 a"),
     )

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from pydrake.systems.framework import LeafSystem
+from scipy.spatial.transform import Rotation
 
 from . import dynamics
 from ._math import cross
@@ -36,15 +37,6 @@ class MocapSettings:
 def _nearest_rotation(R):
     U, _, Vt = np.linalg.svd(R)
     return U @ np.diag([1.0, 1.0, np.linalg.det(U @ Vt)]) @ Vt
-
-
-def _small_rotation(v):
-    angle = np.linalg.norm(v)
-    if angle < 1e-15:
-        return np.identity(3)
-    k = v / angle
-    K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
-    return np.identity(3) + np.sin(angle) * K + (1 - np.cos(angle)) * K @ K
 
 
 class MocapEstimator(LeafSystem):
@@ -92,8 +84,9 @@ class MocapEstimator(LeafSystem):
         if s.position_noise_m > 0:
             bodies_p = bodies_p + self._rng.normal(scale=s.position_noise_m, size=bodies_p.shape)
         if s.orientation_noise_rad > 0:
-            bodies_R = np.array([R @ _small_rotation(self._rng.normal(
-                scale=s.orientation_noise_rad, size=3)) for R in bodies_R])
+            tilt = Rotation.from_rotvec(self._rng.normal(scale=s.orientation_noise_rad,
+                                                         size=(len(bodies_R), 3)))
+            bodies_R = bodies_R @ tilt.as_matrix()
         return np.concatenate([[context.get_time()],
                                np.hstack([bodies_p, bodies_R.reshape(-1, 9)]).ravel()])
 

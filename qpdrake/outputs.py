@@ -7,6 +7,7 @@ import subprocess
 
 import numpy as np
 
+from ._math import vee
 from .metrics import flight_metrics, performance
 from .scenario import dump_scenario, with_gains
 
@@ -33,6 +34,7 @@ def _plots(folder, params, layout, logs):
     import matplotlib.pyplot as plt
     t, X = logs["true_state"]
     psi_q, psi_R, xq, _ = performance(layout, params, X)
+    states = [layout.unpack(x) for x in X]
     n = params.n
     names = ["leader"] + [f"follower {i}" for i in range(1, n)]
     fig, ax = plt.subplots(3, 1, figsize=(9, 8), sharex=True, constrained_layout=True)
@@ -56,11 +58,8 @@ def _plots(folder, params, layout, logs):
     fig.savefig(os.path.join(folder, "errors.png"), dpi=100)
     plt.close(fig)
 
-    angles = [np.degrees(np.arccos(np.clip(-layout.unpack(x).q[:, 2], -1, 1))) for x in X]
-    e_R = []
-    for x in X:
-        R0 = layout.unpack(x).R0
-        e_R.append(0.5 * np.array([R0[2, 1] - R0[1, 2], R0[0, 2] - R0[2, 0], R0[1, 0] - R0[0, 1]]))
+    angles = [np.degrees(np.arccos(np.clip(-st.q[:, 2], -1, 1))) for st in states]
+    e_R = [0.5 * vee(st.R0 - st.R0.T) for st in states]
     fig, ax = plt.subplots(2, 1, figsize=(9, 6), sharex=True, constrained_layout=True)
     ax[0].plot(t, np.degrees(np.array(e_R)))
     ax[0].set(ylabel="deg", title="payload attitude error e_R0")
@@ -71,7 +70,7 @@ def _plots(folder, params, layout, logs):
     fig.savefig(os.path.join(folder, "attitudes.png"), dpi=100)
     plt.close(fig)
 
-    x0 = np.array([layout.unpack(x).x0 for x in X])
+    x0 = np.array([st.x0 for st in states])
     fig = plt.figure(figsize=(7, 6), constrained_layout=True)
     ax3 = fig.add_subplot(projection="3d")
     ax3.plot(*x0.T, label="payload")

@@ -9,7 +9,6 @@ A crash (below the floor, tilted past the limit, a cable slack too long, a
 non-finite state) ends the run cleanly; it is a result, not an exception.
 """
 
-import os
 import sys
 import time
 from dataclasses import dataclass
@@ -19,8 +18,8 @@ from pydrake.systems.analysis import ResetIntegratorFromFlags, Simulator
 from pydrake.systems.framework import DiagramBuilder, EventStatus
 from pydrake.systems.primitives import LogVectorOutput, Multiplexer, ZeroOrderHold
 
-from .closed_loop import resolve_gains
-from .follower import make_follower_controller
+from . import dynamics
+from .closed_loop import connect_followers, resolve_gains
 from .human_input import make_human_input
 from .vehicles import make_simulated_vehicles
 
@@ -51,16 +50,8 @@ def build_diagram(scenario, gains=None):
     human = builder.AddSystem(make_human_input(scenario, params))
     builder.Connect(vehicles.GetOutputPort("measured_state"), human.GetInputPort("measured_state"))
     builder.Connect(human.GetOutputPort("commands"), mux.get_input_port(0))
-    if n > 1:
-        follower = builder.AddSystem(make_follower_controller(params, gains, scenario.thrust_map,
-                                                              enabled=scenario.pac_cac))
-        builder.Connect(vehicles.GetOutputPort("measured_state"),
-                        follower.GetInputPort("measured_state"))
-        from pydrake.systems.primitives import Demultiplexer
-        split = builder.AddNamedSystem("follower_commands", Demultiplexer(4 * (n - 1), 4))
-        builder.Connect(follower.GetOutputPort("commands"), split.get_input_port())
-        for j in range(n - 1):
-            builder.Connect(split.get_output_port(j), mux.get_input_port(j + 1))
+    connect_followers(builder, params, gains, scenario, vehicles.GetOutputPort("measured_state"),
+                      mux)
     # The ground station sends commands at a fixed rate and each drone holds the last
     # one (as a radio link does); it also means the controllers run at that rate only.
     # It samples `compute_delay_s` after each mocap frame: Drake updates simultaneous
@@ -100,7 +91,6 @@ class CrashMonitor:
         return EventStatus.ReachedTermination(self.flight.diagram, f"crash at t = {t:.3f} s: {why}")
 
     def __call__(self, root):
-        from . import dynamics
         t = root.get_time()
         if self.progress:
             self.progress(t)

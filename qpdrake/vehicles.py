@@ -17,14 +17,22 @@ from .mocap import MocapEstimator, MocapSettings
 from .plant import PayloadQuadsPlant
 
 
+def add_plant_and_pids(builder, params):
+    """Add the plant and the onboard attitude PIDs (reading their own IMU: the true state)
+    to ``builder``, wired together; returns (plant, pid). The PID's ``commands`` input is
+    left open."""
+    plant = builder.AddNamedSystem("plant", PayloadQuadsPlant(params))
+    pid = builder.AddNamedSystem("attitude_pid", AttitudePid(params.quads))
+    builder.Connect(pid.GetOutputPort("thrust_moment"), plant.get_input_port())
+    builder.Connect(plant.GetOutputPort("state"), pid.GetInputPort("plant_state"))
+    return plant, pid
+
+
 def make_simulated_vehicles(params, mocap=None):
     """Build the simulated Vehicles Diagram (ports in the module docstring)."""
     builder = DiagramBuilder()
-    plant = builder.AddNamedSystem("plant", PayloadQuadsPlant(params))
-    pid = builder.AddNamedSystem("attitude_pid", AttitudePid(params.quads))
+    plant, pid = add_plant_and_pids(builder, params)
     estimator = builder.AddNamedSystem("mocap", MocapEstimator(params, mocap or MocapSettings()))
-    builder.Connect(pid.GetOutputPort("thrust_moment"), plant.get_input_port())
-    builder.Connect(plant.GetOutputPort("state"), pid.GetInputPort("plant_state"))
     builder.Connect(plant.GetOutputPort("state"), estimator.GetInputPort("true_state"))
     builder.ExportInput(pid.GetInputPort("commands"), "commands")
     builder.ExportOutput(estimator.GetOutputPort("measured_state"), "measured_state")

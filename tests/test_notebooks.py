@@ -1,6 +1,5 @@
 """The notebooks run top to bottom (with short flights) and produce their figures."""
 
-import os
 from pathlib import Path
 
 import nbformat

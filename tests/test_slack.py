@@ -1,6 +1,5 @@
 """Slack cables are detected and reported with time and cable index, never ignored."""
 
-import numpy as np
 import pytest
 from pydrake.systems.analysis import Simulator
 
