@@ -1,22 +1,23 @@
 # Mocap bridge configuration: an EXAMPLE for the paper's rod experiment (Vicon, two PlutoX).
 # Copy it, edit it for your lab, keep the copy next to your scenario file.
 #
-# The mocap bridge (issue 6, not written yet) will read this file. It is to be built on
-# the PyPI package `motioncapture` (one Python API over Vicon, OptiTrack, Qualisys, VRPN
-# and a mock stream). Each frame it reads every rigid body's pose from the mocap
-# software and sends the ground station one ATT_POS_MOCAP per body: MAVLink 2, signed,
-# over UDP, exactly what `qpdrake hwsim` sends in rehearsals (docs/hardware.md, "The
-# wire"). The ground knows which body a message is by its sender component id:
+# Run it:  .venv/bin/qpdrake mocap-bridge --scenario_file hardware/lab_network.yaml \
+#               --scenario_name lab_two_quad_rod --config my_mocap.yaml [--output_dir out/mocap]
+#
+# The mocap bridge (qpdrake/link/mocap_bridge.py) is built on the PyPI package
+# `motioncapture` (one Python API over Vicon, OptiTrack, Qualisys, VRPN and a mock
+# stream). Each frame it reads every rigid body's pose from the mocap software and sends
+# the ground station one ATT_POS_MOCAP per body: MAVLink 2, signed, over UDP, exactly
+# what `qpdrake hwsim` sends in rehearsals (docs/hardware.md, "The wire"). The ground
+# knows which body a message is by its sender component id:
 #   component 1 = the payload, component 2 + i = quad i (2 = quad 0, the leader; 3 = quad 1).
-# The values under `mavlink:` must match the scenario's `hardware:` fields
-# (hardware/lab_network.yaml); if they do not, the ground refuses the poses and says why
-# (below).
 
 mocap:
   backend: vicon                # motioncapture backend: vicon | optitrack | qualisys | vrpn | mock
   hostname: "192.168.10.5"      # the mocap server (the PC running Vicon Tracker, Motive, QTM, or the VRPN server),
-                                #   passed to motioncapture as its "hostname" option (qualisys also takes "port",
-                                #   22222 by default)
+                                #   passed to motioncapture as its "hostname" option
+  options: {}                   # other motioncapture options, text values (qualisys: {port: "22222"};
+                                #   mock: {rigid_bodies: "name(x,y,z,qw,qx,qy,qz);..."}, fixed bodies)
   connect_timeout_s: 5.0        # give up with an error naming the hostname if the server has not answered, s
                                 #   (motioncapture's vicon and optitrack backends can wait forever on connect
                                 #   when no server answers, so the bridge puts this timeout around it)
@@ -24,6 +25,10 @@ mocap:
                                 #   scenario's mocap.rate_hz (100), which the ground uses to count lost frames
   up_axis: z                    # the stream's vertical axis: z (Vicon, Qualisys, Motive set to "Z up") or y
                                 #   (Motive's default); the bridge converts y-up to z-up (notes below)
+  stale_after_s: 0.1            # no frame for this long is logged as a stale stream (and its end), s
+  feed_address: ""              # backend mock only, for rehearsals: take the mock's bodies frame by frame from
+                                #   `qpdrake hwsim` with hwsim.mocap_output: feed (same "IPv4:port" as
+                                #   hwsim.mocap_feed_address); empty = the fixed bodies of options.rigid_bodies
 
 # Which rigid body in the mocap software is which body of the scenario. Names are exactly
 # as defined in the mocap software (case and spaces count).
@@ -31,13 +36,10 @@ rigid_bodies:
   payload: rod                  # the payload -> sent as component 1
   quads: [pluto1, pluto2]       # quad 0 (the leader) -> component 2, quad 1 (follower) -> component 3, in quad order
 
-# The MAVLink side: the same numbers as the scenario's `hardware:` fields.
-mavlink:
-  mocap_address: "192.168.4.2:14570"   # the bridge sends FROM here, "IPv4:port" (= hardware.mocap_address)
-  ground_address: "192.168.4.2:14550"  # and TO here: the ground station (= hardware.ground_address)
-  mocap_system_id: 250                 # MAVLink system id of the mocap (= hardware.mocap_system_id)
-  key_file: ~/.qpdrake/lab.key          # signing key, 64 hex digits, mode 600, never in git (= hardware.key_file)
-  allow_network: true                  # bind beyond loopback (needed for any address that is not 127.x)
+# The MAVLink side (where the bridge sends from and to, the mocap's system id, the signing
+# key) is NOT here: `qpdrake mocap-bridge` takes it from the same scenario file as the
+# ground (--scenario_file, its `hardware:` fields mocap_address, ground_address,
+# mocap_system_id, key_file, signing, allow_network), so the two cannot disagree.
 
 # Notes
 #
@@ -75,9 +77,9 @@ mavlink:
 #   (calibration.md, step 1). A quad's x axis that does not point where its firmware
 #   thinks forward is will make the ground's roll and pitch commands act on the wrong axes.
 #
-# Time stamps. Every body of one frame gets the same capture time (the mocap's frame
-# time if the backend gives one, else the bridge's clock when the frame arrived), and
-# times only grow. The ground needs a steady clock, not a synchronised one: it measures
+# Time stamps. Every body of one frame gets the same capture time: the bridge's clock
+# when the frame arrived (motioncapture's Python API gives no frame time), and times
+# only grow. The ground needs a steady clock, not a synchronised one: it measures
 # the offset between the clocks itself (docs/hardware.md, "HardwareVehicles").
 #
 # When the ground refuses the poses (its error at start-up, and metrics.json

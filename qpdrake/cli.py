@@ -71,6 +71,24 @@ def _parser():
                      "sticks.csv (default out/fly)")
     fly.add_argument("--no_meshcat", action="store_true", help="no live 3-D view")
 
+    pb = sub.add_parser("pluto-bridge", help="drive PlutoX drones over MSP/TCP from the ground's "
+                        "signed MAVLink (one bridge per drone, all in this process)")
+    _scenario_arguments(pb)
+    pb.add_argument("--drone", type=int, action="append", default=None, metavar="I",
+                    help="bridge only quad I (repeatable; default: every quad)")
+    pb.add_argument("--duration", type=_positive_float, default=None,
+                    help="stop after this many seconds (default: until Ctrl-C)")
+    pb.add_argument("--output_dir", default=None, help="write pluto_bridge.json here at the end")
+
+    mb = sub.add_parser("mocap-bridge", help="poses from the motion capture (motioncapture "
+                        "package) to the ground as signed ATT_POS_MOCAP")
+    _scenario_arguments(mb)
+    mb.add_argument("--config", required=True,
+                    help="mocap YAML: backend, server, rigid-body names (hardware/mocap.example.yaml)")
+    mb.add_argument("--duration", type=_positive_float, default=None,
+                    help="stop after this many seconds (default: until Ctrl-C)")
+    mb.add_argument("--output_dir", default=None, help="write mocap_bridge.json here at the end")
+
     key = sub.add_parser("keygen", help="create a new MAVLink signing key file (mode 600)")
     key.add_argument("file", help="where to write it (must not exist; keep it out of the repo)")
     return parser
@@ -124,6 +142,10 @@ def main(argv=None):
         return _hwsim(args)
     if args.command == "fly":
         return _fly(args)
+    if args.command == "pluto-bridge":
+        return _pluto_bridge(args)
+    if args.command == "mocap-bridge":
+        return _mocap_bridge(args)
     if args.command == "keygen":
         from .link.mavwire import write_key
         try:
@@ -237,6 +259,46 @@ def _hwsim(args):
         print(f"qpdrake hwsim: {e}", file=sys.stderr)
         return 2
     return 1 if summary["crashed"] else 0
+
+
+def _pluto_bridge(args):
+    import math
+    from .link.pluto_bridge import make_bridges, run
+    scenario, status = _load_or_report(args)
+    if scenario is None:
+        return status
+    try:
+        bridges = make_bridges(scenario, args.drone)
+    except (ValueError, OSError) as e:
+        print(f"qpdrake pluto-bridge: {e}", file=sys.stderr)
+        return 2
+    try:
+        summary = run(bridges, args.duration or math.inf, args.output_dir)
+    finally:
+        for b in bridges:
+            b.close()
+    for d in summary["drones"]:
+        print(f"pluto-bridge: drone {d['drone']}: {d['rc_frames_sent']} stick frames at "
+              f"{d['rc_rate_hz'] or 0:.1f} Hz, {d['tcp_drops']} TCP drops, "
+              f"{d['tcp_connects']} connects", file=sys.stderr)
+    return 0
+
+
+def _mocap_bridge(args):
+    import math
+    from .link.mocap_bridge import MocapError, load_mocap_config, serve
+    scenario, status = _load_or_report(args)
+    if scenario is None:
+        return status
+    try:
+        config = load_mocap_config(args.config, scenario.system.build().n)
+        summary = serve(scenario, config, args.duration or math.inf, args.output_dir)
+    except (MocapError, ValueError, OSError) as e:
+        print(f"qpdrake mocap-bridge: {e}", file=sys.stderr)
+        return 2
+    print(f"mocap-bridge: {summary['frames']} frames from {summary['source']}; "
+          f"{len(summary['stale_periods'])} stale periods", file=sys.stderr)
+    return 0
 
 
 def _linearize(args):

@@ -313,6 +313,9 @@ def load_scenario(scenario_file=None, scenario_name=None, scenario_text=None):
     key = scenario.hardware.key_file
     if key:
         scenario.hardware.key_file = os.path.join(folder, os.path.expanduser(key))
+    for drone in scenario.hardware.drones:
+        if drone.profile:
+            drone.profile = os.path.join(folder, os.path.expanduser(drone.profile))
     try:
         return scenario.validate()
     except ScenarioError as e:

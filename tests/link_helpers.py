@@ -26,17 +26,42 @@ def free_udp_ports(k):
     return ports
 
 
-def link_text(folder, duration, n=2, extra="", hwsim="", top=""):
+def free_tcp_ports(k):
+    """k distinct loopback TCP ports free right now."""
+    socks, ports = [], []
+    for _ in range(k):
+        s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        s.bind(("127.0.0.1", 0))
+        socks.append(s)
+        ports.append(s.getsockname()[1])
+    for s in socks:
+        s.close()
+    return ports
+
+
+def link_text(folder, duration, n=2, extra="", hwsim="", top="", pluto=False):
     """--scenario_text for vehicles: hardware on fresh ports with a fresh key (mode 600),
     flying ``duration`` s; ``extra`` adds hardware fields, ``hwsim`` hwsim fields, ``top``
-    other top-level fields (each "name: value, ...")."""
+    other top-level fields (each "name: value, ..."). With ``pluto`` the drones are
+    PlutoX behind ``qpdrake pluto-bridge`` and the poses go through ``qpdrake
+    mocap-bridge``: hwsim serves MSP/TCP and the mock feed, and ``folder/mocap.yaml`` is
+    the mocap bridge's config."""
     key = os.path.join(folder, "key")
     with open(key, "w") as f:
         f.write(os.urandom(32).hex())
     os.chmod(key, 0o600)
-    ports = free_udp_ports(n + 2)
-    drones = ", ".join(f"{{address: '127.0.0.1:{p}', system_id: {i + 1}}}"
-                       for i, p in enumerate(ports[2:]))
+    ports = free_udp_ports(n + 3)
+    tcp = free_tcp_ports(n) if pluto else []
+    drones = ", ".join(f"{{address: '127.0.0.1:{p}', system_id: {i + 1}"
+                       + (f", pluto_address: '127.0.0.1:{tcp[i]}'" if pluto else "") + "}"
+                       for i, p in enumerate(ports[3:]))
+    if pluto:
+        feed = f"127.0.0.1:{ports[2]}"
+        hwsim = f"firmware: pluto, mocap_output: feed, mocap_feed_address: '{feed}', {hwsim}"
+        with open(os.path.join(folder, "mocap.yaml"), "w") as f:
+            f.write(f"mocap: {{backend: mock, feed_address: '{feed}', rate_hz: 100}}\n"
+                    f"rigid_bodies: {{payload: payload, quads: "
+                    f"[{', '.join(f'quad{i}' for i in range(n))}]}}\n")
     return (f"{{vehicles: hardware, hardware: {{key_file: '{key}', arming: auto, "
             f"ground_address: '127.0.0.1:{ports[0]}', mocap_address: '127.0.0.1:{ports[1]}', "
             f"drones: [{drones}], {extra}}}, hwsim: {{{hwsim}}}, "
@@ -54,6 +79,12 @@ class Flight:
             self.hwsim = json.load(f)
         self.ground_log = np.load(os.path.join(folder, "ground", "trajectory.npz"))
         self.sim_log = np.load(os.path.join(folder, "sim", "hwsim_trajectory.npz"))
+        self.bridge = self.mocap = None         # the bridges' summaries, when they ran
+        for name, attr in (("pluto_bridge", "bridge"), ("mocap_bridge", "mocap")):
+            path = os.path.join(folder, name, f"{name}.json")
+            if os.path.exists(path):
+                with open(path) as f:
+                    setattr(self, attr, json.load(f))
 
     def health(self, name):
         """The logged link_health entry ``name`` over time."""
@@ -64,20 +95,37 @@ class Flight:
         return [e for e in self.metrics["safety_log"] if e["action"] == action]
 
 
-def fly(folder, scenario_name, text, hwsim_args=(), during=None, stdin=None, timeout=120):
+def _start(folder, name, args):
+    """`qpdrake ARGS` with stderr to folder/NAME.log; waits for its "ready" line."""
+    log = open(os.path.join(folder, f"{name}.log"), "w")
+    p = subprocess.Popen([sys.executable, "-u", "-m", "qpdrake.cli", *args],
+                         stdout=subprocess.PIPE, stderr=log, text=True, env=ENV)
+    line = p.stdout.readline()
+    log.flush()
+    assert "ready" in line, (line, open(log.name).read())
+    return p, log
+
+
+def fly(folder, scenario_name, text, hwsim_args=(), during=None, stdin=None, timeout=120,
+        bridges=False):
     """hwsim in one process, `qpdrake simulate` (the ground) in another; returns a Flight.
 
+    With ``bridges`` (a ``link_text(..., pluto=True)`` scenario) `qpdrake pluto-bridge`
+    and `qpdrake mocap-bridge` run between them, each in its own process.
     ``during(ground_process)`` runs while the ground flies (to send it a signal, say)."""
     scenario = ["--scenario_name", scenario_name, "--scenario_text", text]
-    sim_out = open(os.path.join(folder, "hwsim.log"), "w")
-    sim = subprocess.Popen([sys.executable, "-u", "-m", "qpdrake.cli", "hwsim", *scenario,
-                            "--duration", "120", "--output_dir",
-                            os.path.join(folder, "sim"), *hwsim_args],
-                           stdout=subprocess.PIPE, stderr=sim_out, text=True, env=ENV)
-    ground = None
+    sim, sim_out = _start(folder, "hwsim", ["hwsim", *scenario, "--duration", "120",
+                                            "--output_dir", os.path.join(folder, "sim"),
+                                            *hwsim_args])
+    ground, helpers, logs = None, [], [sim_out]
     try:
-        line = sim.stdout.readline()
-        assert line.startswith("hwsim: ready"), (line, open(sim_out.name).read())
+        if bridges:
+            for name, extra in (("pluto_bridge", []),
+                                ("mocap_bridge", ["--config", os.path.join(folder, "mocap.yaml")])):
+                p, log = _start(folder, name, [name.replace("_", "-"), *scenario, *extra,
+                                               "--output_dir", os.path.join(folder, name)])
+                helpers.append(p)
+                logs.append(log)
         ground_out = open(os.path.join(folder, "ground.log"), "w")
         ground = subprocess.Popen(
             [sys.executable, "-u", "-m", "qpdrake.cli", "simulate", *scenario, "--output_dir",
@@ -88,15 +136,58 @@ def fly(folder, scenario_name, text, hwsim_args=(), during=None, stdin=None, tim
             during(ground)
         ground.wait(timeout=timeout)
         sim.wait(timeout=30)
+        for p in helpers:             # asked to stop, the bridges write their summaries
+            p.send_signal(signal.SIGTERM)
+            p.wait(timeout=15)
     finally:
-        for p in (ground, sim):
+        for p in (ground, sim, *helpers):
             if p is not None and p.poll() is None:
                 p.send_signal(signal.SIGTERM)
                 try:
                     p.wait(timeout=10)
                 except subprocess.TimeoutExpired:
                     p.kill()
-        sim_out.close()
+        for log in logs:
+            log.close()
     assert ground.returncode == 0, open(os.path.join(folder, "ground.log")).read()[-3000:]
     return Flight(folder)
 
+
+
+def pure_flight(plan_s, scenario_name="two_quad_rod"):
+    """The scenario simulated without any link: (plan s, times, true states, layout, params)."""
+    from qpdrake.scenario import DEFAULT_SCENARIO_FILE, load_scenario
+    from qpdrake.simulate import fly as simulate
+    scenario = load_scenario(DEFAULT_SCENARIO_FILE, scenario_name,
+                             f"{{simulation: {{duration: {plan_s}}}}}")
+    flight, logs, _ = simulate(scenario, progress=False)
+    t, X = logs["true_state"]
+    return plan_s, t, X, flight.layout, flight.params
+
+
+def compare_with_pure(flight, pure):
+    """(payload path RMS difference m, ground peak cable error, pure peak cable error) over
+    the plan, at the ground's times."""
+    from qpdrake.metrics import performance
+    plan_s, t_p, X_p, layout, params = pure
+    log = flight.ground_log
+    keep = log["t"] <= plan_s + 1e-9
+    t_g, X_g = log["t"][keep], log["true_state"][keep]
+    idx = np.clip(np.searchsorted(t_p, t_g), 0, len(t_p) - 1)
+    rms = float(np.sqrt(np.mean(np.sum((X_g[:, :3] - X_p[idx, :3]) ** 2, axis=1))))
+    psi_g = performance(layout, params, X_g)[0].max()
+    psi_p = performance(layout, params, X_p)[0].max()
+    return rms, psi_g, psi_p
+
+
+def assert_like_pure(flight, pure):
+    """The stated tolerance (docs/hardware.md): payload path within 5 cm RMS, peak cable
+    angle within 3 deg of the pure simulation's."""
+    rms, psi_g, psi_p = compare_with_pure(flight, pure)
+    assert rms < 0.05, rms
+    # Psi_q = 1 - cos(cable angle): compare the peak angles. hwsim's own loop is Python on
+    # a shared 2-core machine and sometimes runs tens of ms late, which swings the cables
+    # a little more than the pure simulation (seen: 5.4 deg against 3.3 deg).
+    angle_g, angle_p = np.degrees(np.arccos(1 - psi_g)), np.degrees(np.arccos(1 - psi_p))
+    assert abs(angle_g - angle_p) < 3.0, (angle_g, angle_p, flight.hwsim["lateness_p99_s"])
+    return rms, angle_g, angle_p

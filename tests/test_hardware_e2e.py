@@ -14,49 +14,14 @@ import time
 import numpy as np
 import pytest
 
-from link_helpers import fly, link_text
-from qpdrake.metrics import performance
-from qpdrake.scenario import DEFAULT_SCENARIO_FILE, load_scenario
-from qpdrake.simulate import fly as simulate
+from link_helpers import assert_like_pure as _assert_like_pure, fly, link_text, pure_flight
 
 PLAN_S = 10.0
 
 
 @pytest.fixture(scope="module")
 def pure():
-    """The same scenario simulated without any link: (times, true states, layout, params)."""
-    scenario = load_scenario(DEFAULT_SCENARIO_FILE, "two_quad_rod",
-                             f"{{simulation: {{duration: {PLAN_S}}}}}")
-    flight, logs, _ = simulate(scenario, progress=False)
-    t, X = logs["true_state"]
-    return t, X, flight.layout, flight.params
-
-
-def _plan_part(flight):
-    log = flight.ground_log
-    keep = log["t"] <= PLAN_S + 1e-9
-    return log["t"][keep], log["true_state"][keep]
-
-
-def _compare(flight, pure):
-    """(payload path RMS difference m, ground peak cable error, pure peak cable error)."""
-    t_p, X_p, layout, params = pure
-    t_g, X_g = _plan_part(flight)
-    idx = np.clip(np.searchsorted(t_p, t_g), 0, len(t_p) - 1)
-    rms = float(np.sqrt(np.mean(np.sum((X_g[:, :3] - X_p[idx, :3]) ** 2, axis=1))))
-    psi_g = performance(layout, params, X_g)[0].max()
-    psi_p = performance(layout, params, X_p)[0].max()
-    return rms, psi_g, psi_p
-
-
-def _assert_like_pure(flight, pure):
-    rms, psi_g, psi_p = _compare(flight, pure)
-    assert rms < 0.05, rms
-    # Psi_q = 1 - cos(cable angle): compare the peak angles. hwsim's own loop is Python on
-    # a shared 2-core machine and sometimes runs tens of ms late, which swings the cables
-    # a little more than the pure simulation (seen: 5.4 deg against 3.3 deg).
-    angle_g, angle_p = np.degrees(np.arccos(1 - psi_g)), np.degrees(np.arccos(1 - psi_p))
-    assert abs(angle_g - angle_p) < 3.0, (angle_g, angle_p, flight.hwsim["lateness_p99_s"])
+    return pure_flight(PLAN_S)
 
 
 def _assert_landed_gently(flight):

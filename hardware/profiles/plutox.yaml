@@ -2,7 +2,7 @@
 #
 # The ground station sends each drone SET_ATTITUDE_TARGET (an attitude, and a thrust as a
 # fraction of the drone's max thrust; docs/hardware.md). The PlutoX does not speak
-# MAVLink: the PlutoX bridge (issue 6, being written) turns each setpoint into the 8
+# MAVLink: the PlutoX bridge (`qpdrake pluto-bridge`) turns each setpoint into the 8
 # stick values of MSP_SET_RAW_RC and sends them to the drone over MSP/TCP, as the stock
 # client does. This file holds the numbers of that mapping for ONE drone.
 #
@@ -60,6 +60,11 @@ hover_thrust_fraction: 0.66     # ESTIMATE thrust at hover_throttle_us / max thr
                                 #   (0.66 = (52 g drone + 12 g, its half of the rod) x g / 0.95 N, the preset's max thrust)
 max_throttle_us: 1900           # most throttle the bridge will ever send, us; thrust fraction 1.0 maps here, so
                                 #   QuadParams.max_thrust must be the thrust measured at this throttle (step 3)
+
+arm_hold_s: 0.3                 # after arming, throttle held at stick_min_us this long before setpoints are flown, s
+                                #   (the firmware refuses to arm with the throttle up)
+heading_offset_deg: 0.0         # ESTIMATE mocap yaw of the drone when its firmware reads heading 0, deg -> calibration.md step 2
+                                #   (heading + mocap yaw, which stays constant as the drone turns)
 
 ground_link_timeout_s: 0.3      # no setpoint from the ground for this long -> the bridge lands the drone itself, s
                                 #   (before the firmware's own RC-loss failsafe at about 0.5 s; must stay below 0.5)

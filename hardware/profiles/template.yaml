@@ -2,8 +2,8 @@
 #
 # Copy it (hardware/profiles/<your_drone>.yaml), fill in every "~" and check every other
 # value, using hardware/calibration.md; hardware/profiles/plutox.yaml is a filled-in
-# example. It has the same fields as plutox.yaml: the PlutoX bridge (issue 6, being
-# written) reads either. A "~" (empty) value is refused when the file is loaded, so an
+# example. It has the same fields as plutox.yaml: the PlutoX bridge (`qpdrake pluto-bridge`)
+# reads either. A "~" (empty) value is refused when the file is loaded, so an
 # unfilled template cannot fly.
 #
 # What the bridge expects of the drone (set these up in the drone's configurator first):
@@ -60,12 +60,16 @@ hover_thrust_fraction: ~        # thrust at hover_throttle_us / max thrust (no u
 max_throttle_us: 1900           # most throttle the bridge will ever send, us; thrust fraction 1.0 maps here, so the
                                 #   drone's QuadParams.max_thrust must be the thrust measured at this throttle (step 3)
 
+arm_hold_s: 0.3                 # after arming, throttle held at stick_min_us this long before setpoints are flown, s
+                                #   (the firmware refuses to arm with the throttle up)
+heading_offset_deg: 0.0         # mocap yaw of the drone when its firmware reads heading 0, deg -> calibration.md step 2
+                                #   (heading + mocap yaw, which stays constant as the drone turns)
+
 ground_link_timeout_s: 0.3      # no setpoint from the ground for this long -> the bridge lands the drone itself, s
                                 #   (below the firmware's RC-loss delay, and below 0.5 s)
-land_command: ~                 # MSP_SET_COMMAND (217) code for "land" (PlutoX: 2). PlutoX-only: on Betaflight and
-                                #   Cleanflight, command 217 is MSP_SET_MOTOR_3D_CONFIG and rewrites the 3D motor
-                                #   settings. Do not fly such a drone with this bridge until issue 6 gives it
-                                #   another way to land (as written, the bridge sends 217 when it loses the ground).
+land_command: ~                 # MSP_SET_COMMAND (217) code for "land" (PlutoX: 2), or 0: the bridge then lands by
+                                #   sticks alone (level, 90 % of hover throttle). Use 0 on Betaflight and Cleanflight:
+                                #   there command 217 is MSP_SET_MOTOR_3D_CONFIG and would rewrite the 3D motor settings.
 
 vbat_warn_v: ~                  # pack voltage under load below which the bridge warns, V (LiPo: 3.5 V x cells)
 vbat_land_v: ~                  # pack voltage under load below which the bridge lands, V (LiPo: 3.3 V x cells)

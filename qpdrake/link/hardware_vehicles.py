@@ -34,9 +34,16 @@ from .mavwire import REJECTIONS, LinkCounters, MavEndpoint, load_key, parse_addr
 from .safety import Mode, SafetySupervisor
 
 _BODY_FIELDS = ("frame_age_s", "frames", "frames_lost", "frames_stale")
-_DRONE_FIELDS = ("link_age_s", "mode", "reported_armed")
+_DRONE_FIELDS = ("link_age_s", "mode", "reported_armed", "battery_v")
 _GLOBAL_FIELDS = ("deadline_misses", "max_lateness_s", "latency_s", "setpoints_sent",
                   "emergency_stop") + tuple(f"rejected_{r}" for r in REJECTIONS)
+
+
+def _text(text):
+    """STATUSTEXT's text as printable ASCII (it comes off the wire)."""
+    if isinstance(text, bytes):
+        text = text.decode("ascii", "replace")
+    return "".join(c if c.isprintable() else "?" for c in text.rstrip("\0"))
 
 
 class LinkError(RuntimeError):
@@ -139,6 +146,7 @@ class HardwareVehicles(LeafSystem):
         self.bodies = [_Body() for _ in range(self.n + 1)]
         self.heard = np.full(self.n, -math.inf)
         self.reported_armed = np.zeros(self.n, bool)
+        self.battery_v = np.full(self.n, math.nan)     # SYS_STATUS from a bridge, V
         self.sent_thrust = np.array([0.0] * self.n)
         self.setpoints_sent = 0
         self.deadline_misses = 0
@@ -201,6 +209,11 @@ class HardwareVehicles(LeafSystem):
                 if hb[1]:
                     self.supervisor.record(i, "drone reports failsafe", "its heartbeat state "
                                            "is CRITICAL")
+            elif msg.get_type() == "STATUSTEXT":
+                # A bridge's own actions (PlutoX TCP drops, landing the drone itself).
+                self.supervisor.record(i, "drone says", _text(msg.text), once=False)
+            elif msg.get_type() == "SYS_STATUS" and msg.voltage_battery != 0xFFFF:
+                self.battery_v[i] = msg.voltage_battery / 1000.0
 
     def _take_pose(self, msg, arrival):
         comp = msg.get_srcComponent()
@@ -254,7 +267,7 @@ class HardwareVehicles(LeafSystem):
             vals += [b.age(now), b.frames, b.lost, b.stale]
         for i in range(self.n):
             vals += [now - self.heard[i], int(self.supervisor.modes[i]),
-                     float(self.reported_armed[i])]
+                     float(self.reported_armed[i]), self.battery_v[i]]
         rej = self.counters.rejected
         vals += [self.deadline_misses, self.max_lateness,
                  self.latencies[-1] if self.latencies else math.nan, self.setpoints_sent,

@@ -24,9 +24,11 @@ import json
 import math
 import os
 import signal
+import socket
 import sys
 import time
 from dataclasses import dataclass
+from functools import partial
 
 import numpy as np
 from pydrake.math import RollPitchYaw, RotationMatrix
@@ -37,7 +39,10 @@ from .. import dynamics
 from ..attitude_pid import AttitudePid
 from ..plant import PayloadQuadsPlant
 from . import messages as msgs
-from .mavwire import MavEndpoint, load_key, mavlink, parse_address, signing_timestamp
+from .mavwire import (LinkConfigError, MavEndpoint, load_key, mavlink, parse_address,
+                      signing_timestamp)
+from .pluto_profile import drone_profiles
+from .pluto_sim import PlutoFirmware
 
 
 class MotorGate(LeafSystem):
@@ -59,7 +64,8 @@ class MotorGate(LeafSystem):
 @dataclass
 class LinkCut:
     """From flight time ``at_s`` on, drop drone ``drone``'s datagrams ("both" ways, or only
-    "telemetry" to the ground); drone -1 means the mocap stream."""
+    "telemetry" to the ground); drone -1 means the mocap stream. "tcp" (Pluto mode) closes
+    the drone's TCP connection once at ``at_s`` instead: its bridge must reconnect."""
 
     drone: int
     at_s: float
@@ -91,6 +97,13 @@ class Firmware:
         elif kind == "disarm" and self.armed:
             self.armed = False
             self.event(flight_t, "disarmed by command")
+
+    def ready(self):
+        """Armed and given a setpoint: the hand launch may let go."""
+        return self.armed and self.setpoint is not None
+
+    def summary(self):
+        return dict(armed=self.armed, events=self.events, setpoints_reordered=self.reordered)
 
     def take_setpoint(self, sp, stamp_ms, now):
         """Apply a setpoint unless it is older (time_boot_ms) than the one applied last: a
@@ -163,16 +176,43 @@ class Hwsim:
         self.mocap_address = parse_address(hw.mocap_address, "hardware.mocap_address")
         self.key = load_key(hw.key_file, "hardware.key_file") if hw.signing else None
         ground_peer = {self.ground: {255}}
-        self.drone_eps = [MavEndpoint(addr, ground_peer, system_id=sid, component_id=1,
-                                      key=self.key, signing=hw.signing, link_id=sid,
-                                      allow_network=hw.allow_network,
-                                      where=f"hardware.drones[{i}].address",
-                                      replay_window_s=hw.replay_window_s)
-                          for i, (addr, sid) in enumerate(self.links)]
-        self.mocap_ep = MavEndpoint(self.mocap_address, {}, system_id=hw.mocap_system_id,
-                                    key=self.key, signing=hw.signing, link_id=hw.mocap_system_id,
-                                    allow_network=hw.allow_network, where="hardware.mocap_address")
-        self.firmware = [Firmware(i, q, self.s) for i, q in enumerate(params.quads)]
+        self.pluto = self.s.firmware == "pluto"
+        self.feed = self.s.mocap_output == "feed"
+        if attacks_hz and self.feed:
+            raise LinkConfigError("--attacks_hz: needs hwsim.mocap_output: mavlink (the "
+                                  "attacks imitate the mocap on the MAVLink wire)")
+        # Pluto mode: the bridges own the drones' MAVLink addresses; hwsim is the PlutoX.
+        self.drone_eps = [] if self.pluto else [
+            MavEndpoint(addr, ground_peer, system_id=sid, component_id=1,
+                        key=self.key, signing=hw.signing, link_id=sid,
+                        allow_network=hw.allow_network, where=f"hardware.drones[{i}].address",
+                        replay_window_s=hw.replay_window_s)
+            for i, (addr, sid) in enumerate(self.links)]
+        # Feed mode: the mocap bridge owns the mocap's address; hwsim feeds the bridge.
+        self.mocap_ep = None if self.feed else MavEndpoint(
+            self.mocap_address, {}, system_id=hw.mocap_system_id, key=self.key,
+            signing=hw.signing, link_id=hw.mocap_system_id, allow_network=hw.allow_network,
+            where="hardware.mocap_address")
+        self.feed_address = parse_address(self.s.mocap_feed_address, "hwsim.mocap_feed_address")
+        self.feed_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM) if self.feed else None
+        if self.pluto:
+            self.firmware = [PlutoFirmware(i, q, prof, addr, partial(self._sense, i),
+                                           self.s.pluto_battery_v,
+                                           self.s.pluto_battery_drain_v_per_s,
+                                           hw.allow_network)
+                             for i, (q, (prof, addr)) in
+                             enumerate(zip(params.quads, drone_profiles(hw, n)))]
+        else:
+            self.firmware = [Firmware(i, q, self.s) for i, q in enumerate(params.quads)]
+        for c in cuts:
+            where = f"--cut_link {c.drone}@{c.at_s:g}:{c.direction}"
+            if c.drone >= n:
+                raise LinkConfigError(f"{where}: there is no drone {c.drone} (quads 0..{n - 1})")
+            if c.drone >= 0 and (c.direction == "tcp") != self.pluto:
+                raise LinkConfigError(f"{where}: " + (
+                    "a PlutoX's link is TCP: cut it with ':tcp'" if self.pluto else
+                    "':tcp' needs hwsim.firmware: pluto"))
+        self.tcp_cuts_done = set()
         rng = np.random.default_rng(self.s.seed)
         self.inbound, self.outbound = FaultyPipe(self.s, rng), FaultyPipe(self.s, rng)
         self.cuts = list(cuts)
@@ -238,7 +278,7 @@ class Hwsim:
         if self.touchdown or self.crash:
             return
         if self.released_at is None:
-            if all(f.armed and f.setpoint is not None for f in self.firmware):
+            if all(f.ready() for f in self.firmware):
                 self.released_at = now
                 for f in self.firmware:
                     f.event(0.0, "released (hand launch)")
@@ -283,11 +323,18 @@ class Hwsim:
 
     # --- wire -----------------------------------------------------------------------
 
+    def _sense(self, i):
+        """Drone i's (roll, pitch, yaw, vertical speed) as its own sensors see them."""
+        st = self.state()
+        rpy = RollPitchYaw(RotationMatrix.ProjectToRotationMatrix(st.R[i]))
+        vz = dynamics.quad_velocities(self._p, st)[i][2]
+        return rpy.roll_angle(), rpy.pitch_angle(), rpy.yaw_angle(), float(vz)
+
     def _cut(self, drone, telemetry):
         if self.released_at is None:
             return False
         for c in self.cuts:
-            if c.drone == drone and self.flight_t >= c.at_s and \
+            if c.drone == drone and self.flight_t >= c.at_s and c.direction != "tcp" and \
                     (c.direction == "both" or telemetry):
                 self.cut_started.setdefault(f"{drone}@{c.at_s}", time.time())
                 return True
@@ -296,6 +343,16 @@ class Hwsim:
     def _receive(self, now):
         """Take the due commands; True if any reached a firmware (the physics must catch up)."""
         took = False
+        if self.pluto:
+            for c in self.cuts:
+                if c.direction == "tcp" and self.released_at is not None and \
+                        self.flight_t >= c.at_s and id(c) not in self.tcp_cuts_done:
+                    self.tcp_cuts_done.add(id(c))
+                    self.cut_started.setdefault(f"{c.drone}@{c.at_s}", time.time())
+                    self.firmware[c.drone].drop_connection(self.flight_t)
+            for fw in self.firmware:
+                took |= fw.poll(now, self.flight_t)
+            return took
         for i, ep in enumerate(self.drone_eps):
             for data, addr, _ in ep.recv_raw():
                 if self._cut(i, telemetry=False):
@@ -335,6 +392,9 @@ class Hwsim:
 
     def _send_due(self, now):
         for source, data in self.outbound.due(now):
+            if source == "feed":
+                self.feed_sock.sendto(data, self.feed_address)
+                continue
             ep = self.mocap_ep if source < 0 else self.drone_eps[source]
             ep.send_bytes(data, self.ground)
             if source < 0:
@@ -344,6 +404,16 @@ class Hwsim:
         st = self.state()
         stamp = int(time.time() * 1e6)
         xq = dynamics.quad_positions(self._p, st)
+        if self.feed:
+            if self._cut(-1, telemetry=True):
+                self.cut_dropped += 1
+            else:
+                self.outbound.push(now, ("feed", feed_text(
+                    [("payload", st.x0, st.R0)] +
+                    [(f"quad{i}", xq[i], st.R[i]) for i in range(self.n)]).encode()))
+            if self._meshcat is not None:
+                self._draw(st)
+            return
         self.mocap_ep.mav.srcComponent = msgs.PAYLOAD_COMPONENT
         self._queue(now, -1, msgs.pose(stamp, st.x0, st.R0))
         for i in range(self.n):
@@ -353,6 +423,8 @@ class Hwsim:
             self._draw(st)
 
     def _telemetry(self, now, heartbeat):
+        if self.pluto:
+            return           # a PlutoX answers MSP requests instead (pluto_sim.py)
         st = self.state()
         for i, fw in enumerate(self.firmware):
             if heartbeat:
@@ -472,8 +544,8 @@ class Hwsim:
             crash_reason=self.crash[1] if self.crash else None,
             crash_time_s=self.crash[0] if self.crash else None,
             touchdown=self.touchdown,
-            drones=[dict(system_id=sid, armed=f.armed, events=f.events,
-                         setpoints_reordered=f.reordered)
+            firmware=self.s.firmware,
+            drones=[dict(system_id=sid, **f.summary())
                     for f, (_, sid) in zip(self.firmware, self.links)],
             io_rate_hz=self.s.io_rate_hz,
             deadline_misses=self.misses,
@@ -496,7 +568,24 @@ class Hwsim:
 
     def close(self):
         for ep in self.drone_eps + [self.mocap_ep]:
-            ep.close()
+            if ep is not None:
+                ep.close()
+        if self.pluto:
+            for fw in self.firmware:
+                fw.close()
+        if self.feed_sock is not None:
+            self.feed_sock.close()
+
+
+def feed_text(bodies):
+    """One mocap frame in the `motioncapture` mock backend's ``rigid_bodies`` syntax:
+    "name(x,y,z,qw,qx,qy,qz);..." for [(name, p (m), R)] in the z-up world."""
+    out = []
+    for name, p, R in bodies:
+        q = RotationMatrix.ProjectToRotationMatrix(np.asarray(R)).ToQuaternion()
+        out.append(f"{name}(" + ",".join(repr(float(v)) for v in (
+            p[0], p[1], p[2], q.w(), q.x(), q.y(), q.z())) + ")")
+    return ";".join(out)
 
 
 def parse_cut(text):
@@ -505,11 +594,12 @@ def parse_cut(text):
         who, _, rest = text.partition("@")
         at, _, direction = rest.partition(":")
         cut = LinkCut(-1 if who == "mocap" else int(who), float(at), direction or "both")
-        if cut.direction not in ("both", "telemetry") or cut.at_s < 0:
+        if cut.direction not in ("both", "telemetry", "tcp") or cut.at_s < 0 or \
+                (cut.drone < 0 and cut.direction == "tcp") or cut.drone < -1:
             raise ValueError
         return cut
     except ValueError:
-        raise ValueError(f"--cut_link: expected DRONE@SECONDS[:telemetry] like '1@4.0', "
+        raise ValueError(f"--cut_link: expected DRONE@SECONDS[:telemetry|:tcp] like '1@4.0', "
                          f"got {text!r}") from None
 
 
@@ -522,11 +612,15 @@ def serve(scenario, duration_s, output_dir=None, cuts=(), attacks_hz=0.0,
     try:
         if meshcat or scenario.hwsim.meshcat:
             sim.start_meshcat()
-        addrs = ", ".join(f"{a[0]}:{a[1]}" for a, _ in sim.links)
-        sim.run(duration_s, ready=lambda: print(
-            f"hwsim: ready; drones at {addrs}, mocap from {sim.mocap_address[0]}:"
-            f"{sim.mocap_address[1]} to the ground at {sim.ground[0]}:{sim.ground[1]}",
-            flush=True))
+        if sim.pluto:
+            drones = "PlutoX (MSP/TCP) at " + ", ".join(f"{f.address[0]}:{f.address[1]}"
+                                                        for f in sim.firmware)
+        else:
+            drones = "drones at " + ", ".join(f"{a[0]}:{a[1]}" for a, _ in sim.links)
+        mocap = (f"mocap feed to {sim.feed_address[0]}:{sim.feed_address[1]}" if sim.feed else
+                 f"mocap from {sim.mocap_address[0]}:{sim.mocap_address[1]} to the ground at "
+                 f"{sim.ground[0]}:{sim.ground[1]}")
+        sim.run(duration_s, ready=lambda: print(f"hwsim: ready; {drones}, {mocap}", flush=True))
     finally:
         sim.close()
         if output_dir:

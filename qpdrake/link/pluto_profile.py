@@ -50,10 +50,16 @@ class PlutoProfile:
     hover_throttle_us: int = 1550
     hover_thrust_fraction: float = 0.66
     max_throttle_us: int = 1900
+    # After arming, the bridge holds the throttle low this long before it follows
+    # setpoints (the firmware refuses to arm with the throttle up), s.
+    arm_hold_s: float = 0.3
+    # Mocap-frame yaw of the drone when its firmware reads heading 0 (its compass's
+    # north), deg; the bridge adds it to MSP_ATTITUDE's heading (calibration.md step 2).
+    heading_offset_deg: float = 0.0
     # No setpoint from the ground for this long: the bridge lands the drone itself, s
     # (before the firmware's own 0.5 s RC-loss failsafe).
     ground_link_timeout_s: float = 0.3
-    # MSP_SET_COMMAND code for land.
+    # MSP_SET_COMMAND code for land; 0: land by sticks alone (Betaflight: 217 is another command).
     land_command: int = 2
     # 1S LiPo: warn below, land below, V.
     vbat_warn_v: float = 3.5
@@ -76,7 +82,7 @@ class PlutoProfile:
             raise PlutoProfileError(f"{where}.max_angle_deg: must be in (0, 20] (the "
                                     "firmware's maximum inclination)")
         for name in ("angle_us_per_deg", "yaw_rate_us_per_deg_s", "yaw_p",
-                     "ground_link_timeout_s"):
+                     "ground_link_timeout_s", "arm_hold_s"):
             if not getattr(self, name) > 0:
                 raise PlutoProfileError(f"{where}.{name}: must be positive")
         if not self.ground_link_timeout_s < 0.5:
@@ -94,7 +100,7 @@ class PlutoProfile:
 
     def throttle_us(self, fraction):
         """Thrust fraction of max -> throttle us (piecewise linear through idle and hover)."""
-        f = min(max(fraction, 0.0), 1.0)
+        f = min(max(fraction, 0.0), 1.0) if math.isfinite(fraction) else 0.0
         h = self.hover_thrust_fraction
         if f <= h:
             us = self.idle_throttle_us + (self.hover_throttle_us - self.idle_throttle_us) * f / h
@@ -114,6 +120,8 @@ class PlutoProfile:
                                                                 self.hover_throttle_us)
 
     def angle_us(self, angle_rad):
+        if not math.isfinite(angle_rad):
+            angle_rad = 0.0          # never reached from the wire (decoders refuse it): level
         deg = min(max(math.degrees(angle_rad), -self.max_angle_deg), self.max_angle_deg)
         return self.clamp(self.center_us + deg * self.angle_us_per_deg)
 
@@ -123,8 +131,15 @@ class PlutoProfile:
     def yaw_us(self, yaw_setpoint, yaw_measured):
         """Yaw stick for a yaw-rate proportional to the wrapped yaw error (rad)."""
         err = (yaw_setpoint - yaw_measured + math.pi) % (2 * math.pi) - math.pi
+        if not math.isfinite(err):
+            err = 0.0                # as in angle_us: hold the heading
         rate = math.degrees(self.yaw_p * err)
         return self.clamp(self.center_us - rate * self.yaw_rate_us_per_deg_s)
+
+    def yaw_from_heading(self, heading_deg):
+        """The drone's yaw in the mocap's z-up frame (rad) from the firmware's heading
+        (deg clockwise from its north)."""
+        return math.radians(self.heading_offset_deg - heading_deg)
 
     def yaw_rate(self, us):
         """Yaw rate (rad/s, z up) the firmware flies for a yaw stick (inverse of yaw_us)."""
@@ -154,3 +169,26 @@ def load_pluto_profile(path):
     except (RuntimeError, ValueError, TypeError) as e:
         raise PlutoProfileError(f"{path}: {e}") from None
     return profile.check(path)
+
+
+def drone_profiles(hardware, n):
+    """[(PlutoProfile, (host, port) of its PlutoX)] for the n drones of ``hardware``
+    (a HardwareSettings): each drone's ``profile`` file (empty: the built-in estimates)
+    and ``pluto_address`` (empty: the profile's). Errors name the field."""
+    from .mavwire import parse_address
+    if len(hardware.drones) != n:
+        raise PlutoProfileError(f"hardware.drones: PlutoX drones need one entry per quad "
+                                f"(with pluto_address), got {len(hardware.drones)} for {n}")
+    out = []
+    for i, d in enumerate(hardware.drones):
+        where = f"hardware.drones[{i}]"
+        profile = load_pluto_profile(d.profile) if d.profile else \
+            PlutoProfile().check(f"{where} (built-in PlutoX profile)")
+        field_name = "pluto_address" if d.pluto_address else "profile address"
+        address = parse_address(d.pluto_address or profile.address, f"{where}.{field_name}")
+        out.append((profile, address))
+    addresses = [a for _, a in out]
+    if len(set(addresses)) != len(addresses):
+        raise PlutoProfileError(f"hardware.drones: each PlutoX needs its own pluto_address, "
+                                f"got {[f'{h}:{p}' for h, p in addresses]}")
+    return out

@@ -18,6 +18,12 @@ class DroneLink:
     address: str = ""
     # Its MAVLink system id (1..254, unique).
     system_id: int = 0
+    # PlutoX drones only (``qpdrake pluto-bridge``): the drone profile YAML (stick mapping,
+    # limits; hardware/profiles/plutox.yaml; relative paths from the scenario file's folder;
+    # empty = the built-in PlutoX estimates), and the PlutoX's MSP-over-TCP address,
+    # "IPv4:port" (empty = the profile's ``address``). hwsim's Pluto mode listens there.
+    profile: str = ""
+    pluto_address: str = ""
 
 
 @dataclass
@@ -138,6 +144,18 @@ class HwsimSettings:
     failsafe_disarm_s: float = 20.0
     # Live Meshcat view of the simulated flight.
     meshcat: bool = False
+    # What the simulated drones speak: "mavlink" (hwsim is the drones on the MAVLink wire)
+    # or "pluto" (hwsim is a PlutoX per drone, MSP over TCP at hardware.drones[i].
+    # pluto_address, and ``qpdrake pluto-bridge`` stands between it and the ground).
+    firmware: str = "mavlink"
+    # Where poses go: "mavlink" (ATT_POS_MOCAP to the ground) or "feed" (each frame as the
+    # `motioncapture` mock backend's body text, one UDP datagram to mocap_feed_address, for
+    # ``qpdrake mocap-bridge`` with backend mock; link/mocap_bridge.py says why).
+    mocap_output: str = "mavlink"
+    mocap_feed_address: str = "127.0.0.1:14580"
+    # Pluto mode: battery voltage at release, V, and its drop per second of flight, V/s.
+    pluto_battery_v: float = 4.1
+    pluto_battery_drain_v_per_s: float = 0.002
 
     def check(self):
         for name in ("io_rate_hz", "physics_rate_hz", "mocap_rate_hz", "telemetry_rate_hz",
@@ -153,3 +171,13 @@ class HwsimSettings:
                                       f"{getattr(self, name)}")
         if not 0 <= self.failsafe_thrust_fraction <= 1:
             raise LinkConfigError("hwsim.failsafe_thrust_fraction: must be in [0, 1]")
+        if self.firmware not in ("mavlink", "pluto"):
+            raise LinkConfigError(f"hwsim.firmware: expected 'mavlink' or 'pluto', got "
+                                  f"{self.firmware!r}")
+        if self.mocap_output not in ("mavlink", "feed"):
+            raise LinkConfigError(f"hwsim.mocap_output: expected 'mavlink' or 'feed', got "
+                                  f"{self.mocap_output!r}")
+        parse_address(self.mocap_feed_address, "hwsim.mocap_feed_address")
+        if not 0 < self.pluto_battery_v < 5 or not 0 <= self.pluto_battery_drain_v_per_s < 1:
+            raise LinkConfigError("hwsim.pluto_battery_v must be in (0, 5) V and "
+                                  "hwsim.pluto_battery_drain_v_per_s in [0, 1) V/s")
