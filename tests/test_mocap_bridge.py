@@ -200,3 +200,30 @@ def test_config_errors_name_the_field(tmp_path):
         load_mocap_config(str(bad), 2)
     with pytest.raises(LinkConfigError, match="cannot read mocap config"):
         load_mocap_config(str(tmp_path / "none.yaml"), 2)
+
+
+def test_frame_clock_rebuilds_capture_times_from_jittery_arrivals():
+    from qpdrake.link.mocap_bridge import FrameClock
+    rng = np.random.default_rng(3)
+    captured = 1.7e9 + np.arange(300) * 0.01
+    keep = rng.random(300) > 0.1                       # 10 % of the frames lost
+    arrivals = captured + 0.002 + rng.uniform(0, 0.007, 300)     # 2 ms + up to 7 ms
+    clock = FrameClock(100.0)
+    stamps = np.array([clock.stamp(a) for a in arrivals[keep]])
+    truth = captured[keep] + 0.002
+    assert np.all(np.diff(stamps) > 0)
+    # After the first second (the window has seen nearly unjittered frames), stamps sit on
+    # the capture grid plus the least latency seen: within 0.3 ms, where arrivals spread 7.
+    late = slice(np.searchsorted(captured[keep], captured[0] + 1.0), None)
+    err = stamps[late] - truth[late]
+    assert np.ptp(err) < 3e-4 and -1e-6 <= err.min() and err.max() < 5e-4, (np.ptp(err),
+                                                                          err.min())
+    assert np.std(np.diff(arrivals[keep])) > 2e-3       # what stamping on arrival gives
+    # A wrong rate_hz (twice or half the stream's) never makes a stamp later than its
+    # arrival or older than 3/4 of a (configured) period before it.
+    for configured in (50.0, 200.0):
+        wrong = FrameClock(configured)
+        s = np.array([wrong.stamp(a) for a in arrivals])
+        age = arrivals - s
+        assert np.all(np.diff(s) > 0)
+        assert age.min() >= 0 and age.max() <= 0.75 / configured + 0.007, (configured, age.max())

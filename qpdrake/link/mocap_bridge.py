@@ -14,9 +14,10 @@ from the scenario, so it cannot disagree with the ground's; the mocap side
   not there, holding Python's GIL, so ``connect`` first tries in a child process it
   can kill after ``connect_timeout_s``; the error names the backend and address.
 - Frames are published as they come, at the mocap's own rate. motioncapture's
-  Python API gives no frame time, so each frame is stamped with the bridge's clock
-  at its arrival (unix microseconds, strictly increasing), the same for every body
-  of the frame. The ground measures the offset between clocks itself.
+  Python API gives no frame time, so ``FrameClock`` rebuilds each frame's capture
+  time on the bridge's clock from the arrival times and the stream's ``rate_hz``
+  (unix microseconds, strictly increasing), the same for every body of the frame.
+  The ground measures the offset between clocks itself.
 - A body missing from a frame (occluded, misspelt) is not sent, never the last pose
   again: the ground's watchdog must see it stale. No frame at all for
   ``stale_after_s``: logged (and its end), so a stale stream is seen on both sides.
@@ -184,6 +185,41 @@ def connect(backend, options, timeout_s):
         raise MocapError(f"mocap {where}: {e}") from None
 
 
+class FrameClock:
+    """Capture times of a stream's frames, rebuilt from their arrival times and its rate.
+
+    motioncapture gives no frame time, and arrival times carry the network's and this
+    process's jitter: stamped as they arrive, frames 10 ms apart at 100 Hz came 5-15 ms
+    apart, and the ground's finite-difference velocities were off by 0.1 m/s (measured
+    in the bridged rehearsal). A mocap's frames are taken on a steady clock, so frame k
+    was taken at ``offset + k / rate_hz``: ``offset`` is the smallest (arrival - k /
+    rate_hz) over the last ``window_s`` (the frames that waited least; it follows any
+    drift between the clocks), and k comes from the arrival, allowing for lost frames.
+    Arrival jitter up to 3/4 of a period maps to the right k; a later frame is taken for
+    the next grid slot after the previous one, so stamps always grow. A stamp is never
+    after its arrival, nor more than 3/4 of a period before it plus the least latency in
+    the window, whatever the rate: a wrong ``rate_hz`` costs smoothness, never age."""
+
+    def __init__(self, rate_hz, window_s=1.0):
+        self.period = 1.0 / rate_hz
+        self.window = max(2, round(window_s * rate_hz))
+        self._recent = []           # (k, arrival - k * period), newest last
+        self.k = None
+
+    def stamp(self, arrival):
+        """The capture time (unix s) of a frame that arrived at ``arrival``."""
+        if self.k is None:
+            self.k, offset = 0, arrival
+        else:
+            offset = min(o for _, o in self._recent)
+            k = math.floor((arrival - offset) / self.period + 0.25)
+            self.k = max(k, self.k + 1)
+        self._recent.append((self.k, arrival - self.k * self.period))
+        del self._recent[:-self.window]
+        offset = min(offset, self._recent[-1][1])
+        return offset + self.k * self.period
+
+
 def read_bodies(mc):
     """{name: (position (3,), quaternion [w, x, y, z])} of a connected motioncapture stream."""
     out = {}
@@ -303,6 +339,8 @@ class MocapBridge:
                                     allow_network=hw.allow_network,
                                     where="hardware.mocap_address")
         self.where = f"{m.backend} at {m.hostname or m.feed_address or 'mock'}"
+        self.clock = FrameClock(m.rate_hz)
+        self._arrivals, self._rate_warned = [], False
         self.frames = 0
         self.sent = [0] * (n + 1)
         self.missing = [0] * (n + 1)
@@ -327,10 +365,18 @@ class MocapBridge:
     def publish(self, arrival, bodies):
         """Send one frame's bodies to the ground; returns how many were sent."""
         self.frames += 1
+        self._arrivals.append(arrival)
+        if len(self._arrivals) > 100:
+            del self._arrivals[0]
+            rate = 100 / (arrival - self._arrivals[0])
+            if abs(rate / self.config.mocap.rate_hz - 1) > 0.1 and not self._rate_warned:
+                self._rate_warned = True
+                self._event(f"the stream runs at {rate:.0f} Hz but mocap.rate_hz is "
+                            f"{self.config.mocap.rate_hz:g}: set it to the mocap's rate")
         if self.frames == 1:
             self._event(f"first frame from {self.where}: {len(bodies)} rigid bodies "
                         f"({', '.join(sorted(bodies)) or 'none'})")
-        self._stamp = max(int(arrival * 1e6), self._stamp + 1)
+        self._stamp = max(int(self.clock.stamp(arrival) * 1e6), self._stamp + 1)
         sent = 0
         for b, (name, label) in enumerate(zip(self.names, self.labels)):
             if name not in bodies:
