@@ -374,3 +374,72 @@ def test_heading_offset_turns_the_firmware_heading_into_mocap_yaw():
     p = PlutoProfile(heading_offset_deg=40.0)
     # Heading 10 deg (clockwise from the compass's north), offset 40: mocap yaw +30 deg.
     assert p.yaw_from_heading(10.0) == pytest.approx(math.radians(30.0))
+
+
+@settings(max_examples=max(1, int(os.environ.get("QPDRAKE_FUZZ_EXAMPLES", 10000)) // 100),
+          deadline=None, derandomize=not os.environ.get("QPDRAKE_FUZZ_RANDOM"))
+@given(st.lists(st.binary(max_size=80), min_size=1, max_size=8))
+def test_fuzzed_bytes_never_crash_the_firmware_nor_move_its_sticks(chunks):
+    """Whatever arrives on the TCP link, only a verified SET_RAW_RC with every stick in range
+    changes what the firmware flies (checked by decoding what was sent independently)."""
+    sensors = Sensors()
+    fw = PlutoFirmware(0, QUAD, PlutoProfile(), ("127.0.0.1", 0), sensors)
+    fw.address = fw.server.getsockname()
+    c = Client(fw)
+    try:
+        c.send(msp.encode(msp.MSP_SET_RAW_RC, _rc(throttle=1000)), fw, 0.0)
+        c.send(msp.encode(msp.MSP_SET_RAW_RC, _rc(throttle=1500)), fw, 0.01)
+        expected = fw.rc
+        reference = msp.MspParser()
+        for i, chunk in enumerate(chunks):
+            c.send(chunk, fw, 0.02 + 0.01 * i)
+            for frame in reference.feed(chunk):
+                if frame.direction == msp.TO_DRONE and frame.cmd == msp.MSP_SET_RAW_RC and \
+                        len(frame.payload) == 16:
+                    ch = struct.unpack("<8H", frame.payload)
+                    if all(msp.RC_FAILSAFE_LO <= v <= msp.RC_FAILSAFE_HI for v in ch[:4]):
+                        expected = ch
+            assert fw.rc == expected
+            out = fw.output(0.03 + 0.01 * i, 0.0)
+            assert np.all(np.isfinite(out)) and 0 <= out[3] <= QUAD.max_thrust
+    finally:
+        c.sock.close()
+        fw.close()
+
+
+def test_bridge_configuration_errors_name_the_field(tmp_path):
+    from link_helpers import link_text
+    from qpdrake.link.pluto_bridge import make_bridges
+    text = link_text(str(tmp_path), 1.0, pluto=True)
+    sc = load_scenario(DEFAULT_SCENARIO_FILE, "two_quad_rod", text)
+    sc.hardware.drones[1].pluto_address = sc.hardware.drones[0].pluto_address
+    with pytest.raises(PlutoProfileError, match="needs its own pluto_address"):
+        make_bridges(sc)
+    sc.hardware.drones[1].pluto_address = "192.168.4.1"
+    with pytest.raises(ValueError, match=r"hardware.drones\[1\].pluto_address"):
+        make_bridges(sc)
+    sc.hardware.drones[1].profile = str(tmp_path / "missing.yaml")
+    with pytest.raises(PlutoProfileError, match="missing.yaml"):
+        make_bridges(sc)
+    sc = load_scenario(DEFAULT_SCENARIO_FILE, "two_quad_rod", link_text(str(tmp_path), 1.0))
+    sc.hardware.drones = []
+    with pytest.raises(PlutoProfileError, match="one entry per quad"):
+        make_bridges(sc)
+    sc = load_scenario(DEFAULT_SCENARIO_FILE, "two_quad_rod", text)
+    with pytest.raises(ValueError, match="--drone 5"):
+        make_bridges(sc, [5])
+
+
+def test_hwsim_pluto_mode_refuses_mismatched_cuts(tmp_path):
+    from link_helpers import link_text
+    from qpdrake.link.hwsim import Hwsim, LinkCut
+    from qpdrake.link.mavwire import LinkConfigError
+    sc = load_scenario(DEFAULT_SCENARIO_FILE, "two_quad_rod",
+                       link_text(str(tmp_path), 1.0, pluto=True))
+    with pytest.raises(LinkConfigError, match="a PlutoX's link is TCP"):
+        Hwsim(sc, cuts=[LinkCut(1, 4.0)])
+    with pytest.raises(LinkConfigError, match="needs hwsim.mocap_output: mavlink"):
+        Hwsim(sc, attacks_hz=10)
+    sc = load_scenario(DEFAULT_SCENARIO_FILE, "two_quad_rod", link_text(str(tmp_path), 1.0))
+    with pytest.raises(LinkConfigError, match="':tcp' needs hwsim.firmware: pluto"):
+        Hwsim(sc, cuts=[LinkCut(1, 4.0, "tcp")])

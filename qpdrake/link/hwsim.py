@@ -181,6 +181,14 @@ class Hwsim:
         if attacks_hz and self.feed:
             raise LinkConfigError("--attacks_hz: needs hwsim.mocap_output: mavlink (the "
                                   "attacks imitate the mocap on the MAVLink wire)")
+        for c in cuts:
+            where = f"--cut_link {c.drone}@{c.at_s:g}:{c.direction}"
+            if c.drone >= n:
+                raise LinkConfigError(f"{where}: there is no drone {c.drone} (quads 0..{n - 1})")
+            if c.drone >= 0 and (c.direction == "tcp") != self.pluto:
+                raise LinkConfigError(f"{where}: " + (
+                    "a PlutoX's link is TCP: cut it with ':tcp'" if self.pluto else
+                    "':tcp' needs hwsim.firmware: pluto"))
         # Pluto mode: the bridges own the drones' MAVLink addresses; hwsim is the PlutoX.
         self.drone_eps = [] if self.pluto else [
             MavEndpoint(addr, ground_peer, system_id=sid, component_id=1,
@@ -204,14 +212,6 @@ class Hwsim:
                              enumerate(zip(params.quads, drone_profiles(hw, n)))]
         else:
             self.firmware = [Firmware(i, q, self.s) for i, q in enumerate(params.quads)]
-        for c in cuts:
-            where = f"--cut_link {c.drone}@{c.at_s:g}:{c.direction}"
-            if c.drone >= n:
-                raise LinkConfigError(f"{where}: there is no drone {c.drone} (quads 0..{n - 1})")
-            if c.drone >= 0 and (c.direction == "tcp") != self.pluto:
-                raise LinkConfigError(f"{where}: " + (
-                    "a PlutoX's link is TCP: cut it with ':tcp'" if self.pluto else
-                    "':tcp' needs hwsim.firmware: pluto"))
         self.tcp_cuts_done = set()
         rng = np.random.default_rng(self.s.seed)
         self.inbound, self.outbound = FaultyPipe(self.s, rng), FaultyPipe(self.s, rng)

@@ -355,7 +355,7 @@ def make_bridges(scenario, drones=None):
     n = scenario.system.build().n
     hw.check(n)
     links = hw.drone_links(n)
-    profiles = drone_profiles(hw, n)
+    profiles = drone_profiles(hw, n, drones)
     ground = parse_address(hw.ground_address, "hardware.ground_address")
     key = load_key(hw.key_file, "hardware.key_file") if hw.signing else None
     chosen = range(n) if drones is None else drones

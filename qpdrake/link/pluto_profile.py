@@ -171,10 +171,13 @@ def load_pluto_profile(path):
     return profile.check(path)
 
 
-def drone_profiles(hardware, n):
+def drone_profiles(hardware, n, served=None):
     """[(PlutoProfile, (host, port) of its PlutoX)] for the n drones of ``hardware``
     (a HardwareSettings): each drone's ``profile`` file (empty: the built-in estimates)
-    and ``pluto_address`` (empty: the profile's). Errors name the field."""
+    and ``pluto_address`` (empty: the profile's). The drones one process serves
+    (``served`` indices, default all) need distinct addresses; drones bridged from
+    different machines may share one (every PlutoX is 192.168.4.1 on its own WiFi).
+    Errors name the field."""
     from .mavwire import parse_address
     if len(hardware.drones) != n:
         raise PlutoProfileError(f"hardware.drones: PlutoX drones need one entry per quad "
@@ -187,8 +190,10 @@ def drone_profiles(hardware, n):
         field_name = "pluto_address" if d.pluto_address else "profile address"
         address = parse_address(d.pluto_address or profile.address, f"{where}.{field_name}")
         out.append((profile, address))
-    addresses = [a for _, a in out]
+    addresses = [out[i][1] for i in (range(n) if served is None else served)
+                 if 0 <= i < n]
     if len(set(addresses)) != len(addresses):
-        raise PlutoProfileError(f"hardware.drones: each PlutoX needs its own pluto_address, "
-                                f"got {[f'{h}:{p}' for h, p in addresses]}")
+        raise PlutoProfileError(f"hardware.drones: each PlutoX served by one process needs "
+                                f"its own pluto_address, got "
+                                f"{[f'{h}:{p}' for h, p in addresses]}")
     return out
