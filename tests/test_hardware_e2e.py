@@ -11,7 +11,6 @@ import pty
 import signal
 import time
 
-import numpy as np
 import pytest
 
 from link_helpers import assert_like_pure as _assert_like_pure, fly, link_text, pure_flight

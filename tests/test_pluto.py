@@ -443,3 +443,16 @@ def test_hwsim_pluto_mode_refuses_mismatched_cuts(tmp_path):
     sc = load_scenario(DEFAULT_SCENARIO_FILE, "two_quad_rod", link_text(str(tmp_path), 1.0))
     with pytest.raises(LinkConfigError, match="':tcp' needs hwsim.firmware: pluto"):
         Hwsim(sc, cuts=[LinkCut(1, 4.0, "tcp")])
+
+
+def test_land_command_reaches_a_drone_that_was_unreachable_when_the_landing_began(rig):
+    rig.step()
+    rig.step(command="arm", setpoint=SETPOINT)
+    rig.fly(1.0, SETPOINT)
+    rig.fw.drop_connection(1.0)
+    rig.bridge.start_landing("test")     # written into a connection the drone has closed
+    for _ in range(25):
+        rig.step()
+    assert rig.fw.counts["connections"] == 2         # reconnected ...
+    assert rig.fw.mode == "landing"                 # ... and the repeated command got through
+    assert rig.fw.counts["land_commands"] == 1

@@ -17,8 +17,8 @@ Safety, on the bridge's side:
   armed and do setpoints reach the sticks;
 - no setpoint from the ground for ``ground_link_timeout_s`` (0.3 s, before the
   firmware's own 0.5 s receiver-loss failsafe), or the battery under
-  ``vbat_land_v``: the bridge lands the drone itself: MSP_SET_COMMAND land (unless
-  the profile's ``land_command`` is 0) and level sticks at 90 % of hover throttle,
+  ``vbat_land_v``: the bridge lands the drone itself: MSP_SET_COMMAND land at 5 Hz
+  (unless the profile's ``land_command`` is 0) and level sticks at 90 % of hover throttle,
   which sink even if the firmware ignores the command. The landing is latched until
   the ground disarms: a link that comes and goes must not make the drone climb back;
 - a dropped TCP link is reconnected (non-blocking, so one drone's drop never
@@ -38,6 +38,8 @@ import signal
 import socket
 import sys
 import time
+
+import numpy as np
 
 from . import messages as msgs
 from . import msp
@@ -229,7 +231,12 @@ class PlutoBridge:
             return
         self.landing = why
         self._tell_ground(f"landing: {why}")
-        if self.profile.land_command:
+        self._send_land()
+
+    def _send_land(self):
+        """The land command. Repeated at 5 Hz while landing: bytes written just as the TCP
+        link drops are lost without an error, and the firmware takes a repeat as a no-op."""
+        if self.landing is not None and self.profile.land_command:
             self.pluto.send(msp.set_command(self.profile.land_command))
 
     # --- the two sides --------------------------------------------------------------
@@ -318,6 +325,8 @@ class PlutoBridge:
             frame += msp.request(msp.MSP_ATTITUDE)
         if k % 25 == 0:
             frame += msp.request(msp.MSP_ANALOG)
+        if k % 10 == 0:
+            self._send_land()
         if self.pluto.send(frame) and frame:
             self.rc_sent += 1
         if was_connected:
@@ -391,7 +400,7 @@ def run(bridges, duration_s=math.inf, output_dir=None, clock=time.monotonic):
                 b.start_landing(f"bridge stopped by {signal.Signals(signum).name}")
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-    start, k, misses = clock(), 0, 0
+    start, k, misses, lateness = clock(), 0, 0, []
     try:
         print("pluto-bridge: ready; " + "; ".join(
             f"drone {b.i}: MAVLink at {b.endpoint.address[0]}:{b.endpoint.address[1]}, "
@@ -403,9 +412,10 @@ def run(bridges, duration_s=math.inf, output_dir=None, clock=time.monotonic):
             now = clock()
             if deadline > now:
                 time.sleep(deadline - now)
-            elif now - deadline > dt:
-                misses += 1
             now = clock()
+            lateness.append(now - deadline)
+            if now - deadline > dt:
+                misses += 1
             for b in bridges:
                 b.tick(now)
             if now - start > duration_s or len(stops) > 1:
@@ -422,6 +432,8 @@ def run(bridges, duration_s=math.inf, output_dir=None, clock=time.monotonic):
         for s, h in old.items():
             signal.signal(s, h)
     summaries = dict(rate_hz=rate, deadline_misses=misses, ticks=k,
+                     lateness_p99_s=float(np.percentile(lateness, 99)) if lateness else None,
+                     max_lateness_s=max(lateness, default=None),
                      drones=[b.summary() for b in bridges])
     if output_dir:
         os.makedirs(output_dir, exist_ok=True)
