@@ -136,16 +136,22 @@ def test_feed_stops_is_logged_stale_and_its_end(tmp_path, capsys):
     ground = Ground(scenario)
     bridge = MocapBridge(scenario, cfg)
     sender = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    text = cfg.mocap.options["rigid_bodies"].encode()
+    text = cfg.mocap.options["rigid_bodies"]
+    captured = []
+
+    def send():
+        captured.append(time.time() - 0.003)      # taken 3 ms before it is sent
+        sender.sendto(f"{captured[-1]!r}\n{text}".encode(), ("127.0.0.1", feed_port))
+
     try:
         for _ in range(3):
-            sender.sendto(text, ("127.0.0.1", feed_port))
+            send()
             assert bridge.step()
         assert not bridge.step()                 # nothing for stale_after_s (0.1 s)
         assert not bridge.step()
-        sender.sendto(b"not(a,frame", ("127.0.0.1", feed_port))
+        sender.sendto(b"not(a,frame", ("127.0.0.1", feed_port))   # no capture time
         bridge.step()
-        sender.sendto(text, ("127.0.0.1", feed_port))
+        send()
         assert bridge.step()
         got = ground.poses()
     finally:
@@ -153,10 +159,12 @@ def test_feed_stops_is_logged_stale_and_its_end(tmp_path, capsys):
         bridge.close()
         ground.close()
     s = bridge.summary()
-    # motioncapture's mock reads a malformed body list as a frame with no bodies, as a real
-    # mocap would send a frame with every body occluded: nothing of it is sent.
-    assert s["frames"] == 5 and len(got) == 12
+    # The malformed frame: counted, and nothing of it sent.
+    assert s["frames"] == 5 and len(got) == 12 and s["bad_feed_frames"] == 1
     assert [b["missing"] for b in s["bodies"].values()] == [1, 1, 1]
+    # Stamped with the capture times the feed gave, not the arrival times.
+    stamps = sorted({t for comp, (t, _, _) in got if comp == 1})
+    np.testing.assert_allclose(stamps, captured, atol=2e-6)
     assert len(s["stale_periods"]) == 1 and 0.2 <= s["stale_periods"][0]["duration_s"] < 0.5
     err = capsys.readouterr().err
     assert "no frame from mock" in err and "again after" in err and "seen again" in err

@@ -400,17 +400,20 @@ class Hwsim:
             if source < 0:
                 self._history.append((now, data))
 
-    def _mocap_frame(self, now):
+    def _mocap_frame(self, now, now_unix):
+        """Send every body's pose as it is at ``now`` (``now_unix`` on the unix clock)."""
         st = self.state()
-        stamp = int(time.time() * 1e6)
+        stamp = int(now_unix * 1e6)
         xq = dynamics.quad_positions(self._p, st)
         if self.feed:
             if self._cut(-1, telemetry=True):
                 self.cut_dropped += 1
             else:
-                self.outbound.push(now, ("feed", feed_text(
+                # First line: the capture time (unix s), as a mocap SDK gives it with each
+                # frame; then the mock backend's body text (mocap_bridge.FeedSource).
+                self.outbound.push(now, ("feed", (f"{stamp * 1e-6!r}\n" + feed_text(
                     [("payload", st.x0, st.R0)] +
-                    [(f"quad{i}", xq[i], st.R[i]) for i in range(self.n)]).encode()))
+                    [(f"quad{i}", xq[i], st.R[i]) for i in range(self.n)])).encode()))
             if self._meshcat is not None:
                 self._draw(st)
             return
@@ -500,6 +503,10 @@ class Hwsim:
             if deadline > now:
                 time.sleep(deadline - now)
             now = self.clock()
+            # The frames taken this tick show the plant at ``now`` (physics is integrated
+            # to it), so they are stamped with ``now`` on the unix clock, not with the
+            # moment they are sent, milliseconds of integration later.
+            now_unix = time.time()
             late = now - deadline
             self.max_lateness = max(self.max_lateness, late)
             if late > dt:
@@ -517,7 +524,7 @@ class Hwsim:
             if frame_due:
                 if self.released_at is not None:
                     self._check(self.flight_t)
-                self._mocap_frame(now)
+                self._mocap_frame(now, now_unix)
             if k % tele_every == 0:
                 self._telemetry(now, heartbeat=k % hb_every == 0)
             if attack_every and self.released_at is not None and ended_at is None and \

@@ -27,9 +27,13 @@ Why a feed for the mock backend. motioncapture 1.1's ``mock`` backend serves the
 fixed bodies of its ``rigid_bodies`` option (text ``name(x,y,z,qw,qx,qy,qz);...``)
 at ``frequency``; nothing can move them. With ``feed_address`` set, the bridge takes
 that option frame by frame from ``qpdrake hwsim`` (``hwsim.mocap_output: feed``, one
-UDP datagram of that text per frame), opens the mock with it and reads the frame
-back through motioncapture, so rehearsals and tests exercise the same library
-calls, types (float32 positions, Quaternion objects) and mapping as a real backend.
+UDP datagram per frame: the capture time in unix seconds on the first line, as the
+Vicon and NatNet SDKs give one with every frame, then that text), opens the mock
+with it and reads the frame back through motioncapture, so rehearsals and tests
+exercise the same library calls, types (float32 positions, Quaternion objects) and
+mapping as a real backend. Frames with a capture time are stamped with it; hwsim's
+loop can stall for tens of ms on a shared machine, and FrameClock, made for a
+mocap's steady stream, would put such a burst of late frames on the wrong slots.
 """
 
 import json
@@ -280,7 +284,10 @@ class StreamSource:
 
 
 class FeedSource:
-    """The mock backend, its bodies fed frame by frame by ``qpdrake hwsim`` (module docstring)."""
+    """The mock backend, its bodies fed frame by frame by ``qpdrake hwsim`` (module docstring).
+
+    ``next`` gives (arrival, bodies, capture time); a datagram without a readable
+    capture time counts in ``bad_frames`` and gives a frame with no bodies."""
 
     def __init__(self, m, allow_network=False):
         from .mavwire import check_bind_address
@@ -305,14 +312,17 @@ class FeedSource:
             return None
         arrival = time.time()
         try:
-            # The mock never blocks in connect, so no timeout thread here; it waits 1 us.
-            mc = self.mc.connect("mock", {"rigid_bodies": data.decode("ascii"),
-                                          "frequency": "1000000"})
+            head, sep, bodies = data.decode("ascii").partition("\n")
+            captured = float(head) if sep else math.nan
+            if not sep or not math.isfinite(captured) or abs(captured - arrival) > 60:
+                raise ValueError("no capture time")
+            # The mock never blocks in connect (no timeout needed); it waits 1 us.
+            mc = self.mc.connect("mock", {"rigid_bodies": bodies, "frequency": "1000000"})
             mc.waitForNextFrame()
-            return arrival, read_bodies(mc)
+            return arrival, read_bodies(mc), captured
         except (RuntimeError, ValueError, UnicodeDecodeError):
             self.bad_frames += 1
-            return arrival, {}
+            return arrival, {}, None
 
     def close(self):
         self.sock.close()
@@ -362,8 +372,10 @@ class MocapBridge:
             return _Y_UP @ p, _Y_UP @ R @ _Y_UP.T
         return p, R
 
-    def publish(self, arrival, bodies):
-        """Send one frame's bodies to the ground; returns how many were sent."""
+    def publish(self, arrival, bodies, captured=None):
+        """Send one frame's bodies to the ground, stamped with ``captured`` (unix s) when
+        the source gives the capture time, else with FrameClock's; returns how many
+        were sent."""
         self.frames += 1
         self._arrivals.append(arrival)
         if len(self._arrivals) > 100:
@@ -376,7 +388,8 @@ class MocapBridge:
         if self.frames == 1:
             self._event(f"first frame from {self.where}: {len(bodies)} rigid bodies "
                         f"({', '.join(sorted(bodies)) or 'none'})")
-        self._stamp = max(int(self.clock.stamp(arrival) * 1e6), self._stamp + 1)
+        t = captured if captured is not None else self.clock.stamp(arrival)
+        self._stamp = max(int(t * 1e6), self._stamp + 1)
         sent = 0
         for b, (name, label) in enumerate(zip(self.names, self.labels)):
             if name not in bodies:
