@@ -106,13 +106,37 @@ def _start(folder, name, args):
     return p, log
 
 
+# A ground loop this late means the machine stopped every process at once (seen: the
+# ground and hwsim both 150-190 ms late in the same instant, ~1 flight in 10 with four
+# processes on two cores), longer than the 100 ms pose watchdog: that flight says
+# nothing about the code, so it is flown once more (the stalled one is kept aside).
+MACHINE_STALL_S = 0.05
+
+
 def fly(folder, scenario_name, text, hwsim_args=(), during=None, stdin=None, timeout=120,
         bridges=False):
     """hwsim in one process, `qpdrake simulate` (the ground) in another; returns a Flight.
 
     With ``bridges`` (a ``link_text(..., pluto=True)`` scenario) `qpdrake pluto-bridge`
     and `qpdrake mocap-bridge` run between them, each in its own process.
-    ``during(ground_process)`` runs while the ground flies (to send it a signal, say)."""
+    ``during(ground_process)`` runs while the ground flies (to send it a signal, say).
+    A flight in which the machine stalled the ground loop (MACHINE_STALL_S) is flown
+    once more."""
+    f = _fly_once(folder, scenario_name, text, hwsim_args, during, stdin, timeout, bridges)
+    if f.metrics["link"]["max_lateness_s"] <= MACHINE_STALL_S:
+        return f
+    aside = os.path.join(folder, "stalled")
+    os.makedirs(aside)
+    for name in os.listdir(folder):
+        if name not in ("stalled", "key", "mocap.yaml"):
+            os.rename(os.path.join(folder, name), os.path.join(aside, name))
+    print(f"link_helpers.fly: the ground loop stalled "
+          f"{1e3 * f.metrics['link']['max_lateness_s']:.0f} ms (the machine, not the code): "
+          f"flying again; the first flight is in {aside}", file=sys.stderr)
+    return _fly_once(folder, scenario_name, text, hwsim_args, during, stdin, timeout, bridges)
+
+
+def _fly_once(folder, scenario_name, text, hwsim_args, during, stdin, timeout, bridges):
     scenario = ["--scenario_name", scenario_name, "--scenario_text", text]
     sim, sim_out = _start(folder, "hwsim", ["hwsim", *scenario, "--duration", "120",
                                             "--output_dir", os.path.join(folder, "sim"),

@@ -229,6 +229,7 @@ class Hwsim:
         self.misses = 0
         self.max_lateness = 0.0
         self.physics_s = 0.0            # wall time spent integrating, s
+        self.physics_max_s = 0.0        # the longest single integration, s
         self.lateness = []              # per tick, s
         self.log_t, self.log_x = [], []
         self._stop = False
@@ -291,7 +292,9 @@ class Hwsim:
         # (late by at most one physics step, never early).
         t0 = time.perf_counter()
         self.simulator.AdvanceTo(self.flight_t)
-        self.physics_s += time.perf_counter() - t0
+        spent = time.perf_counter() - t0
+        self.physics_s += spent
+        self.physics_max_s = max(self.physics_max_s, spent)
         commands = np.concatenate([f.output(now, self.flight_t) for f in self.firmware])
         self._cmd_port.FixValue(self.context, commands)
         self._armed_port.FixValue(self.context, np.array([float(f.armed) for f in self.firmware]))
@@ -559,6 +562,7 @@ class Hwsim:
             max_lateness_s=self.max_lateness,
             lateness_p99_s=float(np.percentile(self.lateness, 99)) if self.lateness else None,
             physics_s=self.physics_s,
+            physics_max_s=self.physics_max_s,
             faults=dict(dropped_in=self.inbound.dropped, dropped_out=self.outbound.dropped,
                         cut=self.cut_dropped, cuts_started_unix_s=self.cut_started),
             attacks_sent=self.attacks_sent,
