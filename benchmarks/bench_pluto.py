@@ -32,7 +32,9 @@ import numpy as np
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, os.path.join(HERE, os.pardir, "tests"))
+sys.path.insert(0, HERE)
 
+from bench_link import _BARE  # noqa: E402  (the same bare loop as the ground-loop benchmark)
 from link_helpers import ENV, free_tcp_ports, free_udp_ports  # noqa: E402
 
 _FIRMWARE = r"""
@@ -75,21 +77,6 @@ print("ready", flush=True)
 s = run(bridges, spec["duration"])
 json.dump(s, open(spec["out"], "w"))
 """
-
-_BARE = r"""
-import sys, time, numpy as np
-rate, duration = float(sys.argv[1]), float(sys.argv[2])
-dt = 1.0 / rate
-start = time.monotonic(); late = []
-for k in range(1, int(duration * rate) + 1):
-    deadline = start + k * dt
-    now = time.monotonic()
-    if deadline > now:
-        time.sleep(deadline - now)
-    late.append(time.monotonic() - deadline)
-print(float(np.percentile(late, 99)))
-"""
-
 
 def _start(code, *args):
     p = subprocess.Popen([sys.executable, "-c", code, *args], stdout=subprocess.PIPE,
@@ -170,7 +157,7 @@ def bare(duration, k, folder):
     out = subprocess.run([sys.executable, "-c", _BARE, "50", str(duration)],
                          capture_output=True, text=True, env=ENV, check=True).stdout
     fw.wait(timeout=30)
-    return float(out)
+    return float(out.split()[0])          # p99, s (then max, misses, ticks)
 
 
 def main():

@@ -12,7 +12,7 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-from pydrake.common.yaml import yaml_load_typed
+from .yaml_files import load_typed_file
 
 
 class StickProfileError(ValueError):
@@ -82,13 +82,7 @@ class StickProfile:
 
 def load_stick_profile(path):
     """A checked StickProfile from a YAML file; errors name the file and field."""
-    try:
-        profile = yaml_load_typed(schema=StickProfile, filename=path)
-    except OSError as e:
-        raise StickProfileError(f"--profile: cannot read {path!r} ({e.strerror})") from None
-    except (RuntimeError, ValueError, TypeError) as e:
-        raise StickProfileError(f"{path}: {e}") from None
-    return profile.check(path)
+    return load_typed_file(StickProfile, path, StickProfileError, "--profile").check(path)
 
 
 def shape_axis(raw, axis):

@@ -13,30 +13,25 @@ import numpy as np
 ENV = dict(os.environ, OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
 
 
-def free_udp_ports(k):
-    """k distinct loopback UDP ports free right now."""
-    socks, ports = [], []
-    for _ in range(k):
-        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+def _free_ports(k, kind):
+    """k distinct loopback ports of socket ``kind`` free right now (held until all are found)."""
+    socks = [socket.socket(socket.AF_INET, kind) for _ in range(k)]
+    for s in socks:
         s.bind(("127.0.0.1", 0))
-        socks.append(s)
-        ports.append(s.getsockname()[1])
+    ports = [s.getsockname()[1] for s in socks]
     for s in socks:
         s.close()
     return ports
+
+
+def free_udp_ports(k):
+    """k distinct loopback UDP ports free right now."""
+    return _free_ports(k, socket.SOCK_DGRAM)
 
 
 def free_tcp_ports(k):
     """k distinct loopback TCP ports free right now."""
-    socks, ports = [], []
-    for _ in range(k):
-        s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-        s.bind(("127.0.0.1", 0))
-        socks.append(s)
-        ports.append(s.getsockname()[1])
-    for s in socks:
-        s.close()
-    return ports
+    return _free_ports(k, socket.SOCK_STREAM)
 
 
 def link_text(folder, duration, n=2, extra="", hwsim="", top="", pluto=False):

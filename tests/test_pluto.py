@@ -105,28 +105,32 @@ def test_firmware_arms_by_aux4_only_with_throttle_low(fw):
 
 def test_firmware_flies_the_sticks_and_ignores_bad_frames(fw):
     p = PlutoProfile()
+    assert (p.angle_us_per_deg, p.yaw_rate_us_per_deg_s, p.hover_throttle_us) == (25, 2.5, 1550)
     c = Client(fw)
     c.send(msp.encode(msp.MSP_SET_RAW_RC, _rc()), fw, 0.0)
-    c.send(msp.encode(msp.MSP_SET_RAW_RC, _rc(roll=1600, pitch=1450, throttle=1600)), fw, 0.01)
+    c.send(msp.encode(msp.MSP_SET_RAW_RC, _rc(roll=1600, pitch=1450, throttle=1550)), fw, 0.01)
     out = fw.output(0.01, 0.0)
-    assert out[0] == pytest.approx(math.radians(100 / p.angle_us_per_deg))
-    assert out[1] == pytest.approx(math.radians(-50 / p.angle_us_per_deg))
-    assert out[3] == pytest.approx(p.thrust_fraction(1600) * QUAD.max_thrust)
+    # 100 us right of centre at 25 us/deg banks 4 deg right; 50 us back raises the nose 2.
+    assert out[0] == pytest.approx(math.radians(4.0))
+    assert out[1] == pytest.approx(math.radians(-2.0))
+    # The hover throttle gives the hover thrust: what the tethered calibration defines.
+    assert out[3] == pytest.approx(p.hover_thrust_fraction * QUAD.max_thrust)
     # A checksum error: never acted on, counted.
     bad = bytearray(msp.encode(msp.MSP_SET_RAW_RC, _rc(throttle=1900)))
     bad[-1] ^= 0x01
     c.send(bytes(bad), fw, 0.02)
-    assert fw.parser.bad_checksum == 1 and fw.rc[2] == 1600
+    assert fw.parser.bad_checksum == 1 and fw.rc[2] == 1550
     # A size that does not match MSP_SET_RAW_RC's 16 bytes, and a roll outside 885-2115
     # (receiver loss): not applied either.
     c.send(msp.encode(msp.MSP_SET_RAW_RC, _rc(throttle=1900)[:14]), fw, 0.03)
     c.send(msp.encode(msp.MSP_SET_RAW_RC, _rc(roll=800, throttle=1900)), fw, 0.04)
-    assert fw.counts["rc_invalid"] == 2 and fw.rc[2] == 1600
+    assert fw.counts["rc_invalid"] == 2 and fw.rc[2] == 1550
     # A yaw stick right of centre turns clockwise (yaw falls in the z-up world).
     fw.output(0.05, 0.0)
-    c.send(msp.encode(msp.MSP_SET_RAW_RC, _rc(throttle=1600, yaw=1600)), fw, 0.05)
+    c.send(msp.encode(msp.MSP_SET_RAW_RC, _rc(throttle=1550, yaw=1600)), fw, 0.05)
     yaw = fw.output(0.55, 0.0)[2]
-    assert yaw == pytest.approx(-math.radians(100 / p.yaw_rate_us_per_deg_s) * 0.5)
+    # 100 us at 2.5 us per deg/s: 40 deg/s clockwise, for 0.5 s.
+    assert yaw == pytest.approx(-math.radians(20.0))
 
 
 def test_firmware_receiver_loss_after_half_a_second(fw):
@@ -134,8 +138,10 @@ def test_firmware_receiver_loss_after_half_a_second(fw):
     c = Client(fw)
     c.send(msp.encode(msp.MSP_SET_RAW_RC, _rc()), fw, 0.0)
     c.send(msp.encode(msp.MSP_SET_RAW_RC, _rc(roll=1700, throttle=1700)), fw, 0.1)
-    assert fw.output(0.1 + RC_LOSS_S - 0.01, 0.5)[3] == pytest.approx(
-        p.thrust_fraction(1700) * QUAD.max_thrust)
+    flying = fw.output(0.1, 0.5)
+    assert flying[0] > 0 and flying[3] > p.hover_thrust_fraction * QUAD.max_thrust
+    # The last sticks are held until the loss is declared ...
+    np.testing.assert_array_equal(fw.output(0.1 + RC_LOSS_S - 0.01, 0.5), flying)
     out = fw.output(0.1 + RC_LOSS_S + 0.01, 0.6)
     assert fw.mode == "failsafe" and out[0] == 0 and out[1] == 0
     assert out[3] == pytest.approx(p.thrust_fraction(FAILSAFE_THROTTLE_US) * QUAD.max_thrust)
@@ -362,6 +368,9 @@ def test_profiles_load_and_errors_name_the_field(tmp_path):
         load_pluto_profile(str(bad))
     bad.write_text("send_rate_hz: 30\n")
     with pytest.raises(PlutoProfileError, match="send_rate_hz"):
+        load_pluto_profile(str(bad))
+    bad.write_text("althold_off_aux3_us: 1500\n")        # would switch altitude hold on
+    with pytest.raises(PlutoProfileError, match="althold_off_aux3_us"):
         load_pluto_profile(str(bad))
     bad.write_text("sned_rate_hz: 50\n")
     with pytest.raises(PlutoProfileError, match="sned_rate_hz"):

@@ -127,6 +127,22 @@ def check_bind_address(address, allow_network, where):
                               "hardware.allow_network: true to listen on a real network")
 
 
+def bind_socket(kind, address, allow_network, where):
+    """A socket of ``kind`` (socket.SOCK_DGRAM or SOCK_STREAM) bound to ``address``, loopback
+    unless the network is allowed; LinkConfigError naming ``where`` if it cannot listen."""
+    check_bind_address(address, allow_network, where)
+    sock = socket.socket(socket.AF_INET, kind)
+    if kind == socket.SOCK_STREAM:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)   # restart at once
+    try:
+        sock.bind(address)
+    except OSError as e:
+        sock.close()
+        raise LinkConfigError(f"{where}: cannot listen on {address[0]}:{address[1]}: "
+                              f"{e.strerror}") from None
+    return sock
+
+
 # --- frames ---------------------------------------------------------------------
 
 
@@ -186,7 +202,6 @@ class MavEndpoint:
 
     def __init__(self, bind, peers, system_id, component_id=1, key=None, signing=True,
                  link_id=0, allow_network=False, where="link", replay_window_s=0.2):
-        check_bind_address(bind, allow_network, where)
         if signing and (key is None or len(key) != 32):
             raise LinkConfigError(f"{where}: signing is on and needs a 32-byte key")
         self.peers = {tuple(a): frozenset(ids) for a, ids in peers.items()}
@@ -201,13 +216,7 @@ class MavEndpoint:
             self.mav.signing.sign_outgoing = True
             self.mav.signing.link_id = link_id
         self._decoder = mavlink.MAVLink(None)       # decodes only; never checks signatures
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        try:
-            self.sock.bind(bind)
-        except OSError as e:
-            self.sock.close()
-            raise LinkConfigError(f"{where}: cannot listen on {bind[0]}:{bind[1]}: "
-                                  f"{e.strerror}") from None
+        self.sock = bind_socket(socket.SOCK_DGRAM, bind, allow_network, where)
         self.sock.setblocking(False)
         self.address = self.sock.getsockname()
 

@@ -49,10 +49,11 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
-from pydrake.common.yaml import yaml_load_typed
+from ..yaml_files import load_typed_file
 
 from . import messages as msgs
-from .mavwire import LinkConfigError, MavEndpoint, load_key, parse_address, rotation_wxyz
+from .mavwire import (LinkConfigError, MavEndpoint, bind_socket, load_key, parse_address,
+                      rotation_wxyz)
 
 BACKENDS = ("vicon", "optitrack", "qualisys", "vrpn", "mock")
 # y-up (x, y, z) -> z-up (x, -z, y): a +90 deg turn about x.
@@ -137,13 +138,7 @@ class MocapConfig:
 
 def load_mocap_config(path, n):
     """A checked MocapConfig from YAML; errors name the file and the field."""
-    try:
-        config = yaml_load_typed(schema=MocapConfig, filename=path)
-    except OSError as e:
-        raise LinkConfigError(f"cannot read mocap config {path!r} ({e.strerror})") from None
-    except (RuntimeError, ValueError, TypeError) as e:
-        raise LinkConfigError(f"{path}: {e}") from None
-    return config.check(n, path)
+    return load_typed_file(MocapConfig, path, LinkConfigError, "mocap config").check(n, path)
 
 
 def _motioncapture():
@@ -290,17 +285,9 @@ class FeedSource:
     capture time counts in ``bad_frames`` and gives a frame with no bodies."""
 
     def __init__(self, m, allow_network=False):
-        from .mavwire import check_bind_address
         self.m = m
         address = parse_address(m.feed_address, "mocap.feed_address")
-        check_bind_address(address, allow_network, "mocap.feed_address")
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        try:
-            self.sock.bind(address)
-        except OSError as e:
-            self.sock.close()
-            raise MocapError(f"mocap.feed_address: cannot listen on {m.feed_address} "
-                             f"({e.strerror})") from None
+        self.sock = bind_socket(socket.SOCK_DGRAM, address, allow_network, "mocap.feed_address")
         self.bad_frames = 0
         self.mc = _motioncapture()
 

@@ -63,6 +63,8 @@ RC_FAILSAFE_LO = 885
 RC_FAILSAFE_HI = 2115
 AUX_ARM = 1500
 AUX_DISARM = 1200
+# An AUX channel in this window switches its function on (AUX4: armed; AUX3: altitude hold).
+AUX_ON_LO, AUX_ON_HI = 1300, 2100
 AUX_ALT_HOLD_OFF = 1000
 
 _DIRECTION_BYTES = frozenset(d.encode("ascii")[0] for d in DIRECTIONS)

@@ -204,7 +204,6 @@ class PlutoBridge:
         self.setpoint, self.setpoint_at, self._stamp = None, -math.inf, None
         self.landing = None              # why the bridge is landing the drone, or None
         self.attitude = (0.0, 0.0, 0.0)  # roll, pitch, yaw (rad, z-up mocap frame) read back
-        self.attitude_at = None
         self.vbat = math.nan             # battery voltage read back, V
         self.rc_sent = 0
         self.rc_refused = 0
@@ -263,7 +262,7 @@ class PlutoBridge:
             elif r.msg.get_type() not in ("HEARTBEAT", "COMMAND_LONG", "SET_ATTITUDE_TARGET"):
                 self.endpoint.reject_invalid()
 
-    def handle_pluto(self, now):
+    def handle_pluto(self):
         for f in self.pluto.receive():
             if f.direction != msp.FROM_DRONE:
                 continue
@@ -273,7 +272,6 @@ class PlutoBridge:
                     roll, pitch, heading = att
                     self.attitude = (math.radians(roll), math.radians(pitch),
                                      self.profile.yaw_from_heading(heading))
-                    self.attitude_at = now
             elif f.cmd == msp.MSP_ANALOG:
                 an = msp.decode_analog(f.payload)
                 if an is not None:
@@ -309,7 +307,7 @@ class PlutoBridge:
         self._k += 1
         k = self._k
         self.handle_ground(now)
-        self.handle_pluto(now)
+        self.handle_pluto()
         was_connected = self.pluto.connected()
         try:
             frame = msp.set_raw_rc(self.sticks(now), self.profile.stick_min_us,

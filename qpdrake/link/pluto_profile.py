@@ -10,7 +10,8 @@ is its inverse, which the Pluto-speaking simulator uses to fly the plant.
 import math
 from dataclasses import dataclass
 
-from pydrake.common.yaml import yaml_load_typed
+from ..yaml_files import load_typed_file
+from . import msp
 
 
 class PlutoProfileError(ValueError):
@@ -88,9 +89,15 @@ class PlutoProfile:
         if not self.ground_link_timeout_s < 0.5:
             raise PlutoProfileError(f"{where}.ground_link_timeout_s: must be below the "
                                     "firmware's 0.5 s RC-loss failsafe")
-        if not 1300 <= self.arm_aux4_us <= 2100 or 1300 <= self.disarm_aux4_us <= 2100:
-            raise PlutoProfileError(f"{where}: arm_aux4_us must be in 1300-2100 and "
-                                    "disarm_aux4_us outside it")
+        def on(us):
+            return msp.AUX_ON_LO <= us <= msp.AUX_ON_HI
+        if not on(self.arm_aux4_us) or on(self.disarm_aux4_us):
+            raise PlutoProfileError(f"{where}: arm_aux4_us must be in {msp.AUX_ON_LO}-"
+                                    f"{msp.AUX_ON_HI} and disarm_aux4_us outside it")
+        if on(self.althold_off_aux3_us):
+            raise PlutoProfileError(f"{where}.althold_off_aux3_us: {self.althold_off_aux3_us} "
+                                    "turns altitude hold on; it must be outside "
+                                    f"{msp.AUX_ON_LO}-{msp.AUX_ON_HI}")
         return self
 
     # --- mapping ---------------------------------------------------------------------
@@ -162,13 +169,7 @@ class PlutoProfile:
 
 def load_pluto_profile(path):
     """A checked PlutoProfile from YAML; errors name the file and field."""
-    try:
-        profile = yaml_load_typed(schema=PlutoProfile, filename=path)
-    except OSError as e:
-        raise PlutoProfileError(f"cannot read profile {path!r} ({e.strerror})") from None
-    except (RuntimeError, ValueError, TypeError) as e:
-        raise PlutoProfileError(f"{path}: {e}") from None
-    return profile.check(path)
+    return load_typed_file(PlutoProfile, path, PlutoProfileError, "profile").check(path)
 
 
 def drone_profiles(hardware, n, served=None):

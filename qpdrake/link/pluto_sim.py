@@ -34,7 +34,7 @@ import time
 import numpy as np
 
 from . import msp
-from .mavwire import LinkConfigError, check_bind_address
+from .mavwire import bind_socket
 
 RC_LOSS_S = 0.5
 FAILSAFE_THROTTLE_US = 1300
@@ -56,16 +56,8 @@ class PlutoFirmware:
         speed m/s) as its IMU and barometer would."""
         self.i, self.quad, self.profile, self.sense = index, quad, profile, sense
         self.address = address
-        where = f"hardware.drones[{index}].pluto_address"
-        check_bind_address(address, allow_network, where)
-        self.server = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-        self.server.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        try:
-            self.server.bind(address)
-        except OSError as e:
-            self.server.close()
-            raise LinkConfigError(f"{where}: cannot listen on {address[0]}:{address[1]} "
-                                  f"({e.strerror})") from None
+        self.server = bind_socket(socket.SOCK_STREAM, address, allow_network,
+                                  f"hardware.drones[{index}].pluto_address")
         self.server.listen(2)
         self.server.setblocking(False)
         self.conn = None
@@ -200,7 +192,7 @@ class PlutoFirmware:
         if self.mode == "failsafe":
             self.mode, self.failsafe_since = "normal", None
             self.event(flight_t, "sticks back: failsafe ended")
-        arm_switch = 1300 <= ch[7] <= 2100
+        arm_switch = msp.AUX_ON_LO <= ch[7] <= msp.AUX_ON_HI
         if arm_switch and not self.armed:
             if ch[2] > ARM_THROTTLE_MAX_US:
                 if self.counts["arming_refused"] == 0:
