@@ -23,11 +23,12 @@ import time
 import numpy as np
 
 from qpdrake import paper_rod_system, paper_triangle_system
-from qpdrake.closed_loop import build_closed_loop, linearize_closed_loop, linearize_vehicles
-from qpdrake.controllability import kalman_decomposition
-from qpdrake.gains import design_follower_gains
-from qpdrake.linearize import analytic_design_model, drake_design_model
-from qpdrake.loop_design import design_on_full_loop
+from qpdrake.control.loop import build_closed_loop
+from qpdrake.design.full_loop import linearize_closed_loop, linearize_vehicles
+from qpdrake.design.controllability import kalman_decomposition
+from qpdrake.design.gains import design_follower_gains
+from qpdrake.design.linearize import analytic_design_model, drake_design_model
+from qpdrake.design.loop_design import design_on_full_loop
 from qpdrake.scenario import Scenario, SystemSpec
 
 

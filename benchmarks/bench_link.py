@@ -80,7 +80,7 @@ def bare_run(rate, duration, folder):
     try:
         sim.stdout.readline()
         links = hw.drone_links(2)
-        from qpdrake.hover import hover_equilibrium
+        from qpdrake.model.hover import hover_equilibrium
         params = scenario.system.build()
         frac = hover_equilibrium(params).thrusts / np.array([q.max_thrust for q in params.quads])
         for addr, sid in links:

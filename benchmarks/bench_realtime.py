@@ -14,9 +14,9 @@ import cProfile
 import io
 import pstats
 
-from qpdrake.closed_loop import resolve_gains
+from qpdrake.design.analysis import resolve_gains
 from qpdrake.scenario import DEFAULT_SCENARIO_FILE, load_scenario
-from qpdrake.simulate import fly
+from qpdrake.flight import fly
 
 TARGET = 50.0
 

@@ -1,16 +1,40 @@
-"""qpdrake: several quadcopters carrying one cable-suspended payload, on Drake."""
+"""qpdrake: several quadcopters carrying one cable-suspended payload, on Drake.
 
-from .params import (AttitudePidGains, CableParams, ParameterError, PayloadParams, QuadParams, SystemParams,
-                     load_system_params)
-from .presets import (attitude_pid_for_bandwidth, box_payload, make_system, mdf_strip_payload, paper_rod_system,
-                      paper_triangle_system, plutox_quad, point_payload,
-                      regular_polygon_payload, triangle_plate_payload)
-from .hover import HoverEquilibrium, HoverInfeasibleError, hover_equilibrium, static_tension_split
-from .state import PlantState, StateLayout
-from .plant import PayloadQuadsPlant, PayloadQuadsPlant_, SlackCableMonitor
-from .attitude_pid import AttitudePid, AttitudePid_
-from .thrust_map import ThrustToAttitude, ThrustToAttitude_
-from .gains import FollowerGains, GainDesignSettings, LeaderModel
+The package is layered along the data flow (docs/architecture.md); each layer imports
+only from those before it:
+
+    model    parameters, presets, state layout, equations of motion, plant, hover,
+             onboard attitude PID, crash rules
+    control  thrust map, follower (PAC + CAC) and leader controllers, loop assembly
+    design   linearization, controllability, gain design, full-loop verification
+    pilot    who flies the leader: pilot model, recorded sticks, gamepad, keyboard
+    sim      simulated vehicles, mocap, simulation, monitors, metrics, outputs, replay
+    link     the real link: signed MAVLink, hardware vehicles, safety, hwsim, bridges
+    top      scenario, flight (sim or hardware), live flight, command line
+
+The names below are the public API; import them from ``qpdrake`` directly.
+"""
+
+from .model.params import (AttitudePidGains, CableParams, ParameterError, PayloadParams, QuadParams,
+                           SystemParams, load_system_params)
+from .model.presets import (attitude_pid_for_bandwidth, box_payload, make_system, mdf_strip_payload,
+                            paper_rod_system, paper_triangle_system, plutox_quad, point_payload,
+                            regular_polygon_payload, triangle_plate_payload)
+from .model.hover import HoverEquilibrium, HoverInfeasibleError, hover_equilibrium, static_tension_split
+from .model.state import PlantState, StateLayout
+from .model.plant import PayloadQuadsPlant, PayloadQuadsPlant_
+from .model.attitude_pid import AttitudePid, AttitudePid_
+from .model.crash import CrashRules
+from .control.thrust_map import ThrustToAttitude, ThrustToAttitude_
+from .control.follower import make_follower_controller
+from .control.leader import make_leader_pilot
+from .control.loop import build_closed_loop
+
+from .design.gains import FollowerGains, GainDesignSettings, LeaderModel, design_follower_gains
+from .design.analysis import analyze_scenario, resolve_gains
+from .sim.monitors import CrashMonitor, SlackCableMonitor
+from .sim.metrics import flight_metrics, performance
 from .scenario import Scenario, ScenarioError, load_scenario
+from .flight import build_diagram, fly, write_outputs
 
 __version__ = "0.1.0"

@@ -157,7 +157,7 @@ def main(argv=None):
               "hardware.key_file", file=sys.stderr)
         return 0
     if args.command == "demo":
-        from .demo import run_release_demo
+        from .sim.demo import run_release_demo
         print(f"qpdrake demo: simulating {args.duration:g} s ...", file=sys.stderr)
         metrics = run_release_demo(args.output_dir, duration=args.duration,
                                    accuracy=args.accuracy, replay=not args.no_replay)
@@ -178,8 +178,7 @@ def _load_or_report(args):
 
 
 def _simulate(args):
-    from .outputs import write_outputs
-    from .simulate import fly
+    from .flight import fly, write_outputs
     scenario, status = _load_or_report(args)
     if scenario is None:
         return status
@@ -206,10 +205,10 @@ def _simulate(args):
 
 
 def _fly(args):
-    from .fly import fly_live
-    from .gamepad import GamepadError
-    from .human_input import RecordedInputError
-    from .sticks import StickProfileError, load_stick_profile
+    from .live_flight import fly_live
+    from .pilot.gamepad import GamepadError
+    from .pilot.human_input import RecordedInputError
+    from .pilot.sticks import StickProfileError, load_stick_profile
     scenario, status = _load_or_report(args)
     if scenario is None:
         return status
@@ -302,7 +301,7 @@ def _mocap_bridge(args):
 
 
 def _linearize(args):
-    from .closed_loop import analyze_scenario
+    from .design.analysis import analyze_scenario
     from .scenario import dump_scenario, with_gains
     scenario, status = _load_or_report(args)
     if scenario is None:

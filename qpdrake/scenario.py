@@ -16,15 +16,16 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from pydrake.common.yaml import yaml_dump_typed, yaml_load, yaml_load_typed
+from pydrake.systems.analysis import GetIntegrationSchemes, SimulatorConfig
 
-from .gains import FollowerGains, GainDesignSettings, LeaderModel
-from .hover import HoverInfeasibleError, hover_equilibrium
-from .human_input import Waypoint, waypoint_trajectory
+from .design.gains import FollowerGains, GainDesignSettings, LeaderModel
+from .model.hover import HoverInfeasibleError, hover_equilibrium
+from .pilot.human_input import Waypoint, waypoint_trajectory
 from .link.mavwire import LinkConfigError
-from .link.settings import HardwareSettings, HwsimSettings
-from .mocap import MocapSettings
-from .params import ParameterError, SystemParams
-from .presets import (make_system, paper_rod_system, paper_triangle_system, plutox_quad,
+from .link.settings import HardwareSettings, HwsimSettings, LinkRates
+from .sim.mocap import MocapSettings
+from .model.params import ParameterError, SystemParams
+from .model.presets import (make_system, paper_rod_system, paper_triangle_system, plutox_quad,
                       regular_polygon_payload)
 
 # The repository's scenario file (the package is installed in place, see pyproject.toml).
@@ -96,10 +97,13 @@ class SimulationSettings:
 
     # Simulated time, s.
     duration: float = 20.0
-    # Drake integrator name and its target accuracy and largest step (s).
-    integrator: str = "runge_kutta3"
-    accuracy: float = 1e-4
-    max_step: float = 0.01
+    # Drake's integrator settings, applied with ApplySimulatorConfig: integration_scheme
+    # (a Drake integrator name), max_step_size (s), accuracy (target, relative),
+    # use_error_control, start_time (s), target_realtime_rate (1: wall clock, 0: as fast
+    # as it goes).
+    simulator_config: SimulatorConfig = field(default_factory=lambda: SimulatorConfig(
+        integration_scheme="runge_kutta3", max_step_size=0.01, accuracy=1e-4,
+        use_error_control=True))
     # Sample period of the logs, s.
     log_period: float = 0.01
     # Height of the floor, m: a quad or the payload below it has crashed.
@@ -145,8 +149,13 @@ class Scenario:
     hardware: HardwareSettings = field(default_factory=HardwareSettings)
     # The realtime hardware simulator's settings (`qpdrake hwsim`).
     hwsim: HwsimSettings = field(default_factory=HwsimSettings)
-    # Length, integrator and crash rules of `qpdrake simulate`.
+    # Length, integrator and crash rules of a simulated flight (and of hwsim's physics).
     simulation: SimulationSettings = field(default_factory=SimulationSettings)
+
+    def link_rates(self):
+        """The ground station's timing (LinkRates) for the vehicles block."""
+        return LinkRates(command_rate_hz=self.command_rate_hz,
+                         compute_delay_s=self.compute_delay_s, mocap_rate_hz=self.mocap.rate_hz)
 
     def validate(self):
         """Check the fields a run depends on; returns self."""
@@ -171,10 +180,22 @@ class Scenario:
         except ValueError as e:
             raise ScenarioError(str(e)) from None
         sim = self.simulation
-        for name in ("duration", "accuracy", "max_step", "log_period", "max_slack_s"):
+        for name in ("duration", "log_period", "max_slack_s"):
             if not getattr(sim, name) > 0:
                 raise ScenarioError(f"simulation.{name}: must be positive, got "
                                     f"{getattr(sim, name)!r}")
+        config = sim.simulator_config
+        for name in ("accuracy", "max_step_size"):
+            if not getattr(config, name) > 0:
+                raise ScenarioError(f"simulation.simulator_config.{name}: must be positive, "
+                                    f"got {getattr(config, name)!r}")
+        if config.target_realtime_rate < 0:
+            raise ScenarioError("simulation.simulator_config.target_realtime_rate: must be >= 0, "
+                                f"got {config.target_realtime_rate!r}")
+        if config.integration_scheme not in GetIntegrationSchemes():
+            raise ScenarioError("simulation.simulator_config.integration_scheme: expected one of "
+                                f"{', '.join(GetIntegrationSchemes())}, got "
+                                f"{config.integration_scheme!r}")
         if not 0 <= self.compute_delay_s < 1.0 / max(self.command_rate_hz, 1e-9):
             raise ScenarioError("compute_delay_s: must be >= 0 and below one command period, "
                                 f"got {self.compute_delay_s!r}")
@@ -236,10 +257,12 @@ def check_fields(data, schema, path=""):
     if origin is typing.Union:   # Optional[X]
         inner = [a for a in args if a is not type(None)]
         return check_fields(data, inner[0], path)
-    if dataclasses.is_dataclass(schema):
+    if dataclasses.is_dataclass(schema) or hasattr(schema, "__fields__"):
         if not isinstance(data, dict):
             raise ScenarioError(f"{path or 'scenario'}: expected a mapping of fields, got {data!r}")
-        hints = typing.get_type_hints(schema)
+        # Drake's own config structs (SimulatorConfig) list their fields in __fields__.
+        hints = (typing.get_type_hints(schema) if dataclasses.is_dataclass(schema)
+                 else {f.name: f.type for f in schema.__fields__})
         for key, value in data.items():
             where = f"{path}.{key}" if path else str(key)
             if key not in hints:

@@ -3,7 +3,7 @@
 import numpy as np
 
 from qpdrake import QuadParams, make_system, point_payload
-from qpdrake.state import PlantState
+from qpdrake.model.state import PlantState
 
 # An asymmetric 4-quad layout whose minimum-norm hover split is strictly positive.
 ASYMMETRIC_4 = [[0.30, 0.05, 0.02], [-0.20, 0.25, -0.01], [-0.25, -0.20, 0.00],

@@ -176,7 +176,7 @@ def _fly_once(folder, scenario_name, text, hwsim_args, during, stdin, timeout, b
 def pure_flight(plan_s, scenario_name="two_quad_rod"):
     """The scenario simulated without any link: (plan s, times, true states, layout, params)."""
     from qpdrake.scenario import DEFAULT_SCENARIO_FILE, load_scenario
-    from qpdrake.simulate import fly as simulate
+    from qpdrake.flight import fly as simulate
     scenario = load_scenario(DEFAULT_SCENARIO_FILE, scenario_name,
                              f"{{simulation: {{duration: {plan_s}}}}}")
     flight, logs, _ = simulate(scenario, progress=False)
@@ -187,7 +187,7 @@ def pure_flight(plan_s, scenario_name="two_quad_rod"):
 def compare_with_pure(flight, pure):
     """(payload path RMS difference m, ground peak cable error, pure peak cable error) over
     the plan, at the ground's times."""
-    from qpdrake.metrics import performance
+    from qpdrake.sim.metrics import performance
     plan_s, t_p, X_p, layout, params = pure
     log = flight.ground_log
     keep = log["t"] <= plan_s + 1e-9

@@ -9,10 +9,10 @@ from pydrake.systems.primitives import Adder, ConstantVectorSource, LogVectorOut
 
 from helpers import random_state
 from qpdrake import PayloadQuadsPlant, paper_rod_system, paper_triangle_system
-from qpdrake._math import quaternion_from_rotation
-from qpdrake.attitude_pid import (AttitudePid, AttitudePid_, roll_pitch_yaw_from_quaternions,
+from qpdrake.model.linalg import quaternion_from_rotation
+from qpdrake.model.attitude_pid import (AttitudePid, AttitudePid_, roll_pitch_yaw_from_quaternions,
                                   wrap_angle)
-from qpdrake.state import StateLayout
+from qpdrake.model.state import StateLayout
 
 
 def _plant_state(n, rpys=None, Omegas=None):

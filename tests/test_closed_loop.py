@@ -5,9 +5,10 @@ import dataclasses
 import numpy as np
 import pytest
 
-from qpdrake.closed_loop import (analyze_scenario, build_closed_loop, linearize_closed_loop,
-                                 resolve_gains)
-from qpdrake.loop_design import error_gain, loop_model
+from qpdrake.control.loop import build_closed_loop
+from qpdrake.design.analysis import analyze_scenario, resolve_gains
+from qpdrake.design.full_loop import linearize_closed_loop
+from qpdrake.design.loop_design import error_gain, loop_model
 from qpdrake.scenario import DEFAULT_SCENARIO_FILE, load_scenario
 
 
@@ -73,7 +74,7 @@ def test_design_model_gains_alone_destabilise_the_attitude_loop():
 def _nonlinear_vs_linear(eps, duration=3.0):
     import scipy.linalg
     from pydrake.systems.analysis import ResetIntegratorFromFlags, Simulator
-    from qpdrake.closed_loop import _full_tangent
+    from qpdrake.design.full_loop import _full_tangent
     scenario = load_scenario(DEFAULT_SCENARIO_FILE, "two_quad_rod")
     params = scenario.system.build()
     gains, _ = resolve_gains(scenario, params)

@@ -10,7 +10,8 @@ from pydrake.autodiffutils import ExtractGradient, ExtractValue, InitializeAutoD
 from pydrake.systems.analysis import ResetIntegratorFromFlags, Simulator
 
 from helpers import asymmetric_system, random_state
-from qpdrake import PayloadQuadsPlant, dynamics, paper_triangle_system
+from qpdrake import PayloadQuadsPlant, paper_triangle_system
+from qpdrake.model import dynamics
 
 
 def _directional_derivatives(plant, x, xdot, u, ports):

@@ -10,11 +10,11 @@ import time
 import numpy as np
 import pytest
 
-from qpdrake.fly import fly_live
-from qpdrake.gamepad import Gamepad, GamepadError, sdl
+from qpdrake.live_flight import fly_live
+from qpdrake.pilot.gamepad import Gamepad, GamepadError, sdl
 from qpdrake.scenario import DEFAULT_SCENARIO_FILE, load_scenario
-from qpdrake.simulate import fly
-from qpdrake.sticks import (AxisMap, StickProfile, StickProfileError, Sticks, load_stick_profile,
+from qpdrake.flight import fly
+from qpdrake.pilot.sticks import (AxisMap, StickProfile, StickProfileError, Sticks, load_stick_profile,
                             shape_axis, sticks_to_command)
 
 HERE = os.path.dirname(os.path.abspath(__file__))

@@ -6,11 +6,11 @@ from pydrake.systems.primitives import ControllabilityMatrix, LinearSystem
 
 from helpers import hoverable_asymmetric_system
 from qpdrake import make_system, paper_rod_system, paper_triangle_system, regular_polygon_payload
-from qpdrake.controllability import controllable_subspace, kalman_decomposition
-from qpdrake.gains import (FollowerGains, LeaderModel, _cost_and_grad,
+from qpdrake.design.controllability import controllable_subspace, kalman_decomposition
+from qpdrake.design.gains import (FollowerGains, LeaderModel, _cost_and_grad,
                            baseline_follower_gains, design_closed_loop, design_follower_gains,
                            follower_pattern, leader_gain, leader_step_response)
-from qpdrake.linearize import analytic_design_model
+from qpdrake.design.linearize import analytic_design_model
 
 
 def test_rod_spin_is_the_only_uncontrollable_mode():

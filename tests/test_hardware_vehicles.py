@@ -8,14 +8,14 @@ import numpy as np
 import pytest
 
 from link_helpers import link_text
-from qpdrake import dynamics
+from qpdrake.model import dynamics
 from qpdrake.link import messages as msgs
 from qpdrake.link.mavwire import MavEndpoint, load_key
-from qpdrake.mocap import MocapSettings, estimate_state
-from qpdrake.plant import PayloadQuadsPlant
+from qpdrake.sim.mocap import MocapSettings, estimate_state
+from qpdrake.model.plant import PayloadQuadsPlant
 from qpdrake.scenario import DEFAULT_SCENARIO_FILE, load_scenario
-from qpdrake.simulate import build_diagram
-from qpdrake.vehicles import make_simulated_vehicles
+from qpdrake.flight import build_diagram
+from qpdrake.sim.vehicles import make_simulated_vehicles
 
 
 @pytest.fixture
@@ -76,7 +76,7 @@ def test_estimate_from_the_wire_matches_the_simulated_path(scenario):
 
 def test_no_hwsim_is_a_clear_error(scenario, tmp_path):
     from qpdrake.link.hardware_vehicles import LinkError
-    from qpdrake.simulate import fly
+    from qpdrake.flight import fly
     scenario.hardware.connect_timeout_s = 0.3
     with pytest.raises(LinkError, match=r"nothing from: drone 0 \(heartbeat from 127\.0\.0\.1"):
         fly(scenario, progress=False)
@@ -102,7 +102,7 @@ def test_a_stop_signal_before_take_off_aborts_the_wait_at_once(scenario):
     import signal
     import threading
     from qpdrake.link.hardware_vehicles import LinkError
-    from qpdrake.simulate import fly
+    from qpdrake.flight import fly
     scenario.hardware.connect_timeout_s = 5.0
     before = signal.getsignal(signal.SIGUSR1)
     sent = []

@@ -4,9 +4,10 @@ import numpy as np
 import pytest
 
 from helpers import hoverable_asymmetric_system
-from qpdrake import (PayloadQuadsPlant, dynamics, make_system, paper_rod_system,
-                     paper_triangle_system, plutox_quad, point_payload, regular_polygon_payload)
-from qpdrake.linearize import TangentMap, analytic_design_model, drake_design_model
+from qpdrake import (PayloadQuadsPlant, make_system, paper_rod_system, paper_triangle_system,
+                     plutox_quad, point_payload, regular_polygon_payload)
+from qpdrake.model import dynamics
+from qpdrake.design.linearize import TangentMap, analytic_design_model, drake_design_model
 
 
 def _systems():

@@ -41,7 +41,7 @@ def link(tmp_path_factory):
             "system_id: 1}, {address: '127.0.0.1:24562', system_id: 2}]}}" % key)
     scenario = load_scenario(DEFAULT_SCENARIO_FILE, "two_quad_rod", text)
     params = scenario.system.build()
-    hv = HardwareVehicles(params, scenario)
+    hv = HardwareVehicles(params, scenario.hardware, scenario.link_rates())
     hv.open()
     sim = Hwsim(scenario)
     yield hv, sim, bytes.fromhex(key.read_text())

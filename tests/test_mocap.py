@@ -7,8 +7,8 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource
 
 from qpdrake import PayloadQuadsPlant, paper_triangle_system
-from qpdrake.demo import swinging_state
-from qpdrake.mocap import MocapEstimator, MocapSettings
+from qpdrake.sim.demo import swinging_state
+from qpdrake.sim.mocap import MocapEstimator, MocapSettings
 
 
 def _swinging_run(settings, duration=1.0):

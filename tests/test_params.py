@@ -8,7 +8,7 @@ import pytest
 from qpdrake import (ParameterError, box_payload, load_system_params, make_system,
                      mdf_strip_payload, paper_rod_system, plutox_quad, point_payload,
                      regular_polygon_payload, triangle_plate_payload)
-from qpdrake.params import validate_inertia
+from qpdrake.model.params import validate_inertia
 
 
 def _grid_inertia_of_polygon(corners, mass, steps=801):

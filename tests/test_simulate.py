@@ -12,10 +12,10 @@ import sys
 import numpy as np
 import pytest
 
-from qpdrake.metrics import performance
-from qpdrake.outputs import write_outputs
+from qpdrake.sim.metrics import performance
+from qpdrake.flight import write_outputs
 from qpdrake.scenario import DEFAULT_SCENARIO_FILE, load_scenario
-from qpdrake.simulate import fly
+from qpdrake.flight import fly
 
 
 def _flown(name, tmp_path_factory):
@@ -112,7 +112,7 @@ def test_malformed_scenario_writes_nothing(tmp_path):
 
 def test_recorded_flight_replays_exactly(tmp_path):
     """Record the leader's commands of a pilot-model flight, replay them: same flight."""
-    from qpdrake.human_input import read_recorded_input, write_recorded_input
+    from qpdrake.pilot.human_input import read_recorded_input, write_recorded_input
     short = "{simulation: {duration: 6.0}}"
     scenario = load_scenario(DEFAULT_SCENARIO_FILE, "two_quad_rod", short)
     _, logs, _ = fly(scenario, progress=False)
@@ -140,7 +140,7 @@ def test_recorded_flight_replays_exactly(tmp_path):
 
 
 def test_bad_recording_names_row_and_column(tmp_path):
-    from qpdrake.human_input import RecordedInputError, read_recorded_input
+    from qpdrake.pilot.human_input import RecordedInputError, read_recorded_input
     path = tmp_path / "bad.csv"
     path.write_text("t,roll,pitch,yaw,thrust\n0,0,0,0,0.6\n0.01,0,abc,0,0.6\n")
     with pytest.raises(RecordedInputError, match=r"bad.csv:3: column pitch"):

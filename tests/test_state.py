@@ -7,8 +7,8 @@ from pydrake.systems.framework import EventStatus
 
 from helpers import random_state
 from qpdrake import PayloadQuadsPlant, paper_triangle_system
-from qpdrake._math import rotations_from_quaternions
-from qpdrake.demo import swinging_state
+from qpdrake.model.linalg import rotations_from_quaternions
+from qpdrake.sim.demo import swinging_state
 
 
 @pytest.mark.parametrize("mode", ["thrust_moment", "thrust_vector"])
@@ -64,7 +64,7 @@ def _drift_run(stabilization_rate, duration=60.0, accuracy=1e-4):
         worst["q_out"] = max(worst["q_out"], np.max(np.abs(np.linalg.norm(q, axis=1) - 1)))
         RtR = np.einsum("kji,kjl->kil", R, R)
         worst["R_out"] = max(worst["R_out"], np.max(np.abs(RtR - np.identity(3))))
-        s = np.linalg.norm(x[L["s"]].reshape(-1, 3), axis=1)
+        s = np.linalg.norm(x[L["q"]].reshape(-1, 3), axis=1)
         quat = np.linalg.norm(x[L.all_quaternions].reshape(-1, 4), axis=1)
         worst["s_stored"] = max(worst["s_stored"], np.max(np.abs(s - 1)))
         worst["quat_stored"] = max(worst["quat_stored"], np.max(np.abs(quat - 1)))

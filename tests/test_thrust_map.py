@@ -6,7 +6,7 @@ from pydrake.autodiffutils import AutoDiffXd, ExtractGradient, ExtractValue, Ini
 from pydrake.math import RollPitchYaw, RotationMatrix
 
 from qpdrake import paper_triangle_system
-from qpdrake.thrust_map import ThrustToAttitude, ThrustToAttitude_
+from qpdrake.control.thrust_map import ThrustToAttitude, ThrustToAttitude_
 
 HOVER = [0.60, 0.65, 0.70]  # N, different per quad so a mixed-up index shows
 

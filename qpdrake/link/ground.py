@@ -18,7 +18,9 @@ import numpy as np
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import EventStatus
 
-from ..terminal import Keyboard
+from ..pilot.keyboard import Keyboard
+from ..sim.monitors import CrashMonitor
+from ..sim.progress import Progress
 from .hardware_vehicles import LinkError
 from .safety import Mode
 
@@ -85,7 +87,6 @@ def arm(hv, commands_now, confirm=None, timeout_s=3.0):
 
 def fly_hardware(flight, scenario, progress=True, confirm=None, keyboard=None, monitor_hook=None):
     """Fly ``flight`` (built with vehicles: hardware); returns (flight, logs, info) as fly()."""
-    from ..simulate import CrashMonitor, Progress
     hv = flight.vehicles
     sup = hv.supervisor
     simulator = Simulator(flight.diagram)

@@ -27,8 +27,9 @@ import time
 import numpy as np
 from pydrake.systems.framework import LeafSystem
 
-from ..mocap import estimate_state
-from ..state import StateLayout
+from ..model.hover import hover_equilibrium
+from ..sim.mocap import estimate_state
+from ..model.state import StateLayout
 from . import messages as msgs
 from .mavwire import REJECTIONS, LinkCounters, MavEndpoint, load_key, parse_address
 from .safety import Mode, SafetySupervisor
@@ -104,20 +105,21 @@ class _Body:
 class HardwareVehicles(LeafSystem):
     """Real drones over signed MAVLink (module docstring). Float only."""
 
-    def __init__(self, params, scenario, clock=time.monotonic):
+    def __init__(self, params, hardware, rates, clock=time.monotonic):
+        """params: SystemParams; hardware: HardwareSettings (addresses, keys, safety);
+        rates: LinkRates (command rate and offset, mocap rate)."""
         super().__init__()
-        hw = scenario.hardware
+        hw = hardware
         self.n = n = params.n
         hw.check(n)
         self.settings, self.params, self.clock = hw, params, clock
         self._p = params.arrays()
         self.layout = StateLayout(n, quad_attitudes=True)
-        self.period = 1.0 / scenario.command_rate_hz
-        self.mocap_rate = scenario.mocap.rate_hz
+        self.period = 1.0 / rates.command_rate_hz
+        self.mocap_rate = rates.mocap_rate_hz
         self.links = hw.drone_links(n)
         self.ground = parse_address(hw.ground_address, "hardware.ground_address")
         self.mocap = parse_address(hw.mocap_address, "hardware.mocap_address")
-        from ..hover import hover_equilibrium
         hover = hover_equilibrium(params, check_thrust_limits=False)
         self.supervisor = SafetySupervisor(
             hw, hover.thrusts, [q.max_thrust for q in params.quads],
@@ -131,7 +133,7 @@ class HardwareVehicles(LeafSystem):
         self._state_index = self.DeclareDiscreteState(size + self._health_size)
         self.DeclareVectorInputPort("commands", 4 * n)
         self.DeclarePeriodicDiscreteUpdateEvent(self.period, 0.0, self._tick)
-        self.DeclarePeriodicPublishEvent(self.period, scenario.compute_delay_s, self._send)
+        self.DeclarePeriodicPublishEvent(self.period, rates.compute_delay_s, self._send)
         ticket = {self.xd_ticket()}
         self.DeclareVectorOutputPort("measured_state", size, self._calc_state,
                                      prerequisites_of_calc=ticket)

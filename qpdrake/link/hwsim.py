@@ -32,12 +32,13 @@ from functools import partial
 
 import numpy as np
 from pydrake.math import RollPitchYaw, RotationMatrix
-from pydrake.systems.analysis import ResetIntegratorFromFlags, Simulator
+from pydrake.systems.analysis import ApplySimulatorConfig, Simulator
 from pydrake.systems.framework import DiagramBuilder, LeafSystem
 
-from .. import dynamics
-from ..attitude_pid import AttitudePid
-from ..plant import PayloadQuadsPlant
+from ..model import dynamics
+from ..model.attitude_pid import AttitudePid
+from ..model.crash import CrashRules
+from ..model.plant import PayloadQuadsPlant
 from . import messages as msgs
 from .mavwire import (LinkConfigError, MavEndpoint, load_key, mavlink, parse_address,
                       signing_timestamp)
@@ -252,8 +253,7 @@ class Hwsim:
         self.plant = plant
         self.simulator = Simulator(self.diagram)
         sim = sc.simulation
-        ResetIntegratorFromFlags(self.simulator, sim.integrator, sim.max_step)
-        self.simulator.get_mutable_integrator().set_target_accuracy(sim.accuracy)
+        ApplySimulatorConfig(sim.simulator_config, self.simulator)
         self.context = self.simulator.get_mutable_context()
         self.plant_context = plant.GetMyMutableContextFromRoot(self.context)
         start = sc.target if not sc.pilot.waypoints else sc.pilot.waypoints[0].position
@@ -265,9 +265,10 @@ class Hwsim:
         self._armed_port.FixValue(self.context, np.zeros(self.n))
         self.layout = plant.layout
         self._p = params.arrays()
-        self._max_tilt = np.radians([q.max_tilt_deg + sc.simulation.tilt_margin_deg
-                                     for q in params.quads])
-        self._slack_since = None
+        # The floor is a landing here, not a crash: touchdown is judged in _check.
+        self.rules = CrashRules(params, self.layout, floor_z=None,
+                                tilt_margin_deg=sc.simulation.tilt_margin_deg,
+                                max_slack_s=sc.simulation.max_slack_s)
         self.simulator.Initialize()
 
     def state(self):
@@ -301,28 +302,18 @@ class Hwsim:
 
     def _check(self, t):
         x = self.plant_context.get_continuous_state_vector().CopyToVector()
-        if not np.all(np.isfinite(x)):
-            self.crash = (t, "non-finite state")
-            return
-        st = self.layout.unpack(x)
-        # On the floor: the payload's centre of mass as low as it sits when resting there
-        # (the ground station uses the same height to decide it has touched down).
-        floor = self.scenario.simulation.floor_z + self.scenario.hardware.touchdown_height_m
-        if st.x0[2] <= floor:
-            self.touchdown = dict(time_s=t, sink_speed_mps=float(-st.v0[2]))
-            return
-        tilt = np.arccos(np.clip(st.R[:, 2, 2], -1, 1))
-        if np.any(tilt > self._max_tilt):
-            i = int(np.argmax(tilt - self._max_tilt))
-            self.crash = (t, f"quad {i} tilted {np.degrees(tilt[i]):.1f} deg")
-            return
-        tension = self.plant.GetOutputPort("cable_tensions").Eval(self.plant_context)
-        if np.any(tension < 0):
-            self._slack_since = t if self._slack_since is None else self._slack_since
-            if t - self._slack_since > self.scenario.simulation.max_slack_s:
-                self.crash = (t, f"cable {int(np.argmin(tension))} slack")
-        else:
-            self._slack_since = None
+        if np.all(np.isfinite(x)):
+            # On the floor: the payload's centre of mass as low as it sits when resting there
+            # (the ground station uses the same height to decide it has touched down).
+            st = self.layout.unpack(x)
+            floor = self.scenario.simulation.floor_z + self.scenario.hardware.touchdown_height_m
+            if st.x0[2] <= floor:
+                self.touchdown = dict(time_s=t, sink_speed_mps=float(-st.v0[2]))
+                return
+        why = self.rules.check_state(x) or self.rules.check_tension(
+            t, self.plant.GetOutputPort("cable_tensions").Eval(self.plant_context))
+        if why:
+            self.crash = (t, why)
 
     # --- wire -----------------------------------------------------------------------
 
@@ -472,13 +463,13 @@ class Hwsim:
 
     def start_meshcat(self):
         from pydrake.geometry import Meshcat
-        from ..replay import add_geometry
+        from ..sim.replay import add_geometry
         self._meshcat = Meshcat()
         add_geometry(self._meshcat, self.params)
         print(f"hwsim: Meshcat at {self._meshcat.web_url()}", flush=True)
 
     def _draw(self, st):
-        from ..replay import pose_bodies
+        from ..sim.replay import pose_bodies
         pose_bodies(self._meshcat.SetTransform, self._meshcat.SetProperty, self._p, st)
 
     # --- the loop -------------------------------------------------------------------

@@ -49,7 +49,7 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
-from ..yaml_files import load_typed_file
+from ..model.yaml_files import load_typed_file
 
 from . import messages as msgs
 from .mavwire import (LinkConfigError, MavEndpoint, bind_socket, load_key, parse_address,

@@ -10,7 +10,7 @@ is its inverse, which the Pluto-speaking simulator uses to fly the plant.
 import math
 from dataclasses import dataclass
 
-from ..yaml_files import load_typed_file
+from ..model.yaml_files import load_typed_file
 from . import msp
 
 

@@ -11,6 +11,18 @@ from .mavwire import LinkConfigError, parse_address
 
 
 @dataclass
+class LinkRates:
+    """The ground station's timing, shared by simulated and hardware vehicles."""
+
+    # Rate of attitude commands to every drone, Hz.
+    command_rate_hz: float = 100.0
+    # Time from a mocap frame to the commands computed from it being sent, s.
+    compute_delay_s: float = 0.002
+    # Motion-capture frame rate, Hz.
+    mocap_rate_hz: float = 100.0
+
+
+@dataclass
 class DroneLink:
     """One drone on the wire."""
 

@@ -6,8 +6,8 @@ zero when cable i hangs straight and the payload is level, 2 and 2 at worst.
 
 import numpy as np
 
-from . import dynamics
-from .controllability import collinear_spin_axis
+from ..model import dynamics
+from ..design.controllability import collinear_spin_axis
 
 
 def performance(layout, params, states):

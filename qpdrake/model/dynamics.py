@@ -20,7 +20,7 @@ No function here keeps state between calls.
 
 import numpy as np
 
-from ._math import cross, quaternion_rates, solve_spd
+from .linalg import cross, quaternion_rates, solve_spd
 
 E3 = np.array([0.0, 0.0, 1.0])
 
@@ -84,9 +84,9 @@ def state_derivative(p, layout, x, inputs, k_stab):
     a0, dOmega0, domega, _ = payload_cable_accelerations(p, st.R0, st.Omega0, st.q, st.omega, u)
     xdot = np.zeros_like(x)
     xdot[layout["x0"]] = x[layout["v0"]]
-    s = x[layout["s"]].reshape(n, 3)
+    s = x[layout["q"]].reshape(n, 3)
     s_sq = (s * s).sum(1)
-    xdot[layout["s"]] = (cross(st.omega, s) + k_stab * (1.0 - s_sq)[:, None] * s).ravel()
+    xdot[layout["q"]] = (cross(st.omega, s) + k_stab * (1.0 - s_sq)[:, None] * s).ravel()
     xdot[layout["v0"]] = a0
     xdot[layout["Omega0"]] = dOmega0
     omega_raw = x[layout["omega"]].reshape(n, 3)

@@ -20,8 +20,8 @@ from dataclasses import dataclass
 import numpy as np
 from pydrake.systems.primitives import Linearize
 
-from ._math import hat
-from .hover import hover_equilibrium
+from ..model.linalg import hat
+from ..model.hover import hover_equilibrium
 
 E3 = np.array([0.0, 0.0, 1.0])
 C = np.array([[1.0, 0.0], [0.0, 1.0], [0.0, 0.0]])
@@ -121,7 +121,7 @@ class TangentMap:
             T[rows, col:col + block.shape[1]] = block
 
         for half, (pos, quat0, s, quat), in enumerate(
-                [(L["x0"], L["quat0"], L["s"], L["quat"] if self.quad_attitudes else None),
+                [(L["x0"], L["quat0"], L["q"], L["quat"] if self.quad_attitudes else None),
                  (L["v0"], L["Omega0"], L["omega"], L["Omega"] if self.quad_attitudes else None)]):
             off = half * k
             put(pos, off, np.identity(3))
@@ -153,7 +153,7 @@ def drake_design_model(params, stabilization_rate=10.0):
     Returns (A0, B0, invariance_error) where invariance_error = |A T - T A0|
     (max abs), a check that the tangent map is right.
     """
-    from .plant import PayloadQuadsPlant
+    from ..model.plant import PayloadQuadsPlant
     plant = PayloadQuadsPlant(params, input_mode="thrust_vector",
                               stabilization_rate=stabilization_rate)
     context = plant.CreateDefaultContext()

@@ -22,9 +22,9 @@ import numpy as np
 from pydrake.systems.framework import DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import PassThrough
 
-from .hover import hover_equilibrium
+from ..model.hover import hover_equilibrium
 from .human_input import write_recorded_input
-from .state import StateLayout
+from ..model.state import StateLayout
 from .sticks import sticks_to_command
 
 KEY_STEP_MPS = 0.1
@@ -128,7 +128,7 @@ class InputRecorder(LeafSystem):
 def make_live_input(kind, scenario, params, source, profile=None):
     """The live person as a Diagram with make_human_input's ports; returns (diagram, system)
     where system is the LiveSticks or KeyboardTarget (its ``events`` log what happened)."""
-    from .follower import make_leader_pilot
+    from ..control.leader import make_leader_pilot
     period = 1.0 / scenario.command_rate_hz
     builder = DiagramBuilder()
     size = StateLayout(params.n, quad_attitudes=True).size

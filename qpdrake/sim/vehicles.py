@@ -1,6 +1,6 @@
 """The simulated Vehicles block: plant + onboard attitude PIDs + motion capture.
 
-Its ports are the contract a hardware replacement must keep (issue #5):
+Its ports are the contract the hardware replacement (link.hardware_vehicles) keeps:
 
 - input  ``commands`` (4n): per quad [roll_d (rad), pitch_d (rad), yaw_d (rad), thrust_d (N)],
   what a ground station sends a drone;
@@ -12,20 +12,8 @@ Its ports are the contract a hardware replacement must keep (issue #5):
 
 from pydrake.systems.framework import DiagramBuilder
 
-from .attitude_pid import AttitudePid
+from ..model.airframe import add_plant_and_pids
 from .mocap import MocapEstimator, MocapSettings
-from .plant import PayloadQuadsPlant
-
-
-def add_plant_and_pids(builder, params):
-    """Add the plant and the onboard attitude PIDs (reading their own IMU: the true state)
-    to ``builder``, wired together; returns (plant, pid). The PID's ``commands`` input is
-    left open."""
-    plant = builder.AddNamedSystem("plant", PayloadQuadsPlant(params))
-    pid = builder.AddNamedSystem("attitude_pid", AttitudePid(params.quads))
-    builder.Connect(pid.GetOutputPort("thrust_moment"), plant.get_input_port())
-    builder.Connect(plant.GetOutputPort("state"), pid.GetInputPort("plant_state"))
-    return plant, pid
 
 
 def make_simulated_vehicles(params, mocap=None):

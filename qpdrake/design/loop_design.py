@@ -8,7 +8,7 @@ rod. So the gains are refined on Drake's linearization of the full loop:
 
     z' = (A_base - B_f K_err C_f) z
 
-where z are the reduced full-loop coordinates (closed_loop.full_loop_names),
+where z are the reduced full-loop coordinates (full_loop.full_loop_names),
 K_err holds PAC/CAC in exactly the paper's pattern acting on the online errors
 (FollowerErrors), B_f is the effect of the followers' thrust-vector deviations
 through ThrustToAttitude and the PIDs, and A_base is everything else (vehicles,
@@ -20,12 +20,13 @@ from dataclasses import dataclass
 import numpy as np
 from pydrake.systems.primitives import Linearize
 
-from .closed_loop import full_loop_names, linearize_vehicles
-from .follower import FollowerErrors, make_leader_pilot, pac_cac_matrices
+from .full_loop import full_loop_names, linearize_vehicles
+from ..control.follower import FollowerErrors, pac_cac_matrices
+from ..control.leader import make_leader_pilot
 from .gains import FollowerGains, structured_lqr
-from .hover import hover_equilibrium
-from .plant import PayloadQuadsPlant
-from .thrust_map import ThrustToAttitude
+from ..model.hover import hover_equilibrium
+from ..model.plant import PayloadQuadsPlant
+from ..control.thrust_map import ThrustToAttitude
 
 
 @dataclass

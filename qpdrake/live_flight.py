@@ -19,8 +19,8 @@ import sys
 import numpy as np
 from pydrake.systems.framework import EventStatus, LeafSystem
 
-from .metrics import performance
-from .state import StateLayout
+from .sim.metrics import performance
+from .model.state import StateLayout
 
 
 class LiveView(LeafSystem):
@@ -37,7 +37,7 @@ class LiveView(LeafSystem):
         if health_names:
             self.DeclareVectorInputPort("link_health", len(health_names))
         if meshcat is not None:
-            from .replay import add_geometry
+            from .sim.replay import add_geometry
             add_geometry(meshcat, params)
             self.DeclarePeriodicPublishEvent(1.0 / 30.0, 0.0, self._draw)
         if stream is not None:
@@ -47,7 +47,7 @@ class LiveView(LeafSystem):
         return self.layout.unpack(self.get_input_port(0).Eval(context))
 
     def _draw(self, context):
-        from .replay import pose_bodies
+        from .sim.replay import pose_bodies
         pose_bodies(self.meshcat.SetTransform, self.meshcat.SetProperty, self._p,
                     self._state(context))
 
@@ -73,12 +73,11 @@ def fly_live(scenario, input_kind, output_dir, replay_file=None, profile=None, d
 
     ``source``: a gamepad-like object with ``read()`` (default: the first SDL gamepad);
     ``keyboard``: a terminal.Keyboard (default: this terminal)."""
-    from .closed_loop import resolve_gains
-    from .live_input import InputRecorder, make_live_input
-    from .outputs import write_outputs
-    from .simulate import build_diagram, fly
-    from .sticks import StickProfile
-    from .terminal import Keyboard
+    from .design.analysis import resolve_gains
+    from .pilot.live_input import InputRecorder, make_live_input
+    from .flight import build_diagram, fly, write_outputs
+    from .pilot.sticks import StickProfile
+    from .pilot.keyboard import Keyboard
     if duration is not None:
         scenario = dataclasses.replace(scenario, simulation=dataclasses.replace(
             scenario.simulation, duration=float(duration)))
@@ -94,7 +93,7 @@ def fly_live(scenario, input_kind, output_dir, replay_file=None, profile=None, d
     elif input_kind == "gamepad":
         profile = profile or StickProfile()
         if source is None:
-            from .gamepad import Gamepad
+            from .pilot.gamepad import Gamepad
             source = Gamepad(profile)
         human, live = make_live_input("gamepad", scenario, params, source, profile)
     elif input_kind == "keyboard":

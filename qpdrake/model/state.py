@@ -3,10 +3,10 @@
 Layout (configuration first, then velocities, each block contiguous so the
 dynamics can work on all cables at once):
 
-    x0 (3)  s (3n)  quat0 (4)  [quat (4n)]  |  v0 (3)  Omega0 (3)  omega (3n)  [Omega (3n)]
+    x0 (3)  q (3n)  quat0 (4)  [quat (4n)]  |  v0 (3)  Omega0 (3)  omega (3n)  [Omega (3n)]
 
 - x0: payload centre of mass, world, m;  quat0: payload attitude [w, x, y, z];
-- s: cable directions q_i (unit after normalisation on read), quad -> attachment;
+- q: cable directions q_i (unit after normalisation on read), quad -> attachment;
 - quat: quad attitudes [w, x, y, z] (thrust-moment mode only);
 - v0: payload velocity, world, m/s;  Omega0: payload angular velocity, body, rad/s;
 - omega: cable angular velocities, world, rad/s (perpendicular to q_i on read);
@@ -22,7 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ._math import quaternion_from_rotation, rotations_from_quaternions
+from .linalg import quaternion_from_rotation, rotations_from_quaternions
 
 
 @dataclass
@@ -45,7 +45,7 @@ class StateLayout:
     def __init__(self, n, quad_attitudes):
         self.n = n
         self.quad_attitudes = quad_attitudes
-        sizes = [("x0", 3), ("s", 3 * n), ("quat0", 4)]
+        sizes = [("x0", 3), ("q", 3 * n), ("quat0", 4)]
         if quad_attitudes:
             sizes.append(("quat", 4 * n))
         self.num_positions = sum(k for _, k in sizes)
@@ -79,7 +79,7 @@ class StateLayout:
     def unpack(self, x):
         """PlantState from a state vector (normalising rotations and cable directions)."""
         n = self.n
-        s = x[self["s"]].reshape(n, 3)
+        s = x[self["q"]].reshape(n, 3)
         norms = np.sqrt(np.sum(s * s, axis=1))
         q = s / norms[:, None]
         omega_raw = x[self["omega"]].reshape(n, 3)
@@ -108,7 +108,7 @@ class StateLayout:
         x[self["quat0"]] = quaternion_from_rotation(st.R0)
         x[self["v0"]] = st.v0
         x[self["Omega0"]] = st.Omega0
-        x[self["s"]] = q.ravel()
+        x[self["q"]] = q.ravel()
         x[self["omega"]] = omega.ravel()
         if self.quad_attitudes:
             R = np.identity(3)[None].repeat(n, 0) if st.R is None else np.asarray(st.R, float)

@@ -118,8 +118,8 @@ def make_human_input(scenario, params):
     """
     from pydrake.systems.framework import DiagramBuilder
     from pydrake.systems.primitives import PassThrough, TrajectorySource
-    from .follower import make_leader_pilot
-    from .state import StateLayout
+    from ..control.leader import make_leader_pilot
+    from ..model.state import StateLayout
     builder = DiagramBuilder()
     size = StateLayout(params.n, quad_attitudes=True).size
     if scenario.pilot.kind == "recorded":

@@ -14,9 +14,9 @@ import numpy as np
 from pydrake.systems.framework import LeafSystem
 from scipy.spatial.transform import Rotation
 
-from . import dynamics
-from ._math import cross
-from .state import PlantState, StateLayout
+from ..model import dynamics
+from ..model.linalg import cross
+from ..model.state import PlantState, StateLayout
 
 
 @dataclass

@@ -177,7 +177,7 @@ def baseline_follower_gains(params, settings=None):
     a, n = params.arrays(), params.n
     w, zeta = settings.baseline_frequency, settings.baseline_damping
     from .linearize import HAT_E3_C
-    from ._math import hat
+    from ..model.linalg import hat
     g = FollowerGains()
     for i in range(1, n):
         m_eff = a["m"][i] + a["m0"] / n

@@ -10,7 +10,7 @@ from pydrake.autodiffutils import AutoDiffXd
 from pydrake.systems.framework import LeafSystem_
 from pydrake.systems.scalar_conversion import TemplateSystem
 
-from .attitude_pid import _atan2, _clip, _select, _value
+from ..model.attitude_pid import _atan2, _clip, _select, _value
 
 MODES = ("small_angle", "exact")
 

@@ -13,7 +13,7 @@ Two input modes share those equations:
 
 import numpy as np
 from pydrake.autodiffutils import AutoDiffXd
-from pydrake.systems.framework import EventStatus, LeafSystem_
+from pydrake.systems.framework import LeafSystem_
 from pydrake.systems.scalar_conversion import TemplateSystem
 
 from . import dynamics
@@ -152,42 +152,3 @@ def PayloadQuadsPlant_(T):
 
 
 PayloadQuadsPlant = PayloadQuadsPlant_[None]
-
-
-class SlackCableMonitor:
-    """Simulator monitor that stops (or warns) when a cable's tension goes negative.
-
-    The taut-cable model is wrong once T_i < 0, so a simulation must not carry
-    on silently. Use ``simulator.set_monitor(SlackCableMonitor(plant, ...))``;
-    every detection is kept in ``events`` as (time_s, cable_index, tension_N).
-    action: "stop" ends the simulation with a message naming time and cable;
-    "warn" records and prints once per cable, then carries on.
-    """
-
-    def __init__(self, plant, action="stop", printer=print):
-        if action not in ("stop", "warn"):
-            raise ValueError(f"action: expected 'stop' or 'warn', got {action!r}")
-        self._plant = plant
-        self._port = plant.GetOutputPort("cable_tensions")
-        self.action = action
-        self.events = []
-        self._warned = set()
-        self._printer = printer
-
-    def __call__(self, root_context):
-        context = self._plant.GetMyContextFromRoot(root_context)
-        tension = self._port.Eval(context)
-        t = root_context.get_time()
-        for i, Ti in enumerate(tension):
-            if Ti < 0:
-                self.events.append((t, i, float(Ti)))
-                message = (f"cable {i} went slack at t = {t:.4f} s (tension {Ti:.4g} N); "
-                           "the taut-cable model is no longer valid")
-                if self.action == "stop":
-                    return EventStatus.ReachedTermination(self._plant, message)
-                if i not in self._warned:
-                    self._warned.add(i)
-                    self._printer("warning: " + message)
-        return EventStatus.Succeeded()
-
-

@@ -7,9 +7,8 @@ import subprocess
 
 import numpy as np
 
-from ._math import vee
+from ..model.linalg import vee
 from .metrics import flight_metrics, performance
-from .scenario import dump_scenario, with_gains
 
 
 def write_diagram_picture(diagram, folder):
@@ -81,8 +80,10 @@ def _plots(folder, params, layout, logs):
     plt.close(fig)
 
 
-def write_outputs(folder, scenario, scenario_name, flight, logs, info, replay=True):
-    """Write metrics.json, trajectory.npz, the plots, replay.html, the diagram, scenario.yaml."""
+def write_outputs(folder, scenario_name, flight, logs, info, replay=True):
+    """Write metrics.json, trajectory.npz, the plots, replay.html and the diagram into
+    ``folder``; returns (metrics dict, a note on the diagram picture or None). The
+    scenario itself is written one layer up (flight.write_outputs)."""
     os.makedirs(folder, exist_ok=True)
     layout = flight.layout
     metrics = flight_metrics(layout, flight.params, logs, info)
@@ -107,8 +108,6 @@ def write_outputs(folder, scenario, scenario_name, flight, logs, info, replay=Tr
     message = write_diagram_picture(flight.diagram, folder)
     if message:
         metrics["diagram_note"] = message
-    with open(os.path.join(folder, "scenario.yaml"), "w") as f:
-        f.write(dump_scenario(with_gains(scenario, flight.gains), scenario_name or "scenario"))
     with open(os.path.join(folder, "metrics.json"), "w") as f:
         json.dump(metrics, f, indent=2)
     return metrics, message

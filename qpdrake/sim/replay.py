@@ -10,7 +10,7 @@ import numpy as np
 from pydrake.geometry import Box, Cylinder, Meshcat, MeshcatAnimation, MeshcatParams, Rgba, Sphere
 from pydrake.math import RigidTransform, RotationMatrix
 
-from . import dynamics
+from ..model import dynamics
 
 
 def _payload_extent(rho):

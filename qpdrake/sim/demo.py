@@ -11,14 +11,15 @@ import os
 import time
 
 import numpy as np
-from pydrake.systems.analysis import Simulator, ResetIntegratorFromFlags
+from pydrake.systems.analysis import ApplySimulatorConfig, Simulator, SimulatorConfig
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput
 
-from . import dynamics
-from .plant import PayloadQuadsPlant, SlackCableMonitor
-from .presets import paper_rod_system
-from .simulate import Progress
+from ..model import dynamics
+from ..model.plant import PayloadQuadsPlant
+from .monitors import SlackCableMonitor
+from ..model.presets import paper_rod_system
+from .progress import Progress
 
 
 def swinging_state(plant, swing_deg=15.0, twist_rate=0.4):
@@ -52,8 +53,8 @@ def run_release_demo(output_dir, duration=10.0, accuracy=1e-8, params=None, repl
     diagram = builder.Build()
 
     simulator = Simulator(diagram)
-    ResetIntegratorFromFlags(simulator, "runge_kutta5", 0.01)
-    simulator.get_mutable_integrator().set_target_accuracy(accuracy)
+    ApplySimulatorConfig(SimulatorConfig(integration_scheme="runge_kutta5", max_step_size=0.01,
+                                         accuracy=accuracy), simulator)
     context = simulator.get_mutable_context()
     plant_context = plant.GetMyContextFromRoot(context)
     plant.SetState(plant_context, swinging_state(plant))
@@ -86,7 +87,7 @@ def run_release_demo(output_dir, duration=10.0, accuracy=1e-8, params=None, repl
     times, states = slog.sample_times(), slog.data().T
     drift = np.array([conserved(x) for x in states]) - conserved(x_start)
     L = plant.layout
-    s_norm = np.linalg.norm(states[:, L["s"]].reshape(len(times), -1, 3), axis=2)
+    s_norm = np.linalg.norm(states[:, L["q"]].reshape(len(times), -1, 3), axis=2)
     quat_norm = np.linalg.norm(states[:, L.all_quaternions].reshape(len(times), -1, 4), axis=2)
     t_end = context.get_time()
     metrics = dict(

@@ -1,0 +1,19 @@
+"""The vehicles' own physics wired together: the plant and each drone's onboard attitude PID.
+
+Simulated flight (sim.vehicles), the loop assembly (control.loop) and the linear analysis
+(design.full_loop) all fly this.
+"""
+
+from .attitude_pid import AttitudePid
+from .plant import PayloadQuadsPlant
+
+
+def add_plant_and_pids(builder, params):
+    """Add the plant and the onboard attitude PIDs (reading their own IMU: the true state)
+    to ``builder``, wired together; returns (plant, pid). The PID's ``commands`` input is
+    left open."""
+    plant = builder.AddNamedSystem("plant", PayloadQuadsPlant(params))
+    pid = builder.AddNamedSystem("attitude_pid", AttitudePid(params.quads))
+    builder.Connect(pid.GetOutputPort("thrust_moment"), plant.get_input_port())
+    builder.Connect(plant.GetOutputPort("state"), pid.GetInputPort("plant_state"))
+    return plant, pid

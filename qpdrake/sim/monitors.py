@@ -1,0 +1,84 @@
+"""Simulator monitors that end a run at the first crash (model.crash's rules).
+
+``CrashMonitor`` judges a whole flight (the Vehicles block's true state and tensions) at
+the log rate; ``SlackCableMonitor`` watches a bare plant's cable tensions at every step.
+"""
+
+from pydrake.systems.framework import EventStatus
+
+from ..model.crash import CrashRules
+
+
+class CrashMonitor:
+    """Ends the simulation at the first crash and remembers why (Simulator monitor).
+
+    flight: a FlightDiagram; settings: the scenario's SimulationSettings (floor_z,
+    tilt_margin_deg, max_slack_s, log_period); progress: called with the time at each step.
+    On hardware there is no tension sensor, so the slack rule is left out there.
+    """
+
+    def __init__(self, flight, settings, progress=None):
+        self.flight, self.settings, self.progress = flight, settings, progress
+        self.rules = CrashRules(flight.params, flight.layout, floor_z=settings.floor_z,
+                                tilt_margin_deg=settings.tilt_margin_deg,
+                                max_slack_s=settings.max_slack_s)
+        self._last_check = -float("inf")
+        self.reason, self.time = None, None
+
+    def __call__(self, root):
+        t = root.get_time()
+        if self.progress:
+            self.progress(t)
+        # Nothing changes between log samples that a crash rule could see sooner (on
+        # hardware this also keeps the check's cost out of each realtime tick).
+        if t - self._last_check < self.settings.log_period - 1e-12:
+            return EventStatus.Succeeded()
+        self._last_check = t
+        vehicles = self.flight.vehicles
+        vc = vehicles.GetMyContextFromRoot(root)
+        why = self.rules.check_state(vehicles.GetOutputPort("true_state").Eval(vc))
+        if why is None and not self.flight.hardware:
+            why = self.rules.check_tension(t, vehicles.GetOutputPort("cable_tensions").Eval(vc))
+        if why is None:
+            return EventStatus.Succeeded()
+        self.reason, self.time = why, t
+        return EventStatus.ReachedTermination(self.flight.diagram, f"crash at t = {t:.3f} s: {why}")
+
+
+class SlackCableMonitor:
+    """Simulator monitor that stops (or warns) when a cable's tension goes negative.
+
+    The taut-cable model is wrong once T_i < 0, so a simulation must not carry
+    on silently. Use ``simulator.set_monitor(SlackCableMonitor(plant, ...))``;
+    every detection is kept in ``events`` as (time_s, cable_index, tension_N).
+    action: "stop" ends the simulation with a message naming time and cable;
+    "warn" records and prints once per cable, then carries on.
+    """
+
+    def __init__(self, plant, action="stop", printer=print):
+        if action not in ("stop", "warn"):
+            raise ValueError(f"action: expected 'stop' or 'warn', got {action!r}")
+        self._plant = plant
+        self._rules = CrashRules(plant.params, plant.layout)
+        self._port = plant.GetOutputPort("cable_tensions")
+        self.action = action
+        self.events = []
+        self._warned = set()
+        self._printer = printer
+
+    def __call__(self, root_context):
+        context = self._plant.GetMyContextFromRoot(root_context)
+        tension = self._port.Eval(context)
+        t = root_context.get_time()
+        for i, Ti, _ in self._rules.slack(t, tension):
+            self.events.append((t, i, Ti))
+            message = (f"cable {i} went slack at t = {t:.4f} s (tension {Ti:.4g} N); "
+                       "the taut-cable model is no longer valid")
+            if self.action == "stop":
+                return EventStatus.ReachedTermination(self._plant, message)
+            if i not in self._warned:
+                self._warned.add(i)
+                self._printer("warning: " + message)
+        return EventStatus.Succeeded()
+
+

@@ -1,0 +1,133 @@
+"""The package's house rules, read from its own source (docs/architecture.md):
+
+- every module belongs to one layer, and imports (function-level ones included) go only
+  to its own layer or the layers below it;
+- no import cycles among modules;
+- no module much over 500 lines.
+"""
+
+import ast
+import pathlib
+
+import pytest
+
+ROOT = pathlib.Path(__file__).resolve().parents[1] / "qpdrake"
+# Lowest first; the modules directly in qpdrake/ are the top layer.
+LAYERS = ["model", "control", "design", "pilot", "sim", "link"]
+TOP = len(LAYERS)
+MAX_LINES = 500
+
+
+def _modules():
+    out = {}
+    for f in sorted(ROOT.rglob("*.py")):
+        parts = ("qpdrake",) + f.relative_to(ROOT).with_suffix("").parts
+        name = ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+        out[name] = f
+    return out
+
+
+MODULES = _modules()
+
+
+def layer(name):
+    """Layer index of a module or package name under qpdrake."""
+    parts = name.split(".")
+    if len(parts) >= 2 and parts[1] in LAYERS:
+        return LAYERS.index(parts[1])
+    return TOP
+
+
+def imports(name, path):
+    """The qpdrake modules ``name`` imports, anywhere in its body, as (target, line)."""
+    package = name if path.name == "__init__.py" else name.rsplit(".", 1)[0]
+    found = []
+    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+        if isinstance(node, ast.ImportFrom):
+            if node.level:
+                base = package.split(".")[: len(package.split(".")) - node.level + 1]
+                base = ".".join(base + ([node.module] if node.module else []))
+            else:
+                base = node.module or ""
+            for alias in node.names:
+                full = f"{base}.{alias.name}"
+                found.append((full if full in MODULES else base, node.lineno))
+        elif isinstance(node, ast.Import):
+            found += [(a.name, node.lineno) for a in node.names]
+    return [(t, line) for t, line in found if t in MODULES and t != name]
+
+
+GRAPH = {name: imports(name, path) for name, path in MODULES.items()}
+
+
+def test_every_module_has_a_layer_folder_or_is_top_level():
+    for name in MODULES:
+        parts = name.split(".")
+        assert len(parts) <= 2 or parts[1] in LAYERS, f"{name}: not in a layer folder"
+
+
+def test_no_import_reaches_a_higher_layer():
+    bad = []
+    for name, targets in GRAPH.items():
+        if name == "qpdrake":
+            continue           # the package's own __init__ re-exports the public API
+        for target, line in targets:
+            if layer(target) > layer(name) or target == "qpdrake":
+                bad.append(f"{MODULES[name].relative_to(ROOT.parent)}:{line} imports {target} "
+                           f"(layer {layer(name)} -> {layer(target)})")
+    assert not bad, "imports from a higher layer:\n" + "\n".join(bad)
+
+
+def _cycles(graph):
+    """Strongly connected components with more than one module (Tarjan)."""
+    index, low, stack, on, out = {}, {}, [], set(), []
+
+    def visit(v):
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        on.add(v)
+        for w, _ in graph[v]:
+            # a package's __init__ re-exporting its own modules is not a cycle
+            if v.startswith(w + ".") or w.startswith(v + "."):
+                continue
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            comp = []
+            while True:
+                w = stack.pop()
+                on.discard(w)
+                comp.append(w)
+                if w == v:
+                    break
+            if len(comp) > 1:
+                out.append(sorted(comp))
+
+    for v in graph:
+        if v not in index:
+            visit(v)
+    return out
+
+
+def test_no_import_cycles():
+    assert _cycles(GRAPH) == []
+
+
+def test_the_cycle_check_finds_a_cycle():
+    # The check itself, on a made-up graph, so a silent pass cannot hide a broken walk.
+    graph = {"a": [("b", 1)], "b": [("c", 1)], "c": [("a", 1)], "d": [("a", 1)]}
+    assert _cycles(graph) == [["a", "b", "c"]]
+
+
+def test_the_layer_walk_sees_function_level_imports():
+    targets = {t for t, _ in GRAPH["qpdrake.cli"]}
+    assert "qpdrake.link.hwsim" in targets      # imported inside a command's function
+
+
+@pytest.mark.parametrize("name", sorted(MODULES))
+def test_module_size(name):
+    lines = len(MODULES[name].read_text().splitlines())
+    assert lines <= MAX_LINES, f"{name}: {lines} lines (split it along its seams)"
