@@ -1,6 +1,6 @@
 """Energy: the equations of motion do exactly the work the thrusts and moments put in.
 
-E (DESIGN.md section 2) is computed from positions and velocities alone
+E (docs/dynamics.md) is computed from positions and velocities alone
 (dynamics.energy), independently of the accelerations; these tests tie the two.
 """
 

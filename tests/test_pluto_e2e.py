@@ -6,7 +6,7 @@ Four processes on loopback, in realtime, as in a lab:
       <- signed MAVLink ->  qpdrake pluto-bridge  <- MSP over TCP ->  qpdrake hwsim (PlutoX)
       <- signed MAVLink ->  qpdrake mocap-bridge  <- mock backend, fed by hwsim's poses
 
-The ground diagram is the one of issue 5, unchanged; only the scenario says where the
+The ground diagram is the hardware one (link.ground), unchanged; only the scenario says where the
 drones and the mocap are. Tolerances as in test_hardware_e2e.py.
 """
 

@@ -29,7 +29,7 @@ def _error_size(n):
 def FollowerErrors_(T):
 
     class Impl(LeafSystem_[T]):
-        """Online errors on SO(3) and S^2 (DESIGN.md section 2) about level hover.
+        """Online errors on SO(3) and S^2 (docs/linearization.md) about level hover.
 
         Input ``measured_state``: PayloadQuadsPlant state layout (thrust-moment mode).
         Output ``errors`` (6 + 4(n-1)): [e_R0 (rad), e_Omega0 (rad/s), then per

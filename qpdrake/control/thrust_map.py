@@ -1,6 +1,6 @@
 """ThrustToAttitude: desired inertial thrust vectors -> roll/pitch/yaw/thrust commands.
 
-The follower controllers design thrust vectors u_id (DESIGN.md section 2); the
+The follower controllers design thrust vectors u_id (docs/linearization.md); the
 drones only accept attitude and thrust set-points. This system converts the
 first into the second, in the AttitudePid "commands" format.
 """

@@ -1,10 +1,10 @@
-"""Linearization about hover in minimal coordinates (DESIGN.md section 2, docs/linearization.md).
+"""Linearization about hover in minimal coordinates (docs/linearization.md).
 
 Minimal configuration x = [dx0 (3), eta0 (3), s_1 (2) .. s_n (2)] with
 R0 = exp(hat(eta0)), q_i = exp(hat(xi_i)) (-e3), xi_i = C s_i, C = [e1 e2];
 so xi_i is the cable's small rotation vector and, to first order,
-dq_i = xi_i x q_ie = e3 x xi_i, omega_i = xi_i', Omega0 = eta0'. (DESIGN.md
-writes dq_i = xi_i x e3, i.e. the opposite sign of xi_i; with ours the online
+dq_i = xi_i x q_ie = e3 x xi_i, omega_i = xi_i', Omega0 = eta0'. (The design
+notes write dq_i = xi_i x e3, i.e. the opposite sign of xi_i; with ours the online
 error e_q_i = hat(q_di) q_i equals xi_i exactly.) With z = [x, x'] and
 du = [du_1 .. du_n] (thrust-vector deviations, N):
 

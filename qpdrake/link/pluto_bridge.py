@@ -1,4 +1,4 @@
-"""``qpdrake pluto-bridge``: each PlutoX drone's signed MAVLink (issue 5's wire) <-> MSP v1 over TCP.
+"""``qpdrake pluto-bridge``: each PlutoX drone's signed MAVLink (the ground's wire, mavwire.py) <-> MSP v1 over TCP.
 
 To the ground station a bridge is the drone: it listens at the drone's address
 (``hardware.drones[i].address``), takes SET_ATTITUDE_TARGET and arm/disarm commands,

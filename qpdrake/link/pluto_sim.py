@@ -3,7 +3,7 @@
 ``qpdrake hwsim`` with ``hwsim.firmware: pluto`` opens one of these per drone at
 ``hardware.drones[i].pluto_address`` (loopback), so the PlutoX bridge talks to it
 exactly as to a drone, and its sticks fly hwsim's plant. It behaves as far as the
-bridge can see like the firmware (DESIGN.md section 5):
+bridge can see like the firmware (docs/hardware.md, "the bridges"):
 
 - one TCP client at a time (a new connection replaces the old one, as the drone's
   WiFi bridge does); frames are parsed with ``msp.MspParser``, so a bad checksum or

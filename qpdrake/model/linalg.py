@@ -2,7 +2,7 @@
 
 Everything here takes numpy arrays of float *or* of Drake scalars (AutoDiffXd,
 Expression as object arrays), so that the equations of motion are written once
-and serve every scalar type (DESIGN.md section 4).
+and serve every scalar type (docs/dynamics.md, "one source for every scalar type").
 """
 
 import numpy as np

@@ -67,7 +67,7 @@ def PayloadQuadsPlant_(T):
             self.DeclareVectorOutputPort("cable_tensions", n, self._calc_tensions)
             # 1.0 where T_i < 0 (taut model invalid), else 0.0, one per cable.
             self.DeclareVectorOutputPort("slack_cables", n, self._calc_slack)
-            # Total mechanical energy E (J), DESIGN.md section 2.
+            # Total mechanical energy E (J), docs/dynamics.md.
             self.DeclareVectorOutputPort("energy", 1, self._calc_energy,
                                          prerequisites_of_calc=state_only)
 

@@ -21,7 +21,7 @@ def mdf_strip_payload(mass=0.024, length=0.60, width=0.015, thickness=0.003):
 
     The strip lies along body x; the two attachment points are its end centres,
     so they are collinear with the centre of mass and the strip's spin about
-    its own axis is not controllable by the cables (DESIGN.md section 2).
+    its own axis is not controllable by the cables (docs/linearization.md, uncontrollable modes).
     """
     half = 0.5 * length
     return PayloadParams(

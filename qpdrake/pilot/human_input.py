@@ -1,7 +1,7 @@
 """What the person on the leader does: a pilot model through waypoints, or a recorded flight.
 
 Both end in the leader's attitude command [roll_d (rad), pitch_d (rad), yaw_d (rad),
-thrust_d (N)], the format a gamepad (a later issue) will produce too.
+thrust_d (N)], the format the live gamepad and keyboard (live_input.py) produce too.
 
 Recorded flights are CSV files with a header ``t,roll,pitch,yaw,thrust`` (s, rad,
 rad, rad, N), one row per stick sample; between samples the command is held

@@ -1,4 +1,4 @@
-"""What a flight is judged on (DESIGN.md section 2 performance functions), from the logs.
+"""What a flight is judged on (the performance functions of docs/outputs.md), from the logs.
 
 Psi_q_i = 1 - q_di . q_i (q_di = -e3) and Psi_R0 = 1/2 tr(I - R0d^T R0) (R0d = I):
 zero when cable i hangs straight and the payload is level, 2 and 2 at worst.
