@@ -1,4 +1,4 @@
-# Gamepad profile, mode 2 (qpdrake/sticks.py documents every field).
+# Gamepad profile, mode 2 (qpdrake/pilot/sticks.py documents every field).
 # Axis indexes are SDL's for a typical Xbox-style pad: 0/1 left stick x/y, 3/4 right
 # stick x/y (2 and 5 are the triggers). SDL's y axes are positive *down*, hence the
 # inversions. Find your pad's indexes with `qpdrake fly --input gamepad` and the

@@ -70,7 +70,7 @@ rigid_bodies:
 # - the payload: origin at its centre of mass (the middle of the rod), x along the rod
 #   toward the end quad 0 (the leader, "pluto1") hangs from, z up. The rod's
 #   attachment points are then at x = +0.30 m (quad 0) and x = -0.30 m (quad 1), as in
-#   the preset (qpdrake/presets.py, mdf_strip_payload).
+#   the preset (qpdrake/model/presets.py, mdf_strip_payload).
 # - each quad: origin at its centre of mass, x toward its nose (the direction its
 #   firmware calls forward), y to its left, z up. The model hangs the cable from the
 #   quad's centre of mass, so the scenario's cable length is measured from there

@@ -33,14 +33,18 @@ class ClosedLoop:
     gains: object        # the FollowerGains the loop flies (design.gains)
 
 
-def connect_followers(builder, params, gains, scenario, measured_state, mux):
+def connect_followers(builder, params, gains, measured_state, mux, thrust_map="small_angle",
+                      enabled=True):
     """Add the FollowerController fed by ``measured_state`` (an output port) and route its
-    commands to inputs 1..n-1 of ``mux``; returns the controller (None for n = 1)."""
+    commands to inputs 1..n-1 of ``mux``; returns the controller (None for n = 1).
+
+    thrust_map: "small_angle" or "exact" (ThrustToAttitude); enabled False holds hover
+    thrust and level attitude (PAC/CAC off)."""
     n = params.n
     if n < 2:
         return None
-    follower = builder.AddSystem(make_follower_controller(params, gains, scenario.thrust_map,
-                                                          enabled=scenario.pac_cac))
+    follower = builder.AddSystem(make_follower_controller(params, gains, thrust_map,
+                                                          enabled=enabled))
     builder.Connect(measured_state, follower.GetInputPort("measured_state"))
     split = builder.AddNamedSystem("follower_commands", Demultiplexer(4 * (n - 1), 4))
     builder.Connect(follower.GetOutputPort("commands"), split.get_input_port())
@@ -61,8 +65,8 @@ def build_closed_loop(scenario, params, gains):
     builder.Connect(plant.GetOutputPort("state"), leader.GetInputPort("measured_state"))
     builder.Connect(target.get_output_port(), leader.GetInputPort("target"))
     builder.Connect(leader.GetOutputPort("commands"), mux.get_input_port(0))
-    follower = connect_followers(builder, params, gains, scenario, plant.GetOutputPort("state"),
-                                 mux)
+    follower = connect_followers(builder, params, gains, plant.GetOutputPort("state"), mux,
+                                 scenario.thrust_map, scenario.pac_cac)
     builder.Connect(mux.get_output_port(), pid.GetInputPort("commands"))
     diagram = builder.Build()
     diagram.set_name("closed_loop")

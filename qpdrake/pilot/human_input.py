@@ -12,7 +12,12 @@ import csv
 from dataclasses import dataclass, field
 
 import numpy as np
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import PassThrough, TrajectorySource
 from pydrake.trajectories import PiecewisePolynomial
+
+from ..control.leader import make_leader_pilot
+from ..model.state import StateLayout
 
 RECORDED_COLUMNS = ("t", "roll", "pitch", "yaw", "thrust")
 
@@ -116,10 +121,6 @@ def make_human_input(scenario, params):
     input ``measured_state`` (plant layout; the pilot model looks at it, a recording
     does not), output ``commands`` (4): [roll_d, pitch_d, yaw_d (rad), thrust_d (N)].
     """
-    from pydrake.systems.framework import DiagramBuilder
-    from pydrake.systems.primitives import PassThrough, TrajectorySource
-    from ..control.leader import make_leader_pilot
-    from ..model.state import StateLayout
     builder = DiagramBuilder()
     size = StateLayout(params.n, quad_attitudes=True).size
     if scenario.pilot.kind == "recorded":

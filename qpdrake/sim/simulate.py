@@ -53,8 +53,8 @@ def assemble_flight(scenario, params, gains, vehicles, hardware=False, human=Non
     human = builder.AddSystem(human or make_human_input(scenario, params))
     builder.Connect(vehicles.GetOutputPort("measured_state"), human.GetInputPort("measured_state"))
     builder.Connect(human.GetOutputPort("commands"), mux.get_input_port(0))
-    connect_followers(builder, params, gains, scenario, vehicles.GetOutputPort("measured_state"),
-                      mux)
+    connect_followers(builder, params, gains, vehicles.GetOutputPort("measured_state"), mux,
+                      scenario.thrust_map, scenario.pac_cac)
     # The ground station sends commands at a fixed rate and each drone holds the last
     # one (as a radio link does); it also means the controllers run at that rate only.
     # It samples `compute_delay_s` after each mocap frame: Drake updates simultaneous
