@@ -26,6 +26,7 @@ from qpdrake import paper_rod_system, paper_triangle_system
 from qpdrake.control.loop import build_closed_loop
 from qpdrake.design.full_loop import linearize_closed_loop, linearize_vehicles
 from qpdrake.design.controllability import kalman_decomposition
+from qpdrake.design.coordinates import MinimalLayout
 from qpdrake.design.gains import design_follower_gains
 from qpdrake.design.linearize import analytic_design_model, drake_design_model
 from qpdrake.design.loop_design import design_on_full_loop
@@ -73,7 +74,8 @@ def main():
             return float(np.max(np.linalg.eigvals(dec.restrict(A)).real))
 
         abscissa, t_verify = _timed(verify)
-        rows.append(dict(n=n, states_full_loop=int(2 * (6 + 5 * n) + 3 * n),
+        full = MinimalLayout(n, quad_attitudes=True, pid_integrals=True)
+        rows.append(dict(n=n, states_full_loop=full.size,
                          analytic_s=t_analytic + t_dec, drake_s=t_drake, design_s=t_design,
                          refine_s=t_refine, verify_s=t_verify, abscissa=abscissa,
                          design_iterations=result.iterations,

@@ -10,6 +10,7 @@ import numpy as np
 
 from ..control.loop import build_closed_loop
 from .controllability import kalman_decomposition
+from .coordinates import MinimalLayout
 from .full_loop import describe_modes, full_loop_names, linearize_closed_loop, linearize_vehicles
 from .gains import FollowerGains, baseline_follower_gains, design_follower_gains
 from .linearize import analytic_design_model
@@ -29,7 +30,7 @@ def resolve_gains(scenario, params):
     if scenario.gains.num_followers:
         return scenario.gains, None
     if params.n < 2 or not scenario.pac_cac:
-        zero = np.zeros((3 * max(params.n - 1, 0), 2 * (6 + 2 * params.n)))
+        zero = np.zeros((3 * max(params.n - 1, 0), MinimalLayout(params.n).size))
         return FollowerGains.from_matrix(zero, params.n), None
     settings = scenario.gain_design
     if settings.method == "baseline":

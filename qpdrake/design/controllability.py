@@ -66,7 +66,7 @@ def controllable_subspace(A, B, rtol=1e-9):
 def kalman_decomposition(A, B, names=None, rho=None, rtol=1e-9):
     """Split the state space into controllable and uncontrollable parts and name the modes.
 
-    names: coordinate names (minimal_names); rho: attachment points (n, 3), used to
+    names: coordinate names (MinimalLayout.names); rho: attachment points (n, 3), used to
     recognise the collinear-attachment spin.
     """
     Vc = controllable_subspace(A, B, rtol)

@@ -14,7 +14,8 @@ from pydrake.systems.primitives import Linearize
 from ..model.airframe import add_plant_and_pids
 from ..model.hover import hover_equilibrium
 from .controllability import kalman_decomposition
-from .linearize import TangentMap, minimal_names
+from .coordinates import MinimalLayout
+from .linearize import TangentMap
 
 
 def _hover_context(diagram, plant, target):
@@ -45,8 +46,7 @@ def _full_tangent(diagram, plant):
 
 def full_loop_names(n):
     """Names of the reduced full-loop coordinates: minimal plant coordinates, PID integrals."""
-    return minimal_names(n, quad_attitudes=True) + [
-        f"pid_integral[{i}].{axis}" for i in range(n) for axis in ("roll", "pitch", "yaw")]
+    return MinimalLayout(n, quad_attitudes=True, pid_integrals=True).names()
 
 
 @dataclass

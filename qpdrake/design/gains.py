@@ -24,6 +24,7 @@ import scipy.linalg
 from scipy.linalg.lapack import dtrsyl as _trsyl
 
 from .controllability import kalman_decomposition
+from .coordinates import MinimalLayout
 from .linearize import analytic_design_model, quad_position_jacobians
 
 
@@ -108,30 +109,32 @@ class FollowerGains:
 
     @property
     def num_followers(self):
+        """Number of followers the gains are for (n - 1)."""
         return len(self.K_eta0)
 
     def matrix(self, n):
-        """The follower rows (3(n-1) x 2(6+2n)) of the full gain on z."""
-        k = 6 + 2 * n
-        K = np.zeros((3 * (n - 1), 2 * k))
+        """The follower rows (3(n-1) x MinimalLayout(n).size; N/rad, N s/rad) of the gain on z."""
+        L = MinimalLayout(n)
+        K = np.zeros((3 * (n - 1), L.size))
         for f in range(n - 1):
             rows, i = slice(3 * f, 3 * f + 3), f + 1
-            K[rows, 3:6] = self.K_eta0[f]
-            K[rows, k + 3:k + 6] = self.K_eta0dot[f]
-            K[rows, 6 + 2 * i:8 + 2 * i] = self.K_xi[f]
-            K[rows, k + 6 + 2 * i:k + 8 + 2 * i] = self.K_xidot[f]
+            K[rows, L.eta0] = self.K_eta0[f]
+            K[rows, L.eta0_rate] = self.K_eta0dot[f]
+            K[rows, L.cable(i)] = self.K_xi[f]
+            K[rows, L.cable_rate(i)] = self.K_xidot[f]
         return K
 
     @staticmethod
     def from_matrix(K, n):
-        k = 6 + 2 * n
+        """FollowerGains (N/rad, N s/rad) read off follower rows on z (the inverse of matrix)."""
+        L = MinimalLayout(n)
         g = FollowerGains()
         for f in range(n - 1):
             rows, i = slice(3 * f, 3 * f + 3), f + 1
-            g.K_eta0.append(K[rows, 3:6].tolist())
-            g.K_eta0dot.append(K[rows, k + 3:k + 6].tolist())
-            g.K_xi.append(K[rows, 6 + 2 * i:8 + 2 * i].tolist())
-            g.K_xidot.append(K[rows, k + 6 + 2 * i:k + 8 + 2 * i].tolist())
+            g.K_eta0.append(K[rows, L.eta0].tolist())
+            g.K_eta0dot.append(K[rows, L.eta0_rate].tolist())
+            g.K_xi.append(K[rows, L.cable(i)].tolist())
+            g.K_xidot.append(K[rows, L.cable_rate(i)].tolist())
         return g
 
 
@@ -143,9 +146,8 @@ def follower_pattern(n):
 
 
 def leader_gain(params, leader):
-    """K_L (3 x 2(6+2n)): the leader's du_1 = -K_L z (PD, see LeaderModel)."""
-    n = params.n
-    k = 6 + 2 * n
+    """K_L (3 x MinimalLayout(n).size; N/m, N s/m): the leader's du_1 = -K_L z (see LeaderModel)."""
+    L = MinimalLayout(params.n)
     a = params.arrays()
     m_total = a["m0"] + a["m"].sum()
     w = np.asarray(leader.natural_frequency, float)
@@ -153,18 +155,19 @@ def leader_gain(params, leader):
     if leader.feedback == "leader_position":
         sensed = quad_position_jacobians(params)[0]      # d x_1 / d x
     elif leader.feedback == "payload_position":
-        sensed = np.hstack([np.identity(3), np.zeros((3, k - 3))])
+        sensed = np.zeros((3, L.nx))
+        sensed[:, L.dx0] = np.identity(3)
     else:
         raise ValueError("leader.feedback: expected 'leader_position' or 'payload_position', "
                          f"got {leader.feedback!r}")
-    K = np.zeros((3, 2 * k))
-    K[:, :k] = np.diag(m_total * w**2) @ sensed
-    K[:, k:] = np.diag(2 * zeta * w * m_total) @ sensed
+    K = np.zeros((3, L.size))
+    K[:, L.configuration] = np.diag(m_total * w**2) @ sensed
+    K[:, L.rates] = np.diag(2 * zeta * w * m_total) @ sensed
     return K
 
 
 def full_gain(params, leader, gains):
-    """K (3n x 2(6+2n)) with du = -K z: leader rows then follower rows."""
+    """K (3n x MinimalLayout(n).size; N/m, N/rad and per s) with du = -K z: leader, followers."""
     return np.vstack([leader_gain(params, leader), gains.matrix(params.n)])
 
 
@@ -194,13 +197,14 @@ def baseline_follower_gains(params, settings=None):
 def lqr_weights(params, settings):
     """Q (on z) and R (on du) by Bryson's rule from the acceptable values in settings."""
     n = params.n
-    k = 6 + 2 * n
-    q = np.zeros(2 * k)
-    q[0:3] = settings.position ** -2
-    q[3:6] = settings.payload_attitude ** -2
-    q[6:k] = settings.cable_angle ** -2
-    q[k:k + 3] = settings.velocity ** -2
-    q[k + 3:] = settings.angular_rate ** -2
+    L = MinimalLayout(n)
+    q = np.zeros(L.size)
+    q[L.dx0] = settings.position ** -2
+    q[L.eta0] = settings.payload_attitude ** -2
+    q[L.s] = settings.cable_angle ** -2
+    q[L.dx0_rate] = settings.velocity ** -2
+    q[L.eta0_rate] = settings.angular_rate ** -2
+    q[L.s_rate] = settings.angular_rate ** -2
     R = np.identity(3 * n) * settings.thrust ** -2
     return np.diag(q), R
 
@@ -410,14 +414,14 @@ def leader_step_response(params, leader, gains, step=(0.5, 0.0, 0.0), duration=1
     the peak angle (rad) of each cable over the run.
     """
     A_cl, dec, dm = design_closed_loop(params, leader, gains)
-    z0 = np.zeros(A_cl.shape[0])
-    z0[0:3] = -np.asarray(step, float)
+    L = MinimalLayout(params.n)
+    z0 = np.zeros(L.size)
+    z0[L.dx0] = -np.asarray(step, float)
     Phi = scipy.linalg.expm(A_cl * dt)
     times = np.arange(0.0, duration + dt / 2, dt)
     Z = np.zeros((len(times), len(z0)))
     Z[0] = z0
     for j in range(1, len(times)):
         Z[j] = Phi @ Z[j - 1]
-    n = params.n
-    cables = Z[:, 6:6 + 2 * n].reshape(len(times), n, 2)
+    cables = Z[:, L.s].reshape(len(times), params.n, 2)
     return times, Z, np.max(np.linalg.norm(cables, axis=2), axis=0)

@@ -22,6 +22,7 @@ from pydrake.systems.primitives import Linearize
 
 from ..model.linalg import hat
 from ..model.hover import hover_equilibrium
+from .coordinates import MinimalLayout
 
 E3 = np.array([0.0, 0.0, 1.0])
 C = np.array([[1.0, 0.0], [0.0, 1.0], [0.0, 0.0]])
@@ -30,13 +31,8 @@ HAT_E3_C = hat(E3) @ C
 
 
 def minimal_names(n, quad_attitudes=False):
-    """Names of the minimal coordinates z (configuration, then rates)."""
-    conf = [f"dx0.{c}" for c in "xyz"] + [f"eta0.{c}" for c in "xyz"]
-    conf += [f"s[{i}].{c}" for i in range(n) for c in "xy"]
-    if quad_attitudes:
-        conf += [f"zeta[{i}].{c}" for i in range(n) for c in "xyz"]
-    rates = [f"{name}'" for name in conf]
-    return conf + rates
+    """Names of the minimal coordinates z (configuration, then rates): MinimalLayout.names."""
+    return MinimalLayout(n, quad_attitudes).names()
 
 
 @dataclass
@@ -52,10 +48,12 @@ class DesignModel:
 
     @property
     def nx(self):
+        """Size of the configuration x (z has 2 nx entries)."""
         return self.M.shape[0]
 
 
 def _state_space(M, G, B):
+    """A0, B0 of z' = A0 z + B0 du from M x'' + G x = B du."""
     k = M.shape[0]
     Minv = np.linalg.inv(M)
     A0 = np.block([[np.zeros((k, k)), np.identity(k)], [-Minv @ G, np.zeros((k, k))]])
@@ -64,13 +62,14 @@ def _state_space(M, G, B):
 
 
 def quad_position_jacobians(params):
-    """P_i (n, 3, 6+2n): d x_i / d x at hover, so x_i' = P_i x' to first order."""
+    """P_i (n, 3, MinimalLayout(n).nx; m/m, m/rad): d x_i / d x at hover, so x_i' = P_i x'."""
     a, n = params.arrays(), params.n
-    P = np.zeros((n, 3, 6 + 2 * n))
+    L = MinimalLayout(n)
+    P = np.zeros((n, 3, L.nx))
     for i in range(n):
-        P[i, :, 0:3] = np.identity(3)
-        P[i, :, 3:6] = -hat(a["rho"][i])        # d(R0 rho_i) = eta0 x rho_i
-        P[i, :, 6 + 2 * i:8 + 2 * i] = -a["l"][i] * HAT_E3_C   # -l_i dq_i
+        P[i, :, L.dx0] = np.identity(3)
+        P[i, :, L.eta0] = -hat(a["rho"][i])        # d(R0 rho_i) = eta0 x rho_i
+        P[i, :, L.cable(i)] = -a["l"][i] * HAT_E3_C   # -l_i dq_i
     return P
 
 
@@ -86,18 +85,18 @@ def analytic_design_model(params):
     a, n = params.arrays(), params.n
     T = hover_equilibrium(params, check_thrust_limits=False).tensions
     P = quad_position_jacobians(params)
-    k = 6 + 2 * n
-    M = np.zeros((k, k))
-    M[0:3, 0:3] = a["m0"] * np.identity(3)
-    M[3:6, 3:6] = a["J0"]
+    L = MinimalLayout(n)
+    M = np.zeros((L.nx, L.nx))
+    M[L.dx0, L.dx0] = a["m0"] * np.identity(3)
+    M[L.eta0, L.eta0] = a["J0"]
     M += np.einsum("i,iak,ial->kl", a["m"], P, P)
-    G = np.zeros((k, k))
-    G[3:6, 3:6] = np.sum(T * a["rho"][:, 2]) * np.diag([1.0, 1.0, 0.0])
+    G = np.zeros((L.nx, L.nx))
+    G[L.eta0, L.eta0] = np.sum(T * a["rho"][:, 2]) * np.diag([1.0, 1.0, 0.0])
     for i in range(n):
-        G[6 + 2 * i:8 + 2 * i, 6 + 2 * i:8 + 2 * i] = T[i] * a["l"][i] * np.identity(2)
+        G[L.cable(i), L.cable(i)] = T[i] * a["l"][i] * np.identity(2)
     B = np.concatenate([P[i].T for i in range(n)], axis=1)
     A0, B0 = _state_space(M, G, B)
-    return DesignModel(M=M, G=G, B=B, A0=A0, B0=B0, names=minimal_names(n))
+    return DesignModel(M=M, G=G, B=B, A0=A0, B0=B0, names=L.names())
 
 
 class TangentMap:
@@ -113,31 +112,29 @@ class TangentMap:
     def __init__(self, layout):
         n, L = layout.n, layout
         self.quad_attitudes = layout.quad_attitudes
-        k = 6 + 2 * n + (3 * n if self.quad_attitudes else 0)
-        self.nz = 2 * k
+        self.coordinates = Z = MinimalLayout(n, self.quad_attitudes)
+        self.nz = Z.size
         T = np.zeros((L.size, self.nz))
-
-        def put(rows, col, block):
-            T[rows, col:col + block.shape[1]] = block
-
-        for half, (pos, quat0, s, quat), in enumerate(
-                [(L["x0"], L["quat0"], L["q"], L["quat"] if self.quad_attitudes else None),
-                 (L["v0"], L["Omega0"], L["omega"], L["Omega"] if self.quad_attitudes else None)]):
-            off = half * k
-            put(pos, off, np.identity(3))
-            # Quaternion [1, eta/2] to first order; the body rate is eta'.
-            put(quat0, off + 3, np.vstack([np.zeros(3), 0.5 * np.identity(3)]) if half == 0
-                else np.identity(3))
-            cable = HAT_E3_C if half == 0 else C   # dq_i = e3 x xi_i; omega_i = xi_i'
+        # Quaternion [1, eta/2] to first order; the body rate is eta'.
+        quat_block = np.vstack([np.zeros(3), 0.5 * np.identity(3)])
+        halves = [(L["x0"], L["quat0"], L["q"], L["quat"] if self.quad_attitudes else None,
+                   Z.dx0, Z.eta0, Z.cable, Z.attitude, quat_block, HAT_E3_C),
+                  (L["v0"], L["Omega0"], L["omega"], L["Omega"] if self.quad_attitudes else None,
+                   Z.dx0_rate, Z.eta0_rate, Z.cable_rate, Z.attitude_rate, np.identity(3), C)]
+        for pos, rot0, s, rot, z_pos, z_rot0, z_cable, z_rot, rot_block, cable in halves:
+            T[pos, z_pos] = np.identity(3)
+            T[rot0, z_rot0] = rot_block
+            # dq_i = e3 x xi_i = HAT_E3_C s_i; omega_i = xi_i' = C s_i'. The plant stores
+            # the cables (and quads) as n consecutive rows of 3 (4 for quaternions).
+            per_cable = np.zeros((n, 3, self.nz))
             for i in range(n):
-                rows = slice(s.start + 3 * i, s.start + 3 * i + 3)
-                put(rows, off + 6 + 2 * i, cable)
-                if self.quad_attitudes:
-                    width = 4 if half == 0 else 3
-                    rows = slice(quat.start + width * i, quat.start + width * (i + 1))
-                    block = np.vstack([np.zeros(3), 0.5 * np.identity(3)]) if half == 0 \
-                        else np.identity(3)
-                    put(rows, off + 6 + 2 * n + 3 * i, block)
+                per_cable[i][:, z_cable(i)] = cable
+            T[s] = per_cable.reshape(-1, self.nz)
+            if self.quad_attitudes:
+                per_quad = np.zeros((n, rot_block.shape[0], self.nz))
+                for i in range(n):
+                    per_quad[i][:, z_rot(i)] = rot_block
+                T[rot] = per_quad.reshape(-1, self.nz)
         self.T = T
         self.S = np.linalg.pinv(T)
 

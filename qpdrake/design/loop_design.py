@@ -20,8 +20,9 @@ from dataclasses import dataclass
 import numpy as np
 from pydrake.systems.primitives import Linearize
 
+from .coordinates import MinimalLayout
 from .full_loop import full_loop_names, linearize_vehicles
-from ..control.follower import FollowerErrors, pac_cac_matrices
+from ..control.follower import ErrorLayout, FollowerErrors, error_gain
 from ..control.leader import make_leader_pilot
 from .gains import FollowerGains, structured_lqr
 from ..model.hover import hover_equilibrium
@@ -35,38 +36,36 @@ class LoopModel:
 
     A_base: np.ndarray   # reduced full loop with PAC/CAC off
     B_f: np.ndarray      # followers' thrust-vector deviation (3(n-1)) -> z'
-    C_f: np.ndarray      # z -> online errors (6 + 4(n-1))
+    C_f: np.ndarray      # z -> online errors (ErrorLayout(n).size)
     names: list
     decomposition: object  # Kalman decomposition of the vehicles (uncontrollable modes)
 
     def A(self, K_err):
+        """Closed-loop reduced A (1/s) for PAC/CAC K_err on the errors."""
         return self.A_base - self.B_f @ K_err @ self.C_f
 
 
-def error_gain(gains, n):
-    """K_err (3(n-1) x (6 + 4(n-1))): [PAC | CAC] on the FollowerErrors output."""
-    pac, cac = pac_cac_matrices(gains, n)
-    return np.hstack([pac, cac])
-
-
 def gains_from_error_gain(K_err, n):
-    f = n - 1
+    """FollowerGains (N/rad, N s/rad) from K_err on the errors (the inverse of error_gain)."""
+    E = ErrorLayout(n)
     g = FollowerGains()
-    for j in range(f):
+    for j in range(E.num_followers):
         rows = slice(3 * j, 3 * j + 3)
-        g.K_eta0.append(K_err[rows, 0:3].tolist())
-        g.K_eta0dot.append(K_err[rows, 3:6].tolist())
-        g.K_xi.append(K_err[rows, 6 + 4 * j:8 + 4 * j].tolist())
-        g.K_xidot.append(K_err[rows, 8 + 4 * j:10 + 4 * j].tolist())
+        g.K_eta0.append(K_err[rows, E.e_R0].tolist())
+        g.K_eta0dot.append(K_err[rows, E.e_Omega0].tolist())
+        g.K_xi.append(K_err[rows, E.e_q(j)].tolist())
+        g.K_xidot.append(K_err[rows, E.e_omega(j)].tolist())
     return g
 
 
 def error_pattern(n):
-    f = n - 1
-    mask = np.zeros((3 * f, 6 + 4 * f), dtype=bool)
-    for j in range(f):
-        mask[3 * j:3 * j + 3, 0:6] = True
-        mask[3 * j:3 * j + 3, 6 + 4 * j:10 + 4 * j] = True
+    """Boolean mask of the K_err entries PAC/CAC may use: the payload's errors and its own."""
+    E = ErrorLayout(n)
+    mask = np.zeros((3 * E.num_followers, E.size), dtype=bool)
+    for j in range(E.num_followers):
+        rows = slice(3 * j, 3 * j + 3)
+        for part in (E.payload, E.e_q(j), E.e_omega(j)):
+            mask[rows, part] = True
     return mask
 
 
@@ -106,16 +105,18 @@ def loop_model(scenario, params=None):
 def loop_weights(params, settings):
     """Q on the reduced full-loop coordinates, R on the followers' thrust deviations."""
     n = params.n
-    k = 6 + 2 * n + 3 * n
-    q = np.zeros(2 * k + 3 * n)
-    q[0:3] = settings.position ** -2
-    q[3:6] = settings.payload_attitude ** -2
-    q[6:6 + 2 * n] = settings.cable_angle ** -2
-    q[6 + 2 * n:k] = settings.quad_attitude ** -2
-    q[k:k + 3] = settings.velocity ** -2
-    q[k + 3:k + 6 + 2 * n] = settings.angular_rate ** -2
-    q[k + 6 + 2 * n:2 * k] = settings.quad_rate ** -2
-    q[2 * k:] = settings.quad_attitude ** -2     # PID integrals, rad s
+    L = MinimalLayout(n, quad_attitudes=True, pid_integrals=True)
+    q = np.zeros(L.size)
+    q[L.dx0] = settings.position ** -2
+    q[L.eta0] = settings.payload_attitude ** -2
+    q[L.s] = settings.cable_angle ** -2
+    q[L.zeta] = settings.quad_attitude ** -2
+    q[L.dx0_rate] = settings.velocity ** -2
+    q[L.eta0_rate] = settings.angular_rate ** -2
+    q[L.s_rate] = settings.angular_rate ** -2
+    q[L.zeta_rate] = settings.quad_rate ** -2
+    # PID integrals (rad s) weighted like a quad tilt held for 1 s.
+    q[L.pid] = settings.quad_attitude ** -2
     return np.diag(q), np.identity(3 * (n - 1)) * settings.thrust ** -2
 
 
