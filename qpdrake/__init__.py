@@ -30,6 +30,7 @@ from .control.follower import make_follower_controller
 from .control.leader import make_leader_pilot
 from .control.loop import build_closed_loop
 
+from .design.coordinates import MinimalLayout
 from .design.gains import FollowerGains, GainDesignSettings, LeaderModel, design_follower_gains
 from .design.analysis import analyze_scenario, resolve_gains
 from .sim.monitors import CrashMonitor, SlackCableMonitor
