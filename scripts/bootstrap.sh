@@ -1,6 +1,9 @@
 #!/usr/bin/env bash
-# Create .venv (Python 3.12, as .python-version says) and install qpdrake with its
-# test extras. Safe to run again: it reinstalls only when pyproject.toml changed.
+# Create .venv (Python 3.12, as .python-version says), install the Debian packages the
+# project uses when they are missing and this can (scripts/install_system_tools.sh: as root
+# with apt-get; otherwise it says what is missing and carries on), and install qpdrake with
+# its test extras. Safe to run again: it reinstalls only when pyproject.toml changed, and
+# does not retry a system package whose install failed.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -28,6 +31,7 @@ if [ ! -x .venv/bin/python ]; then
     echo "creating .venv with $PY" >&2
     "$PY" -m venv .venv
 fi
+bash scripts/install_system_tools.sh .venv/.system-tools-tried
 stamp=".venv/.qpdrake-installed"
 want_stamp="$(sha256sum pyproject.toml | cut -d' ' -f1)"
 if [ ! -f "$stamp" ] || [ "$(cat "$stamp")" != "$want_stamp" ]; then
