@@ -7,8 +7,8 @@ g_i = [q_i; -c_i] in R^6, the payload's accelerations solve
     (diag(m0 I, J0) + sum_i m_i g_i g_i^T) [a; Omega0'] = sum_i s_i g_i - [0; Omega0 x J0 Omega0]
     s_i = q_i . u_i - m_i l_i |omega_i|^2 - m_i q_i . R0 (Omega0 x (Omega0 x rho_i)),
 
-which is DESIGN.md's (1)-(2) with the 6x6 mass matrix made visibly symmetric
-positive definite. Then, with a_i = a + R0 (Omega0' x rho_i + Omega0 x (Omega0 x rho_i))
+which is the reduced form (1)-(2) of docs/dynamics.md with the 6x6 mass matrix made
+visibly symmetric positive definite. Then, with a_i = a + R0 (Omega0' x rho_i + Omega0 x (Omega0 x rho_i))
 the attachment point's acceleration plus g e3,
 
     omega_i' = q_i x (a_i - u_i / m_i) / l_i
