@@ -1,4 +1,5 @@
-"""The ``qpdrake`` command line: it parses arguments and calls the library, nothing more."""
+"""The qpdrake command line: it parses arguments and calls the library, nothing more
+(what a user reads is DESCRIPTION and each command's help)."""
 
 import argparse
 import json
@@ -15,9 +16,32 @@ def _positive_float(text):
     return value
 
 
+DESCRIPTION = """\
+Several quadcopters carrying one cable-suspended payload: the leader flown by a person
+(or a pilot model), the followers on PAC + CAC. Simulate a scenario, design and verify
+the followers' gains, fly the leader yourself, or fly real drones over signed MAVLink
+with the same diagram."""
+
+EPILOG = """\
+examples:
+  qpdrake scenarios                                    list the scenarios you can fly
+  qpdrake simulate --scenario_name two_quad_rod --output_dir out/rod
+  qpdrake linearize --scenario_name three_quad_triangle
+  qpdrake fly --scenario_name two_quad_rod --input keyboard
+
+'qpdrake COMMAND --help' tells more about each command; the README and docs/ the rest."""
+
+
 def _parser():
-    parser = argparse.ArgumentParser(prog="qpdrake", description=__doc__)
-    sub = parser.add_subparsers(dest="command", required=True)
+    from . import __version__
+    parser = argparse.ArgumentParser(prog="qpdrake", description=DESCRIPTION, epilog=EPILOG,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--version", action="version", version=f"qpdrake {__version__}")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    scen = sub.add_parser("scenarios", help="list the scenarios of a scenario file, with their "
+                          "descriptions")
+    scen.add_argument("--scenario_file", default=None,
+                      help="scenario YAML (default: the packaged paper.yaml)")
     demo = sub.add_parser("demo", help="the paper's rod released swinging under hover thrust; "
                           "writes metrics.json, trajectory.npz, demo.png, replay.html")
     demo.add_argument("--output_dir", required=True, help="folder for the results")
@@ -96,7 +120,8 @@ def _parser():
 
 def _scenario_arguments(p):
     p.add_argument("--scenario_file", default=None,
-                   help="scenario YAML (default: the packaged diagrams/paper.yaml)")
+                   help="scenario YAML (default: the packaged paper.yaml, diagrams/paper.yaml "
+                   "in the repository)")
     p.add_argument("--scenario_name", default=None, help="which named scenario in the file")
     p.add_argument("--scenario_text", default=None,
                    help="YAML applied on top, e.g. '{leader: {damping: [1, 1, 1]}}'")
@@ -132,8 +157,25 @@ def _print_report(report):
         print(f"failing mode {re:+.4g}{im:+.4g}j in {m['main_coordinates']}")
 
 
+def _scenarios(args):
+    from .scenario import DEFAULT_SCENARIO_FILE, ScenarioError, describe_scenarios
+    path = args.scenario_file or DEFAULT_SCENARIO_FILE
+    try:
+        entries = describe_scenarios(path)
+    except ScenarioError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    print(f"scenarios in {path}:")
+    width = max((len(name) for name, _ in entries), default=0)
+    for name, description in entries:
+        print(f"  {name:<{width}}  {description or '(no description)'}")
+    return 0
+
+
 def main(argv=None):
     args = _parser().parse_args(argv)
+    if args.command == "scenarios":
+        return _scenarios(args)
     if args.command == "linearize":
         return _linearize(args)
     if args.command == "simulate":

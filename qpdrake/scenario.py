@@ -1,6 +1,6 @@
 """Scenarios: everything a run needs, loaded from named YAML entries (Drake's hardware_sim style).
 
-    scenario = load_scenario(scenario_file="diagrams/paper.yaml",
+    scenario = load_scenario(scenario_file=DEFAULT_SCENARIO_FILE,   # diagrams/paper.yaml
                              scenario_name="two_quad_rod",
                              scenario_text="{leader: {damping: [1, 1, 1]}}")
 
@@ -10,6 +10,7 @@ and the file.
 """
 
 import dataclasses
+import importlib.resources
 import os
 import typing
 from dataclasses import dataclass, field
@@ -28,9 +29,10 @@ from .model.params import ParameterError, SystemParams
 from .model.presets import (make_system, paper_rod_system, paper_triangle_system, plutox_quad,
                       regular_polygon_payload)
 
-# The repository's scenario file (the package is installed in place, see pyproject.toml).
-DEFAULT_SCENARIO_FILE = os.path.normpath(os.path.join(os.path.dirname(__file__), os.pardir,
-                                                      "diagrams", "paper.yaml"))
+# The paper's scenarios, shipped inside the package (importlib.resources finds them in an
+# installed wheel as in the repository, where diagrams/paper.yaml links to the same file).
+DEFAULT_SCENARIO_FILE = str(importlib.resources.files("qpdrake").joinpath("diagrams",
+                                                                   "paper.yaml"))
 
 
 class ScenarioError(ValueError):
@@ -349,6 +351,23 @@ def scenario_names(scenario_file):
     """The top-level names in a scenario file."""
     data = yaml_load(filename=scenario_file) or {}
     return list(data) if isinstance(data, dict) else []
+
+
+def describe_scenarios(scenario_file):
+    """[(name, one-line description)] of every scenario in a file, in file order."""
+    if not os.path.exists(scenario_file):
+        raise ScenarioError(f"--scenario_file: no such file {scenario_file!r}")
+    try:
+        raw = yaml_load(filename=scenario_file) or {}
+    except RuntimeError as e:
+        raise ScenarioError(f"{scenario_file}: not valid YAML: {e}") from None
+    if not isinstance(raw, dict):
+        raise ScenarioError(f"{scenario_file}: expected named scenarios at the top level")
+    out = []
+    for name, entry in raw.items():
+        text = entry.get("description", "") if isinstance(entry, dict) else ""
+        out.append((name, " ".join(str(text).split())))
+    return out
 
 
 def dump_scenario(scenario, name):

@@ -34,10 +34,11 @@ def free_tcp_ports(k):
     return _free_ports(k, socket.SOCK_STREAM)
 
 
-def link_text(folder, duration, n=2, extra="", hwsim="", top="", pluto=False):
+def link_text(folder, duration, n=2, extra="", hwsim="", top="", pluto=False, arming="auto"):
     """--scenario_text for vehicles: hardware on fresh ports with a fresh key (mode 600),
     flying ``duration`` s; ``extra`` adds hardware fields, ``hwsim`` hwsim fields, ``top``
-    other top-level fields (each "name: value, ..."). With ``pluto`` the drones are
+    other top-level fields (each "name: value, ..."); ``arming`` the hardware.arming mode
+    ("prompt": the ground asks on its stdin). With ``pluto`` the drones are
     PlutoX behind ``qpdrake pluto-bridge`` and the poses go through ``qpdrake
     mocap-bridge``: hwsim serves MSP/TCP and the mock feed, and ``folder/mocap.yaml`` is
     the mocap bridge's config."""
@@ -57,7 +58,7 @@ def link_text(folder, duration, n=2, extra="", hwsim="", top="", pluto=False):
             f.write(f"mocap: {{backend: mock, feed_address: '{feed}', rate_hz: 100}}\n"
                     f"rigid_bodies: {{payload: payload, quads: "
                     f"[{', '.join(f'quad{i}' for i in range(n))}]}}\n")
-    return (f"{{vehicles: hardware, hardware: {{key_file: '{key}', arming: auto, "
+    return (f"{{vehicles: hardware, hardware: {{key_file: '{key}', arming: {arming}, "
             f"ground_address: '127.0.0.1:{ports[0]}', mocap_address: '127.0.0.1:{ports[1]}', "
             f"drones: [{drones}], {extra}}}, hwsim: {{{hwsim}}}, "
             f"simulation: {{duration: {duration}}}, {top}}}")

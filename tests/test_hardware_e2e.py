@@ -9,6 +9,7 @@ ms of timing, never by behaviour.
 import os
 import pty
 import signal
+import subprocess
 import time
 
 import pytest
@@ -32,13 +33,34 @@ def _assert_landed_gently(flight):
         assert not d["armed"] and any(e[2] == "disarmed by command" for e in d["events"])
 
 
+# From the ground's start: its start-up (imports, gain design, link) takes about 2 s of it.
+ARMING_WAIT_S = 5.0
+
+
+def _arm_after_a_wait(ground):
+    """A person reading the prompt for a while, then typing 'arm' twice."""
+    time.sleep(ARMING_WAIT_S)
+    ground.stdin.write(b"arm\narm\n")
+    ground.stdin.flush()
+
+
 def test_flies_two_quad_rod_like_the_simulation(tmp_path, pure):
-    f = fly(str(tmp_path), "two_quad_rod", link_text(str(tmp_path), PLAN_S))
+    # Armed at the prompt after a wait, while hwsim streams poses nobody reads: none of
+    # that counts against the flight's link health or its realtime factor.
+    f = fly(str(tmp_path), "two_quad_rod", link_text(str(tmp_path), PLAN_S, arming="prompt"),
+            stdin=subprocess.PIPE, during=_arm_after_a_wait)
     assert not f.metrics["crashed"] and not f.hwsim["crashed"]
     _assert_like_pure(f, pure)
     link = f.metrics["link"]
     assert link["rejected"] == dict.fromkeys(link["rejected"], 0)
     assert link["deadline_misses"] == 0
+    assert link["frames_lost"] == [0, 0, 0], link
+    assert min(link["frames"]) > 100 * PLAN_S * 0.95, link
+    assert len(link["frames_lost_before_flight"]) == 3       # reported on its own
+    for body in ("payload", "quad 0", "quad 1"):
+        assert f.health(f"{body}.frames_lost").max() == 0, body
+    assert f.metrics["preflight_wall_s"] > 1.0
+    assert 0.85 < f.metrics["realtime_factor"] < 1.05, f.metrics["realtime_factor"]
     # After the plan: the controlled descent, touchdown and disarm, in that order.
     assert [e["action"] for e in f.metrics["safety_log"]][-2:] == ["controlled descent", "disarm"]
     assert "end of the flight plan" in f.events("controlled descent")[0]["reason"]

@@ -29,28 +29,27 @@ pytestmark = pytest.mark.skipif(
            "./scripts/bootstrap.sh as root)")
 
 W, H = 800, 600
-# Drake 1.58's meshcat.html sets the initial view "looking up the y-axis": the default
-# camera sits at [0, 1, 3] in the y-up frame Cameras/default/rotated, i.e. at (0, -3, 1) in
-# the world (z up), aims at the origin, and has a 75 degree vertical field of view.
-CAMERA = np.array([0.0, -3.0, 1.0])
+# Drake 1.58's meshcat.html gives the default camera a 75 degree vertical field of view;
+# the replay places the camera itself (write_replay_html returns where) to frame the flight.
 FOV_DEG = 75.0
 
 # The flight shown: the paper's rod at hover, held at A for 1 s, carried to B in 1 s, held
 # there for 0.5 s. The screenshots are taken at 0.5 s (at A) and 4 s (at B, the
 # animation plays once and stays on its last frame); the holds leave room for the page's
-# load time.
+# load time. A and B are away from the origin, so a view of the origin would miss them.
 A = np.array([-0.35, -1.2, 0.2])
 B = np.array([0.35, -1.2, 0.5])
 T_EARLY_MS, T_LATE_MS = 500, 4000
 
 
-def project(points):
-    """Pixel (column, row) of world points in an 800x600 screenshot of the default view."""
-    forward = -CAMERA / np.linalg.norm(CAMERA)
+def project(points, camera, target):
+    """Pixel (column, row) of world points in a W x H screenshot from a pinhole camera at
+    ``camera`` looking at ``target`` with z up (how three.js draws Meshcat's view)."""
+    forward = (target - camera) / np.linalg.norm(target - camera)
     right = np.cross(forward, [0.0, 0.0, 1.0])
     right /= np.linalg.norm(right)
     up = np.cross(right, forward)
-    d = np.atleast_2d(points) - CAMERA
+    d = np.atleast_2d(points) - camera
     depth = d @ forward
     focal = 0.5 * H / np.tan(np.radians(FOV_DEG / 2))
     return np.stack([0.5 * W + focal * (d @ right) / depth,
@@ -113,13 +112,14 @@ def replay(tmp_path_factory):
     s = s * s * (3 - 2 * s)                          # smooth start and stop
     states = np.array([layout.pack(plant.HoverState(x0=A + si * (B - A))) for si in s])
     html = folder / "replay.html"
-    write_replay_html(str(html), params, layout, times, states)
+    camera, target = write_replay_html(str(html), params, layout, times, states)
     p = params.arrays()
     where = {}
     for name, x0 in (("A", A), ("B", B)):
         st = plant.HoverState(x0=x0)
         attach = x0 + p["rho"] @ st.R0.T
-        where[name] = dict(payload=project(attach), quads=project(dynamics.quad_positions(p, st)))
+        where[name] = dict(payload=project(attach, camera, target),
+                           quads=project(dynamics.quad_positions(p, st), camera, target))
     return html, folder, where
 
 
@@ -172,10 +172,29 @@ def test_replay_animation_carries_the_bodies(replay, shots):
         f"{late_png}: the quads did not arrive at B"
     # The two screenshots differ where the bodies moved and nowhere far from them.
     corners = np.concatenate([where[k][b] for k in "AB" for b in ("payload", "quads")])
-    (c0, r0), (c1, r1) = corners.min(axis=0) - 15, corners.max(axis=0) + 15
+    # The margin covers the quads' own size around their centres at this framed distance.
+    (c0, r0), (c1, r1) = corners.min(axis=0) - 40, corners.max(axis=0) + 40
     changed = np.abs(late - early).max(axis=2) > 0.1
     inside = changed[int(r0):int(r1), int(c0):int(c1)].sum()
     outside = changed.sum() - inside
     assert inside > 300, f"{early_png} vs {late_png}: only {inside} pixels changed"
     assert outside < 0.05 * inside, (f"{early_png} vs {late_png}: {outside} pixels changed "
                                      f"away from the bodies ({inside} near them)")
+
+
+def test_replay_opens_framed_on_the_flight(shots):
+    """The camera is aimed at the flight, close enough to see it: the payload's pixels sit
+    near the middle of the view (its path's midpoint within 15 % of the centre) and the
+    rod is large (over a tenth of the width), not small in a corner of the floor grid."""
+    found = []
+    for t in (T_EARLY_MS, T_LATE_MS):
+        image, png = shots[t]
+        payload, _, _ = colour_masks(image)
+        rows, cols = np.nonzero(payload)
+        assert len(cols) > 50, f"{png}: hardly any payload pixels ({len(cols)})"
+        found.append((cols.mean(), rows.mean(), cols.max() - cols.min(), png))
+    middle = np.mean([(c, r) for c, r, _, _ in found], axis=0)
+    assert abs(middle[0] - W / 2) < 0.15 * W and abs(middle[1] - H / 2) < 0.15 * H, \
+        f"the payload's path is centred at pixel {middle.round()}, not near ({W / 2}, {H / 2})"
+    for _, _, width, png in found:
+        assert width > 0.1 * W, f"{png}: the rod spans only {width} pixels"

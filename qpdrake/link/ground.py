@@ -117,7 +117,10 @@ def fly_hardware(flight, scenario, progress=True, confirm=None, keyboard=None, m
 
     hv.open()
     info = dict(crashed=False, crash_reason=None, crash_time_s=None)
+    # Wall time before the flight (link up, a person arming) is reported on its own, so the
+    # flight's realtime factor is the flight's.
     wall = time.perf_counter()
+    preflight_s = None
     try:
         for sig in (signal.SIGINT, signal.SIGUSR1, signal.SIGTERM):
             handlers[sig] = signal.signal(sig, on_signal)
@@ -147,14 +150,24 @@ def fly_hardware(flight, scenario, progress=True, confirm=None, keyboard=None, m
 
         simulator.set_monitor(monitor)
         flying[0] = True
+        hv.mark_flight_start()
         hv.InitializeFromLink(hv_context)
+        preflight_s = time.perf_counter() - wall
+        wall = time.perf_counter()
         hv.start_clock()        # Drake's realtime pacing takes its reference in Initialize
         simulator.Initialize()
         with keyboard:
             simulator.AdvanceTo(duration)
+            if bar:
+                bar.close()
+                bar = None
             if not sup.estop and not sup.all_down():
                 sup.start_descent("end of the flight plan")
-                simulator.AdvanceTo(context.get_time() + hv.settings.max_descent_s + 1.0)
+                now, longest = context.get_time(), hv.settings.max_descent_s + 1.0
+                # The descent is its own phase: it ends at touchdown, usually early.
+                bar = Progress(longest, label="descent", start=now) if progress else None
+                crash.progress = bar
+                simulator.AdvanceTo(now + longest)
         if bar:
             bar.close()
         info.update(crashed=crash.reason is not None, crash_reason=crash.reason,
@@ -179,7 +192,7 @@ def fly_hardware(flight, scenario, progress=True, confirm=None, keyboard=None, m
         logs[name] = (log.sample_times().copy(), log.data().T.copy())
     lat = np.array(hv.latencies)
     info.update(
-        duration_s=float(context.get_time()), wall_s=wall,
+        duration_s=float(context.get_time()), wall_s=wall, preflight_wall_s=preflight_s,
         safety_events=[e.line() for e in sup.events],
         safety_log=[dict(unix_s=e.unix_s, flight_s=e.flight_s, drone=e.drone, action=e.action,
                          reason=e.reason) for e in sup.events],
@@ -193,6 +206,8 @@ def fly_hardware(flight, scenario, progress=True, confirm=None, keyboard=None, m
             setpoints_sent=hv.setpoints_sent,
             frames=[b.frames for b in hv.bodies], frames_lost=[b.lost for b in hv.bodies],
             frames_stale=[b.stale for b in hv.bodies],
+            frames_before_flight=[b.frames_before_flight for b in hv.bodies],
+            frames_lost_before_flight=[b.lost_before_flight for b in hv.bodies],
             datagrams_received=hv.counters.received, frames_accepted=hv.counters.accepted,
             rejected=dict(hv.counters.rejected)))
     return flight, logs, info

@@ -68,11 +68,20 @@ class _Body:
         self.R = self.R_prev = None
         self.arrival = -math.inf
         self.frames = self.gaps = self.stale = 0
+        # What came before the flight (mark_flight_start): frames the ground did not read
+        # while it waited for a person to arm are not lost in flight.
+        self.frames_before_flight = self.lost_before_flight = 0
         self._delays = collections.deque()      # (arrival, arrival - capture), increasing
+
+    def mark_flight_start(self):
+        """From now on frames, lost and stale count the flight only."""
+        self.frames_before_flight, self.lost_before_flight = self.frames, self.lost
+        self.frames = self.gaps = self.stale = 0
 
     @property
     def lost(self):
-        """Frames never seen: gaps in the capture times not filled by a late arrival."""
+        """Frames never seen since the flight started (or since the first frame, before it):
+        gaps in the capture times not filled by a late arrival."""
         return max(0, self.gaps - self.stale)
 
     def offset(self):
@@ -275,6 +284,13 @@ class HardwareVehicles(LeafSystem):
                  self.latencies[-1] if self.latencies else math.nan, self.setpoints_sent,
                  float(self.supervisor.estop)] + [rej[r] for r in REJECTIONS]
         return np.array(vals, dtype=float)
+
+    def mark_flight_start(self):
+        """Read what is waiting, then count frames, losses and staleness over the flight only
+        (the health port and metrics); the pre-flight figures stay on each body."""
+        self.pump()
+        for b in self.bodies:
+            b.mark_flight_start()
 
     def start_clock(self, flight_time=0.0):
         """Tie flight time to the wall clock now (call right after Simulator.Initialize, which

@@ -88,7 +88,7 @@ def write_outputs(folder, scenario_name, flight, logs, info, replay=True):
     layout = flight.layout
     metrics = flight_metrics(layout, flight.params, logs, info)
     metrics["scenario"] = scenario_name
-    for key in ("link", "safety_events", "safety_log"):       # on hardware only
+    for key in ("preflight_wall_s", "link", "safety_events", "safety_log"):  # hardware only
         if key in info:
             metrics[key] = info[key]
     t, X = logs["true_state"]

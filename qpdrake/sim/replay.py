@@ -53,12 +53,37 @@ def pose_bodies(set_transform, set_property, p, st):
         set_property(f"cable{i}", "scale", [1.0, 1.0, length])
 
 
+# Meshcat's default camera: 75 degrees of vertical field of view.
+_FOV_RAD = np.radians(75.0)
+
+
+def frame_camera(points):
+    """(camera position, target), world m, that frames ``points`` (k x 3): the camera looks
+    at the middle of their bounding box from the front-left and above, far enough back that
+    the whole box fits in the view with a margin."""
+    lo, hi = points.min(axis=0), points.max(axis=0)
+    target = 0.5 * (lo + hi)
+    radius = max(0.5 * float(np.linalg.norm(hi - lo)), 0.3)
+    direction = np.array([-1.0, -1.6, 0.9])
+    distance = 1.3 * radius / np.tan(0.5 * _FOV_RAD)
+    return target + distance * direction / np.linalg.norm(direction), target
+
+
 def write_replay_html(path, params, layout, times, states, frame_rate=30.0):
-    """Write the replay to ``path``; ``states`` is (len(times), layout.size)."""
+    """Write the replay to ``path``; ``states`` is (len(times), layout.size). The camera
+    starts framed on the flight (frame_camera of every body's path); returns its
+    (position, target), world m."""
     p = params.arrays()
     meshcat = Meshcat(MeshcatParams(host="localhost", port=None))
     try:
         add_geometry(meshcat, params)
+        stride = max(1, len(times) // 200)
+        bodies = []
+        for x in states[::stride]:
+            st = layout.unpack(x)
+            bodies += [st.x0[None], dynamics.quad_positions(p, st)]
+        camera = frame_camera(np.vstack(bodies))
+        meshcat.SetCameraPose(*camera)
         animation = MeshcatAnimation(frame_rate)
         frame_times = np.arange(times[0], times[-1] + 1e-9, 1.0 / frame_rate)
         for frame, t in enumerate(frame_times):
@@ -71,3 +96,4 @@ def write_replay_html(path, params, layout, times, states, frame_rate=30.0):
             f.write(meshcat.StaticHtml())
     finally:
         del meshcat
+    return camera

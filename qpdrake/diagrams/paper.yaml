@@ -1,0 +1,90 @@
+# Named scenarios reproducing the seed paper. Load one with
+#   qpdrake linearize --scenario_file diagrams/paper.yaml --scenario_name two_quad_rod
+# Every field is documented in qpdrake/scenario.py (Scenario and the classes it holds).
+# Units: SI (m, kg, s, N, rad).
+
+two_quad_rod:
+  description: >-
+    The paper's experiment: two PlutoX on 0.5 m cables carrying the 24 g,
+    60 cm MDF strip by its ends; the leader (quad 0) flown by a person
+    (modelled as PD), the follower running PAC + CAC.
+  system: {preset: paper_rod, cable_length: 0.5}
+  leader: {feedback: leader_position, natural_frequency: [1.0, 1.0, 1.5], damping: [0.9, 0.9, 0.9]}
+  target: [0.0, 0.0, 1.0]
+  gain_design: {method: structured_lqr, cable_angle: 0.02, payload_attitude: 0.05, thrust: 0.05}
+  pac_cac: true
+  thrust_map: small_angle
+  pilot:
+    kind: pilot_model
+    # The paper's 2 m x 2 m square at about 0.33 m/s: hover 2 s, then four 6 s sides.
+    waypoints:
+      - {time: 0.0, position: [0.0, 0.0, 1.0]}
+      - {time: 2.0, position: [0.0, 0.0, 1.0]}
+      - {time: 8.0, position: [2.0, 0.0, 1.0]}
+      - {time: 14.0, position: [2.0, 2.0, 1.0]}
+      - {time: 20.0, position: [0.0, 2.0, 1.0]}
+      - {time: 26.0, position: [0.0, 0.0, 1.0]}
+  simulation: {duration: 32.0}
+
+two_quad_rod_uncontrolled:
+  description: >-
+    The paper's failing case: as two_quad_rod, but the follower only holds
+    hover thrust and level attitude (PAC and CAC off).
+  system: {preset: paper_rod, cable_length: 0.5}
+  leader: {feedback: leader_position, natural_frequency: [1.0, 1.0, 1.5], damping: [0.9, 0.9, 0.9]}
+  target: [0.0, 0.0, 1.0]
+  pac_cac: false
+  pilot:
+    kind: pilot_model
+    # The paper's 2 m x 2 m square at about 0.33 m/s: hover 2 s, then four 6 s sides.
+    waypoints:
+      - {time: 0.0, position: [0.0, 0.0, 1.0]}
+      - {time: 2.0, position: [0.0, 0.0, 1.0]}
+      - {time: 8.0, position: [2.0, 0.0, 1.0]}
+      - {time: 14.0, position: [2.0, 2.0, 1.0]}
+      - {time: 20.0, position: [0.0, 2.0, 1.0]}
+      - {time: 26.0, position: [0.0, 0.0, 1.0]}
+  simulation: {duration: 32.0}
+
+three_quad_triangle:
+  description: >-
+    The paper's simulation: three quads carrying the 23 g, 60 cm equilateral
+    triangle by its corners, the leader driven by a point-to-point PD.
+  system: {preset: paper_triangle, cable_length: 0.5}
+  leader: {feedback: leader_position, natural_frequency: [1.0, 1.0, 1.5], damping: [0.9, 0.9, 0.9]}
+  target: [0.0, 0.0, 1.0]
+  gain_design: {method: structured_lqr, cable_angle: 0.02, payload_attitude: 0.05, thrust: 0.05}
+  pac_cac: true
+  thrust_map: small_angle
+  pilot:
+    kind: pilot_model
+    # The paper's simulation: from O(0, 0, 0) up to A, then around the square A B C D.
+    waypoints:
+      - {time: 0.0, position: [0.0, 0.0, 0.6]}
+      - {time: 4.0, position: [0.0, 0.0, 1.2]}
+      - {time: 10.0, position: [2.0, 0.0, 1.2]}
+      - {time: 16.0, position: [2.0, 2.0, 1.2]}
+      - {time: 22.0, position: [0.0, 2.0, 1.2]}
+      - {time: 28.0, position: [0.0, 0.0, 1.2]}
+  simulation: {duration: 38.0}
+
+six_quad_hexagon:
+  description: >-
+    Beyond the paper: six PlutoX on 0.5 m cables carrying a 50 g regular
+    hexagon plate (0.3 m sides) by its corners, around the same 2 m square.
+  system: {preset: regular_polygon, polygon_sides: 6, polygon_mass: 0.05, polygon_side: 0.3, cable_length: 0.5}
+  leader: {feedback: leader_position, natural_frequency: [1.0, 1.0, 1.5], damping: [0.9, 0.9, 0.9]}
+  target: [0.0, 0.0, 1.0]
+  gain_design: {method: structured_lqr, cable_angle: 0.02, payload_attitude: 0.05, thrust: 0.05}
+  pac_cac: true
+  thrust_map: small_angle
+  pilot:
+    kind: pilot_model
+    waypoints:
+      - {time: 0.0, position: [0.0, 0.0, 1.0]}
+      - {time: 2.0, position: [0.0, 0.0, 1.0]}
+      - {time: 8.0, position: [2.0, 0.0, 1.0]}
+      - {time: 14.0, position: [2.0, 2.0, 1.0]}
+      - {time: 20.0, position: [0.0, 2.0, 1.0]}
+      - {time: 26.0, position: [0.0, 0.0, 1.0]}
+  simulation: {duration: 32.0}
