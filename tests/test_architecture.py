@@ -72,7 +72,8 @@ def test_no_import_reaches_a_higher_layer():
         if name == "qpdrake":
             continue           # the package's own __init__ re-exports the public API
         for target, line in targets:
-            if layer(target) > layer(name) or target == "qpdrake":
+            # The package root re-exports every layer: only the top may import it.
+            if layer(target) > layer(name) or (target == "qpdrake" and layer(name) < TOP):
                 bad.append(f"{MODULES[name].relative_to(ROOT.parent)}:{line} imports {target} "
                            f"(layer {layer(name)} -> {layer(target)})")
     assert not bad, "imports from a higher layer:\n" + "\n".join(bad)
