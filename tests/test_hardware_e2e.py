@@ -54,11 +54,16 @@ def test_flies_two_quad_rod_like_the_simulation(tmp_path, pure):
     link = f.metrics["link"]
     assert link["rejected"] == dict.fromkeys(link["rejected"], 0)
     assert link["deadline_misses"] == 0
-    assert link["frames_lost"] == [0, 0, 0], link
+    # hwsim stamps each frame when it takes it; starved of CPU (late by over half a frame
+    # period) it leaves a hole in the 100 Hz grid, which the ground counts as lost, as it
+    # would a frame a real mocap dropped. On a machine that keeps up, nothing is lost.
+    starved = f.hwsim["max_lateness_s"] > 0.005
+    assert max(link["frames_lost"]) <= (0.01 * min(link["frames"]) if starved else 0), \
+        (link, f.hwsim["max_lateness_s"])
     assert min(link["frames"]) > 100 * PLAN_S * 0.95, link
     assert len(link["frames_lost_before_flight"]) == 3       # reported on its own
-    for body in ("payload", "quad 0", "quad 1"):
-        assert f.health(f"{body}.frames_lost").max() == 0, body
+    for i, body in enumerate(("payload", "quad 0", "quad 1")):
+        assert f.health(f"{body}.frames_lost").max() == link["frames_lost"][i], body
     assert f.metrics["preflight_wall_s"] > 1.0
     assert 0.85 < f.metrics["realtime_factor"] < 1.05, f.metrics["realtime_factor"]
     # After the plan: the controlled descent, touchdown and disarm, in that order.
