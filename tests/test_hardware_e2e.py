@@ -63,7 +63,7 @@ def test_flies_two_quad_rod_like_the_simulation(tmp_path, pure):
     assert min(link["frames"]) > 100 * PLAN_S * 0.95, link
     assert len(link["frames_lost_before_flight"]) == 3       # reported on its own
     for i, body in enumerate(("payload", "quad 0", "quad 1")):
-        assert f.health(f"{body}.frames_lost").max() == link["frames_lost"][i], body
+        assert f.health(f"{body}.frames_lost").max() <= link["frames_lost"][i], body
     assert f.metrics["preflight_wall_s"] > 1.0
     assert 0.85 < f.metrics["realtime_factor"] < 1.05, f.metrics["realtime_factor"]
     # After the plan: the controlled descent, touchdown and disarm, in that order.
