@@ -39,3 +39,18 @@ from .scenario import Scenario, ScenarioError, load_scenario
 from .flight import build_diagram, fly, write_outputs
 
 __version__ = "0.1.0"
+
+__all__ = [
+    "AttitudePidGains", "CableParams", "ParameterError", "PayloadParams", "QuadParams",
+    "SystemParams", "load_system_params", "attitude_pid_for_bandwidth", "box_payload",
+    "make_system", "mdf_strip_payload", "paper_rod_system", "paper_triangle_system",
+    "plutox_quad", "point_payload", "regular_polygon_payload", "triangle_plate_payload",
+    "HoverEquilibrium", "HoverInfeasibleError", "hover_equilibrium", "static_tension_split",
+    "PlantState", "StateLayout", "PayloadQuadsPlant", "PayloadQuadsPlant_", "AttitudePid",
+    "AttitudePid_", "CrashRules", "ThrustToAttitude", "ThrustToAttitude_",
+    "make_follower_controller", "make_leader_pilot", "build_closed_loop", "MinimalLayout",
+    "FollowerGains", "GainDesignSettings", "LeaderModel", "design_follower_gains",
+    "analyze_scenario", "resolve_gains", "CrashMonitor", "SlackCableMonitor", "flight_metrics",
+    "performance", "Scenario", "ScenarioError", "load_scenario", "build_diagram", "fly",
+    "write_outputs", "__version__"
+]
