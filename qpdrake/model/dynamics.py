@@ -1,4 +1,4 @@
-"""The equations of motion: one implementation for every scalar type and both input modes.
+"""The equations of motion for every scalar type and both input modes, and energy.
 
 Reduced model of Lee, Sreenath & Kumar (2013), written for e3 up (derivation in
 docs/dynamics.md). With a = x0'' + g e3 and w_i = R0^T q_i, c_i = w_i x rho_i,
@@ -15,57 +15,22 @@ the attachment point's acceleration plus g e3,
     T_i      = m_i (q_i . a_i + l_i |omega_i|^2) - q_i . u_i       (T_i < 0: slack)
     J_i Omega_i' = M_i - Omega_i x J_i Omega_i,    u_i = f_i R_i e3.
 
-No function here keeps state between calls.
+Those equations are written once, in kernel.py (compiled by numba for floats, the
+same source run as Python for AutoDiffXd); this module is their array-level entry
+point plus the kinematics and energy, which are checks and outputs rather than the
+integrator's hot path. No function here keeps state between calls.
 """
 
 import numpy as np
 
-from .linalg import cross, quaternion_rates, solve_spd
-
-E3 = np.array([0.0, 0.0, 1.0])
-
-
-def payload_cable_accelerations(p, R0, Omega0, q, omega, u):
-    """Accelerations and tensions given the configuration, rates and thrust vectors.
-
-    p: parameter arrays (SystemParams.arrays()); R0 (3,3); Omega0 (3,) body;
-    q, omega, u: (n,3) world. Returns (x0'' (3,), Omega0' (3,) body,
-    omega' (n,3) world, T (n,) N).
-    """
-    m, l, rho, J0 = p["m"], p["l"], p["rho"], p["J0"]
-    w = q @ R0                      # rows: R0^T q_i
-    c = cross(w, rho)
-    G = np.concatenate([q, -c], axis=1)                     # (n, 6)
-    M = G.T @ (m[:, None] * G)
-    M[:3, :3] = M[:3, :3] + p["m0"] * np.identity(3)
-    M[3:, 3:] = M[3:, 3:] + J0
-    centripetal_B = cross(Omega0, cross(Omega0, rho))  # (n, 3), payload frame
-    centripetal_W = centripetal_B @ R0.T
-    omega_sq = (omega * omega).sum(1)
-    q_dot_u = (q * u).sum(1)
-    s = q_dot_u - m * l * omega_sq - m * (q * centripetal_W).sum(1)
-    rhs = G.T @ s
-    rhs[3:] = rhs[3:] - cross(Omega0, J0 @ Omega0)
-    sol = solve_spd(M, rhs)
-    a, dOmega0 = sol[:3], sol[3:]
-    a_att = a + (cross(dOmega0, rho) + centripetal_B) @ R0.T   # (n, 3)
-    domega = cross(q, a_att - u / m[:, None]) / l[:, None]
-    tension = m * ((q * a_att).sum(1) + l * omega_sq) - q_dot_u
-    return a - p["g"] * E3, dOmega0, domega, tension
+from . import kernel
+from .linalg import cross
 
 
-def thrust_vectors(st, thrust_moment):
-    """Inertial thrust vectors u_i = f_i R_i e3 from the [f_i, M_i] input (n*4,)."""
-    f = thrust_moment.reshape(-1, 4)[:, 0]
-    return f[:, None] * st.R[:, :, 2]
-
-
-def quad_angular_accelerations(p, Omega, moments):
-    """Omega_i' (n,3) from Euler's equation J_i Omega_i' = M_i - Omega_i x J_i Omega_i."""
-    J = p["J"]
-    JOmega = (J @ Omega[:, :, None])[:, :, 0]
-    rhs = moments - cross(Omega, JOmega)
-    return (p["J_inv"] @ rhs[:, :, None])[:, :, 0]
+def _evaluate(p, layout, x, inputs, k_stab):
+    """(xdot, T_i in N) from the one kernel; float arrays compiled, object arrays in Python."""
+    return kernel.evaluate(np.asarray(x), np.asarray(inputs), kernel.pack_params(p),
+                           layout.n, layout.quad_attitudes, k_stab)
 
 
 def state_derivative(p, layout, x, inputs, k_stab):
@@ -75,39 +40,12 @@ def state_derivative(p, layout, x, inputs, k_stab):
     k_stab (1/s) is the rate at which stored quaternions and cable vectors are
     pulled back onto their manifolds; those terms vanish on the manifolds.
     """
-    n = layout.n
-    st = layout.unpack(x)
-    if layout.quad_attitudes:
-        u = thrust_vectors(st, inputs)
-    else:
-        u = inputs.reshape(n, 3)
-    a0, dOmega0, domega, _ = payload_cable_accelerations(p, st.R0, st.Omega0, st.q, st.omega, u)
-    xdot = np.zeros_like(x)
-    xdot[layout["x0"]] = x[layout["v0"]]
-    s = x[layout["q"]].reshape(n, 3)
-    s_sq = (s * s).sum(1)
-    xdot[layout["q"]] = (cross(st.omega, s) + k_stab * (1.0 - s_sq)[:, None] * s).ravel()
-    xdot[layout["v0"]] = a0
-    xdot[layout["Omega0"]] = dOmega0
-    omega_raw = x[layout["omega"]].reshape(n, 3)
-    along = (omega_raw * st.q).sum(1)
-    xdot[layout["omega"]] = (domega - k_stab * along[:, None] * st.q).ravel()
-    quats = x[layout.all_quaternions].reshape(-1, 4)
-    rates = st.Omega0[None, :]
-    if layout.quad_attitudes:
-        rates = np.concatenate([rates, st.Omega], axis=0)
-    xdot[layout.all_quaternions] = quaternion_rates(quats, rates, k_stab).ravel()
-    if layout.quad_attitudes:
-        moments = inputs.reshape(n, 4)[:, 1:]
-        xdot[layout["Omega"]] = quad_angular_accelerations(p, st.Omega, moments).ravel()
-    return xdot
+    return _evaluate(p, layout, x, inputs, k_stab)[0]
 
 
 def cable_tensions(p, layout, x, inputs):
     """T_i (n,), N; negative means the taut-cable model does not hold."""
-    st = layout.unpack(x)
-    u = thrust_vectors(st, inputs) if layout.quad_attitudes else inputs.reshape(layout.n, 3)
-    return payload_cable_accelerations(p, st.R0, st.Omega0, st.q, st.omega, u)[3]
+    return _evaluate(p, layout, x, inputs, 0.0)[1]
 
 
 def quad_positions(p, st):
@@ -133,5 +71,5 @@ def energy(p, st):
     return E
 
 
-__all__ = ["payload_cable_accelerations", "state_derivative", "cable_tensions",
+__all__ = ["state_derivative", "cable_tensions",
            "quad_positions", "quad_velocities", "energy"]

@@ -1,13 +1,12 @@
 """Small rotation and linear-algebra helpers that work for every scalar type.
 
 Everything here takes numpy arrays of float *or* of Drake scalars (AutoDiffXd,
-Expression as object arrays), so that the equations of motion are written once
-and serve every scalar type (docs/dynamics.md, "one source for every scalar type").
+Expression as object arrays), so that the kinematics around the equations of motion
+(state reads, quad positions, energy, controllers) serve every scalar type; the
+equations of motion themselves are scalar loops in kernel.py.
 """
 
 import numpy as np
-import pydrake.math as drake_math
-from scipy.linalg.lapack import dposv
 
 
 def hat(v):
@@ -65,32 +64,3 @@ def quaternion_from_rotation(R):
     q = RotationMatrix(np.asarray(R, dtype=float)).ToQuaternion()
     wxyz = np.array([q.w(), q.x(), q.y(), q.z()])
     return wxyz if wxyz[0] >= 0 else -wxyz
-
-
-def quaternion_rates(quats, w_B, k_stab):
-    """d/dt of quaternions (k,4) [w, x, y, z] for body angular velocities w_B (k,3).
-
-    The term k_stab (1 - |quat|^2) quat pulls the integrated quaternion back to
-    the unit sphere; it vanishes on the sphere, so it changes no trajectory.
-    """
-    w, x, y, z = quats[..., 0], quats[..., 1], quats[..., 2], quats[..., 3]
-    p, q, r = w_B[..., 0], w_B[..., 1], w_B[..., 2]
-    qdot = 0.5 * np.stack((-x * p - y * q - z * r, w * p + y * r - z * q,
-                           w * q + z * p - x * r, w * r + x * q - y * p), axis=-1)
-    norm_sq = (quats * quats).sum(-1)
-    return qdot + k_stab * (1.0 - norm_sq)[..., None] * quats
-
-
-def solve_spd(M, b):
-    """Solve M x = b for a small symmetric positive-definite M, any scalar type.
-
-    Floats go to LAPACK; Drake scalars go through pydrake.math.inv, which is
-    Eigen's inverse evaluated in C++ with the chain rule built in, so AutoDiff
-    derivatives of the solution are exact (no finite differences).
-    """
-    if M.dtype != object:
-        _, x, info = dposv(M, b)
-        if info != 0:
-            raise np.linalg.LinAlgError(f"solve_spd: matrix not positive definite (info {info})")
-        return x
-    return drake_math.inv(M) @ b

@@ -1,0 +1,254 @@
+"""The equations of motion, written once as scalar loops over flat arrays.
+
+``eom`` below is the only implementation of the reduced model (docs/dynamics.md):
+numba compiles it for float arrays (``compiled()``), and the very same source runs
+as plain Python on object arrays of AutoDiffXd (``python_path()``), with only
+``sqrt`` rebound to pydrake.math.sqrt. Scalar loops rather than numpy calls because
+one evaluation is ~1000 flops spread over ~100 tiny arrays: numpy's per-call
+overhead, not arithmetic, was the cost.
+
+Flat arrays:
+  - x: the state in StateLayout order (state.py), quaternions and cable vectors of
+    any norm (normalised on read, as StateLayout.unpack does);
+  - u: [f_i (N), M_i (N m, body)] per quad with quad attitudes, else u_i (N, world);
+  - prm: pack_params(); xdot, tension: outputs; work: scratch, work_size(n) long.
+Object arrays are accepted everywhere on the Python path, so gradients flow through.
+"""
+
+import functools
+import types
+from math import sqrt
+
+import numpy as np
+
+# prm layout: [m0, g, J0 (9, row-major)] then per quad [m, l, rho (3), J (9), J_inv (9)].
+_HEAD = 11
+_PER_QUAD = 23
+# work layout: R0 (9, row-major), M (36, lower triangle used), b (6), then per cable
+# [g_i = (q_i, -c_i) (6), omega_i (3), u_i (3), centripetal_i (3), |omega_i|^2, q_i.u_i].
+_R0, _M, _B, _CABLES = 0, 9, 45, 51
+_PER_CABLE = 17
+
+
+def pack_params(p):
+    """One float vector from SystemParams.arrays() (kg, m, kg m^2, m/s^2), layout above."""
+    n = len(p["m"])
+    per_quad = np.concatenate([p["m"][:, None], p["l"][:, None], p["rho"].reshape(n, 3),
+                               p["J"].reshape(n, 9), p["J_inv"].reshape(n, 9)], axis=1)
+    return np.concatenate([[p["m0"], p["g"]], np.asarray(p["J0"], float).ravel(),
+                           per_quad.ravel()]).astype(float)
+
+
+def work_size(n):
+    """Length of the scratch array eom needs for n quads (entries, no unit)."""
+    return _CABLES + _PER_CABLE * n
+
+
+def eom(x, u, prm, n, quad_attitudes, k_stab, xdot, tension, work):
+    """Fill xdot (d/dt of x, per s) and tension (T_i, N) for state x, input u; k_stab in 1/s."""
+    w = work
+    iquat0 = 3 + 3 * n
+    npos = 7 + 3 * n + (4 * n if quad_attitudes else 0)
+    iv0, iW0, iom, iOm = npos, npos + 3, npos + 6, npos + 6 + 3 * n
+    m0, g = prm[0], prm[1]
+
+    # Payload rotation from its quaternion normalised on read, so R0 stays orthonormal.
+    qw, qx, qy, qz = x[iquat0], x[iquat0 + 1], x[iquat0 + 2], x[iquat0 + 3]
+    inv = 1.0 / sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
+    qw, qx, qy, qz = qw * inv, qx * inv, qy * inv, qz * inv
+    w[0] = 1.0 - 2.0 * (qy * qy + qz * qz)
+    w[1] = 2.0 * (qx * qy - qw * qz)
+    w[2] = 2.0 * (qx * qz + qw * qy)
+    w[3] = 2.0 * (qx * qy + qw * qz)
+    w[4] = 1.0 - 2.0 * (qx * qx + qz * qz)
+    w[5] = 2.0 * (qy * qz - qw * qx)
+    w[6] = 2.0 * (qx * qz - qw * qy)
+    w[7] = 2.0 * (qy * qz + qw * qx)
+    w[8] = 1.0 - 2.0 * (qx * qx + qy * qy)
+    Wx, Wy, Wz = x[iW0], x[iW0 + 1], x[iW0 + 2]
+
+    # Reduced mass matrix diag(m0 I, J0) + sum m_i g_i g_i^T and right-hand side.
+    for k in range(36):
+        w[_M + k] = 0.0
+    for a in range(6):
+        w[_B + a] = 0.0
+    for a in range(3):
+        w[_M + 7 * a] = m0
+        for b in range(a + 1):
+            w[_M + 6 * (3 + a) + 3 + b] = prm[2 + 3 * a + b]
+
+    for i in range(n):
+        c = _CABLES + _PER_CABLE * i
+        p = _HEAD + _PER_QUAD * i
+        mi, li, rx, ry, rz = prm[p], prm[p + 1], prm[p + 2], prm[p + 3], prm[p + 4]
+        sx, sy, sz = x[3 + 3 * i], x[4 + 3 * i], x[5 + 3 * i]
+        s_sq = sx * sx + sy * sy + sz * sz
+        inv = 1.0 / sqrt(s_sq)
+        ex, ey, ez = sx * inv, sy * inv, sz * inv
+        # Only the part of omega_i perpendicular to q_i is physical (no cable spin).
+        ox, oy, oz = x[iom + 3 * i], x[iom + 3 * i + 1], x[iom + 3 * i + 2]
+        along = ox * ex + oy * ey + oz * ez
+        ox, oy, oz = ox - along * ex, oy - along * ey, oz - along * ez
+        if quad_attitudes:
+            k4 = iquat0 + 4 + 4 * i
+            aw, ax, ay, az = x[k4], x[k4 + 1], x[k4 + 2], x[k4 + 3]
+            # f_i R_i e3 with R_i from the normalised quaternion: third column / |quat|^2.
+            f = u[4 * i] / (aw * aw + ax * ax + ay * ay + az * az)
+            ux = f * 2.0 * (ax * az + aw * ay)
+            uy = f * 2.0 * (ay * az - aw * ax)
+            uz = f * (aw * aw - ax * ax - ay * ay + az * az)
+        else:
+            ux, uy, uz = u[3 * i], u[3 * i + 1], u[3 * i + 2]
+        # w_i = R0^T q_i, c_i = w_i x rho_i.
+        vx = w[0] * ex + w[3] * ey + w[6] * ez
+        vy = w[1] * ex + w[4] * ey + w[7] * ez
+        vz = w[2] * ex + w[5] * ey + w[8] * ez
+        w[c], w[c + 1], w[c + 2] = ex, ey, ez
+        w[c + 3] = -(vy * rz - vz * ry)
+        w[c + 4] = -(vz * rx - vx * rz)
+        w[c + 5] = -(vx * ry - vy * rx)
+        # Omega0 x (Omega0 x rho_i), payload frame, and its world image R0 (.).
+        tx, ty, tz = Wy * rz - Wz * ry, Wz * rx - Wx * rz, Wx * ry - Wy * rx
+        bx, by, bz = Wy * tz - Wz * ty, Wz * tx - Wx * tz, Wx * ty - Wy * tx
+        cwx = w[0] * bx + w[1] * by + w[2] * bz
+        cwy = w[3] * bx + w[4] * by + w[5] * bz
+        cwz = w[6] * bx + w[7] * by + w[8] * bz
+        o_sq = ox * ox + oy * oy + oz * oz
+        q_u = ex * ux + ey * uy + ez * uz
+        w[c + 6], w[c + 7], w[c + 8] = ox, oy, oz
+        w[c + 9], w[c + 10], w[c + 11] = ux, uy, uz
+        w[c + 12], w[c + 13], w[c + 14] = bx, by, bz
+        w[c + 15], w[c + 16] = o_sq, q_u
+        s_i = q_u - mi * li * o_sq - mi * (ex * cwx + ey * cwy + ez * cwz)
+        for a in range(6):
+            w[_B + a] = w[_B + a] + s_i * w[c + a]
+            for b in range(a + 1):
+                w[_M + 6 * a + b] = w[_M + 6 * a + b] + mi * w[c + a] * w[c + b]
+        # The stabilising terms vanish on the manifolds |s_i| = 1, omega_i . q_i = 0.
+        xdot[3 + 3 * i] = oy * sz - oz * sy + k_stab * (1.0 - s_sq) * sx
+        xdot[4 + 3 * i] = oz * sx - ox * sz + k_stab * (1.0 - s_sq) * sy
+        xdot[5 + 3 * i] = ox * sy - oy * sx + k_stab * (1.0 - s_sq) * sz
+        xdot[iom + 3 * i] = -k_stab * along * ex
+        xdot[iom + 3 * i + 1] = -k_stab * along * ey
+        xdot[iom + 3 * i + 2] = -k_stab * along * ez
+
+    # Gyroscopic term: b[3:] -= Omega0 x J0 Omega0.
+    jx = prm[2] * Wx + prm[3] * Wy + prm[4] * Wz
+    jy = prm[5] * Wx + prm[6] * Wy + prm[7] * Wz
+    jz = prm[8] * Wx + prm[9] * Wy + prm[10] * Wz
+    w[_B + 3] = w[_B + 3] - (Wy * jz - Wz * jy)
+    w[_B + 4] = w[_B + 4] - (Wz * jx - Wx * jz)
+    w[_B + 5] = w[_B + 5] - (Wx * jy - Wy * jx)
+
+    # Cholesky M = L L^T in place (lower triangle), then L y = b and L^T z = y in b.
+    for j in range(6):
+        d = w[_M + 7 * j]
+        for k in range(j):
+            d = d - w[_M + 6 * j + k] * w[_M + 6 * j + k]
+        if not d > 0.0:
+            raise ValueError("kernel.eom: reduced mass matrix not positive definite")
+        d = sqrt(d)
+        w[_M + 7 * j] = d
+        for r in range(j + 1, 6):
+            e = w[_M + 6 * r + j]
+            for k in range(j):
+                e = e - w[_M + 6 * r + k] * w[_M + 6 * j + k]
+            w[_M + 6 * r + j] = e / d
+    for r in range(6):
+        e = w[_B + r]
+        for k in range(r):
+            e = e - w[_M + 6 * r + k] * w[_B + k]
+        w[_B + r] = e / w[_M + 7 * r]
+    for r in range(5, -1, -1):
+        e = w[_B + r]
+        for k in range(r + 1, 6):
+            e = e - w[_M + 6 * k + r] * w[_B + k]
+        w[_B + r] = e / w[_M + 7 * r]
+    ax_, ay_, az_ = w[_B], w[_B + 1], w[_B + 2]          # a = x0'' + g e3
+    dWx, dWy, dWz = w[_B + 3], w[_B + 4], w[_B + 5]      # Omega0'
+
+    xdot[0], xdot[1], xdot[2] = x[iv0], x[iv0 + 1], x[iv0 + 2]
+    xdot[iv0], xdot[iv0 + 1], xdot[iv0 + 2] = ax_, ay_, az_ - g
+    xdot[iW0], xdot[iW0 + 1], xdot[iW0 + 2] = dWx, dWy, dWz
+
+    for i in range(n):
+        c = _CABLES + _PER_CABLE * i
+        p = _HEAD + _PER_QUAD * i
+        mi, li, rx, ry, rz = prm[p], prm[p + 1], prm[p + 2], prm[p + 3], prm[p + 4]
+        ex, ey, ez = w[c], w[c + 1], w[c + 2]
+        ux, uy, uz = w[c + 9], w[c + 10], w[c + 11]
+        # a_i = a + R0 (Omega0' x rho_i + Omega0 x (Omega0 x rho_i)).
+        tx = dWy * rz - dWz * ry + w[c + 12]
+        ty = dWz * rx - dWx * rz + w[c + 13]
+        tz = dWx * ry - dWy * rx + w[c + 14]
+        aix = ax_ + w[0] * tx + w[1] * ty + w[2] * tz
+        aiy = ay_ + w[3] * tx + w[4] * ty + w[5] * tz
+        aiz = az_ + w[6] * tx + w[7] * ty + w[8] * tz
+        hx, hy, hz = aix - ux / mi, aiy - uy / mi, aiz - uz / mi
+        xdot[iom + 3 * i] = xdot[iom + 3 * i] + (ey * hz - ez * hy) / li
+        xdot[iom + 3 * i + 1] = xdot[iom + 3 * i + 1] + (ez * hx - ex * hz) / li
+        xdot[iom + 3 * i + 2] = xdot[iom + 3 * i + 2] + (ex * hy - ey * hx) / li
+        tension[i] = mi * (ex * aix + ey * aiy + ez * aiz + li * w[c + 15]) - w[c + 16]
+
+    # Quaternion rates (payload, then quads) from body rates, on the stored values.
+    for k in range(1 + n if quad_attitudes else 1):
+        iq = iquat0 + 4 * k
+        ir = iW0 if k == 0 else iOm + 3 * (k - 1)
+        qw, qx, qy, qz = x[iq], x[iq + 1], x[iq + 2], x[iq + 3]
+        rp, rq, rr = x[ir], x[ir + 1], x[ir + 2]
+        pull = k_stab * (1.0 - (qw * qw + qx * qx + qy * qy + qz * qz))
+        xdot[iq] = 0.5 * (-qx * rp - qy * rq - qz * rr) + pull * qw
+        xdot[iq + 1] = 0.5 * (qw * rp + qy * rr - qz * rq) + pull * qx
+        xdot[iq + 2] = 0.5 * (qw * rq + qz * rp - qx * rr) + pull * qy
+        xdot[iq + 3] = 0.5 * (qw * rr + qx * rq - qy * rp) + pull * qz
+
+    if quad_attitudes:
+        # Euler: J_i Omega_i' = M_i - Omega_i x J_i Omega_i.
+        for i in range(n):
+            p = _HEAD + _PER_QUAD * i + 5
+            ir = iOm + 3 * i
+            Ox, Oy, Oz = x[ir], x[ir + 1], x[ir + 2]
+            jx = prm[p] * Ox + prm[p + 1] * Oy + prm[p + 2] * Oz
+            jy = prm[p + 3] * Ox + prm[p + 4] * Oy + prm[p + 5] * Oz
+            jz = prm[p + 6] * Ox + prm[p + 7] * Oy + prm[p + 8] * Oz
+            hx = u[4 * i + 1] - (Oy * jz - Oz * jy)
+            hy = u[4 * i + 2] - (Oz * jx - Ox * jz)
+            hz = u[4 * i + 3] - (Ox * jy - Oy * jx)
+            p = p + 9
+            xdot[ir] = prm[p] * hx + prm[p + 1] * hy + prm[p + 2] * hz
+            xdot[ir + 1] = prm[p + 3] * hx + prm[p + 4] * hy + prm[p + 5] * hz
+            xdot[ir + 2] = prm[p + 6] * hx + prm[p + 7] * hy + prm[p + 8] * hz
+
+
+@functools.cache
+def compiled():
+    """eom compiled by numba for float64 arrays (the first call compiles or loads the disk cache)."""
+    import numba  # imported here so that importing qpdrake does not import numba
+    from numba import types as nt
+    # One explicit signature: inputs read-only (so views of Drake's buffers pass without a
+    # copy, and writable arrays convert to it), outputs writable, C-contiguous throughout.
+    # It also means no caller can trigger a second, silent compilation.
+    ro, rw = nt.Array(nt.float64, 1, "C", readonly=True), nt.Array(nt.float64, 1, "C")
+    signature = nt.void(ro, ro, ro, nt.int64, nt.boolean, nt.float64, rw, rw, rw)
+    return numba.njit(signature, cache=True)(eom)
+
+
+@functools.cache
+def python_path():
+    """eom as plain Python with sqrt from pydrake.math, for AutoDiffXd object arrays."""
+    import pydrake.math as drake_math
+    return types.FunctionType(eom.__code__, {**eom.__globals__, "sqrt": drake_math.sqrt},
+                              "eom_python")
+
+
+def evaluate(x, u, prm, n, quad_attitudes, k_stab):
+    """(xdot, tension) of state x and input u: floats compiled, object arrays in Python."""
+    if x.dtype == object or u.dtype == object:
+        xdot, tension = np.empty(len(x), dtype=object), np.empty(n, dtype=object)
+        python_path()(x, u, prm, n, bool(quad_attitudes), float(k_stab), xdot, tension,
+                      np.empty(work_size(n), dtype=object))
+        return xdot, tension
+    xdot, tension = np.empty(len(x)), np.empty(n)
+    compiled()(np.require(x, float, "C"), np.require(u, float, "C"), prm, n,
+               bool(quad_attitudes), float(k_stab), xdot, tension, np.empty(work_size(n)))
+    return xdot, tension

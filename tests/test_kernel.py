@@ -1,0 +1,115 @@
+"""The one equations-of-motion kernel: compiled float path against its own Python path.
+
+kernel.eom is compiled by numba for floats and run as plain Python for AutoDiffXd;
+these tests tie the two together (values to 1e-12, AutoDiff gradients against
+central differences of the compiled path) at states off the manifolds, so the
+normalisation on read and the stabilising terms are exercised. That the kernel is
+the right physics is checked elsewhere, independently: test_cross_check_mbp.py
+(MultibodyPlant), test_energy.py, test_hover.py, test_linearize.py.
+"""
+
+import subprocess
+import sys
+import textwrap
+
+import numpy as np
+import pytest
+from pydrake.autodiffutils import ExtractGradient, ExtractValue, InitializeAutoDiff
+
+from helpers import asymmetric_system, random_state
+from qpdrake.model import kernel
+from qpdrake.model.state import StateLayout
+
+K_STAB = 10.0
+CASES = [(n, mode) for n in (1, 2, 3, 5) for mode in ("thrust_moment", "thrust_vector")]
+
+
+def _off_manifold_case(n, mode, seed):
+    """Packed parameters, layout, a state off the manifolds and a random input."""
+    rng = np.random.default_rng(seed)
+    sysp = asymmetric_system(n, seed=seed)
+    layout = StateLayout(n, quad_attitudes=(mode == "thrust_moment"))
+    x = layout.pack(random_state(rng, n, quad_attitudes=layout.quad_attitudes))
+    # Quaternions and cable vectors of any norm, cable rates with a part along q_i.
+    x[layout.all_quaternions] *= np.repeat(rng.uniform(0.6, 1.4, (1 + n if layout.quad_attitudes
+                                                                  else 1)), 4)
+    q = x[layout["q"]].reshape(n, 3)
+    x[layout["q"]] *= np.repeat(rng.uniform(0.6, 1.4, n), 3)
+    x[layout["omega"]] += (rng.normal(size=n)[:, None] * q).ravel()
+    m, g = sysp.arrays()["m"], sysp.gravity
+    if layout.quad_attitudes:
+        u = np.column_stack([m * g * rng.uniform(1.0, 1.6, n), rng.normal(size=(n, 3)) * 1e-3])
+    else:
+        u = rng.normal(size=(n, 3)) * 0.3 + np.outer(m * g * 1.3, [0, 0, 1])
+    return kernel.pack_params(sysp.arrays()), layout, x, u.ravel()
+
+
+def _compiled(prm, layout, x, u):
+    xdot, tension = np.empty(layout.size), np.empty(layout.n)
+    kernel.compiled()(x, u, prm, layout.n, layout.quad_attitudes, K_STAB, xdot, tension,
+                      np.empty(kernel.work_size(layout.n)))
+    return np.concatenate([xdot, tension])
+
+
+@pytest.mark.parametrize("n,mode", CASES)
+def test_autodiff_path_matches_compiled_values_and_differences(n, mode):
+    prm, layout, x, u = _off_manifold_case(n, mode, seed=10 + n)
+    nx, nu = len(x), len(u)
+    z = InitializeAutoDiff(np.concatenate([x, u])).ravel()
+    xdot_ad, tension_ad = kernel.evaluate(z[:nx], z[nx:], prm, n, layout.quad_attitudes, K_STAB)
+    assert xdot_ad.dtype == object and len(xdot_ad) == nx and len(tension_ad) == n
+    out_ad = np.concatenate([xdot_ad, tension_ad])
+    out = _compiled(prm, layout, x, u)
+    assert np.all(np.isfinite(out))
+    np.testing.assert_allclose(ExtractValue(out_ad).ravel(), out, rtol=1e-12, atol=1e-12)
+
+    jac = ExtractGradient(out_ad)
+    h = 1e-6
+    fd = np.zeros((nx + n, nx + nu))
+    for k in range(nx + nu):
+        dz = np.zeros(nx + nu)
+        dz[k] = h
+        plus = _compiled(prm, layout, x + dz[:nx], u + dz[nx:])
+        minus = _compiled(prm, layout, x - dz[:nx], u - dz[nx:])
+        fd[:, k] = (plus - minus) / (2 * h)
+    scale = np.max(np.abs(jac))
+    assert scale > 1.0  # the Jacobian is far from trivial
+    np.testing.assert_allclose(jac, fd, atol=1e-6 * scale)
+
+
+@pytest.mark.parametrize("mode", ["thrust_moment", "thrust_vector"])
+def test_evaluate_dispatches_floats_to_the_compiled_kernel(mode):
+    prm, layout, x, u = _off_manifold_case(3, mode, seed=3)
+    xdot, tension = kernel.evaluate(x, u, prm, 3, layout.quad_attitudes, K_STAB)
+    assert xdot.dtype == float and tension.dtype == float
+    np.testing.assert_array_equal(np.concatenate([xdot, tension]), _compiled(prm, layout, x, u))
+    # A read-only input (as a view of someone's buffer) is copied, not a new signature.
+    u_ro = u.copy()
+    u_ro.flags.writeable = False
+    kernel.evaluate(x, u_ro, prm, 3, layout.quad_attitudes, K_STAB)
+    assert len(kernel.compiled().signatures) == 1
+
+
+def test_import_does_not_compile_and_a_second_start_loads_the_cache():
+    _compiled(*_off_manifold_case(2, "thrust_vector", seed=0))   # the cache is on disk now
+    script = textwrap.dedent("""
+        import sys
+        import numpy as np
+        import qpdrake
+        from qpdrake.model import kernel
+        from qpdrake.model.state import StateLayout
+        assert "numba" not in sys.modules, "importing qpdrake imported numba"
+        sysp = qpdrake.paper_rod_system()
+        plant = qpdrake.PayloadQuadsPlant(sysp, input_mode="thrust_vector")
+        layout = plant.layout
+        x = layout.pack(plant.HoverState())
+        eom = kernel.compiled()
+        eom(x, plant.HoverInput(), kernel.pack_params(sysp.arrays()), 2, False, 10.0,
+            np.empty(layout.size), np.empty(2), np.empty(kernel.work_size(2)))
+        print(sum(eom.stats.cache_hits.values()), sum(eom.stats.cache_misses.values()))
+    """)
+    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                         timeout=300)
+    assert out.returncode == 0, out.stderr
+    hits, misses = map(int, out.stdout.split())
+    assert (hits, misses) == (1, 0)
