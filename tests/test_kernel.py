@@ -113,3 +113,12 @@ def test_import_does_not_compile_and_a_second_start_loads_the_cache():
     assert out.returncode == 0, out.stderr
     hits, misses = map(int, out.stdout.split())
     assert (hits, misses) == (1, 0)
+
+
+def test_a_zero_quaternion_fails_alike_on_both_paths():
+    prm, layout, x, u = _off_manifold_case(2, "thrust_moment", seed=1)
+    x[layout["quat0"]] = 0.0
+    z = InitializeAutoDiff(x).ravel()
+    for state in (x, z):
+        with pytest.raises(ValueError, match="not positive definite or not finite"):
+            kernel.evaluate(state, u, prm, 2, True, K_STAB)

@@ -145,8 +145,9 @@ def eom(x, u, prm, n, quad_attitudes, k_stab, xdot, tension, work):
         d = w[_M + 7 * j]
         for k in range(j):
             d = d - w[_M + 6 * j + k] * w[_M + 6 * j + k]
-        if not d > 0.0:
-            raise ValueError("kernel.eom: reduced mass matrix not positive definite")
+        if not d > 0.0:  # also catches NaN, e.g. from a zero quaternion or cable vector
+            raise ValueError("kernel.eom: reduced mass matrix not positive definite or not "
+                             "finite (is a quaternion or cable vector in the state zero?)")
         d = sqrt(d)
         w[_M + 7 * j] = d
         for r in range(j + 1, 6):
@@ -227,10 +228,11 @@ def compiled():
     from numba import types as nt
     # One explicit signature: inputs read-only (so views of Drake's buffers pass without a
     # copy, and writable arrays convert to it), outputs writable, C-contiguous throughout.
-    # It also means no caller can trigger a second, silent compilation.
+    # It also means no caller can trigger a second, silent compilation. The numpy error
+    # model lets 1/0 give inf as it does for AutoDiffXd, so both paths fail alike (below).
     ro, rw = nt.Array(nt.float64, 1, "C", readonly=True), nt.Array(nt.float64, 1, "C")
     signature = nt.void(ro, ro, ro, nt.int64, nt.boolean, nt.float64, rw, rw, rw)
-    return numba.njit(signature, cache=True)(eom)
+    return numba.njit(signature, cache=True, error_model="numpy")(eom)
 
 
 @functools.cache
