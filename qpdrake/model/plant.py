@@ -2,7 +2,8 @@
 
 A Drake LeafSystem, templated on the scalar type (float, AutoDiffXd)
 through TemplateSystem, so Drake can convert it for linearization. The
-equations of motion live in dynamics.py; this file only wires them to ports.
+equations of motion live in kernel.py (compiled for float, the same source run
+as Python for AutoDiffXd); this file only wires them to ports.
 
 Two input modes share those equations:
   - "thrust_moment" (the flying model): input port ``thrust_moment`` (4n) =
@@ -16,7 +17,7 @@ from pydrake.autodiffutils import AutoDiffXd
 from pydrake.systems.framework import LeafSystem_
 from pydrake.systems.scalar_conversion import TemplateSystem
 
-from . import dynamics
+from . import dynamics, kernel
 from .hover import hover_equilibrium
 from .state import PlantState, StateLayout
 
@@ -46,10 +47,21 @@ def PayloadQuadsPlant_(T):
             n = params.n
             self.n = n
             self.layout = StateLayout(n, quad_attitudes=(input_mode == "thrust_moment"))
+            self._quad_attitudes = self.layout.quad_attitudes
+            self._prm = kernel.pack_params(self._p)
+            # Float path: buffers reused by every evaluation (the kernel fills them and
+            # Drake copies them out before the call returns), so the hot path allocates
+            # nothing; AutoDiffXd evaluations allocate object arrays instead.
+            self._is_float = T is float
+            self._xdot = np.empty(self.layout.size)
+            self._tension = np.empty(n)
+            self._kernel_args = (self._prm, n, self._quad_attitudes, self.stabilization_rate,
+                                 self._xdot, self._tension, np.empty(kernel.work_size(n)))
             self.DeclareContinuousState(self.layout.size)
             width = 4 if input_mode == "thrust_moment" else 3
             # [f_i, M_i] per quad (N, N m body) or u_i per quad (N, world).
             self._u_port = self.DeclareVectorInputPort(input_mode, width * n)
+            self._u_index = self._u_port.get_index()
             state_only = {self.all_state_ticket()}
             # Full state vector, layout in state.py.
             self.DeclareVectorOutputPort("state", self.layout.size, self._calc_state,
@@ -112,11 +124,22 @@ def PayloadQuadsPlant_(T):
         def _x(self, context):
             return context.get_continuous_state_vector().CopyToVector()
 
+        def _run_kernel(self, context):
+            """(xdot, T_i in N) at the context's state and input, from kernel.eom."""
+            if not self._is_float:
+                return kernel.evaluate(self._x(context), self._u_port.Eval(context), self._prm,
+                                       self.n, self._quad_attitudes, self.stabilization_rate)
+            # Read-only views of the context's vectors: the kernel only reads them, and a
+            # copy of each would cost as much as the compiled kernel itself.
+            u = self.EvalVectorInput(context, self._u_index)
+            if u is None:
+                self._u_port.Eval(context)  # raises Drake's "not connected" error
+            kernel.compiled()(context.get_continuous_state_vector().get_value(), u.get_value(),
+                              *self._kernel_args)
+            return self._xdot, self._tension
+
         def DoCalcTimeDerivatives(self, context, derivatives):
-            xdot = dynamics.state_derivative(self._p, self.layout, self._x(context),
-                                             self._u_port.Eval(context),
-                                             self.stabilization_rate)
-            derivatives.get_mutable_vector().SetFromVector(xdot)
+            derivatives.get_mutable_vector().SetFromVector(self._run_kernel(context)[0])
 
         # --- outputs ------------------------------------------------------
 
@@ -137,8 +160,7 @@ def PayloadQuadsPlant_(T):
             output.SetFromVector(self.layout.unpack(self._x(context)).q.ravel())
 
         def _calc_tensions(self, context, output):
-            output.SetFromVector(dynamics.cable_tensions(
-                self._p, self.layout, self._x(context), self._u_port.Eval(context)))
+            output.SetFromVector(self._run_kernel(context)[1])
 
         def _calc_slack(self, context, output):
             tension = self.GetOutputPort("cable_tensions").Eval(context)
