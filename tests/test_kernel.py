@@ -45,6 +45,7 @@ def _off_manifold_case(n, mode, seed):
 
 
 def _compiled(prm, layout, x, u):
+    """[xdot (per s), T_i (N)] from the compiled kernel, called directly."""
     xdot, tension = np.empty(layout.size), np.empty(layout.n)
     kernel.compiled()(x, u, prm, layout.n, layout.quad_attitudes, K_STAB, xdot, tension,
                       np.empty(kernel.work_size(layout.n)))
@@ -83,10 +84,12 @@ def test_evaluate_dispatches_floats_to_the_compiled_kernel(mode):
     xdot, tension = kernel.evaluate(x, u, prm, 3, layout.quad_attitudes, K_STAB)
     assert xdot.dtype == float and tension.dtype == float
     np.testing.assert_array_equal(np.concatenate([xdot, tension]), _compiled(prm, layout, x, u))
-    # A read-only input (as a view of someone's buffer) is copied, not a new signature.
-    u_ro = u.copy()
-    u_ro.flags.writeable = False
-    kernel.evaluate(x, u_ro, prm, 3, layout.quad_attitudes, K_STAB)
+    # Read-only inputs (the plant passes views of the context's vectors) use the same
+    # single compiled signature as writable ones.
+    x_ro, u_ro = x.copy(), u.copy()
+    x_ro.flags.writeable = u_ro.flags.writeable = False
+    np.testing.assert_array_equal(
+        kernel.evaluate(x_ro, u_ro, prm, 3, layout.quad_attitudes, K_STAB)[0], xdot)
     assert len(kernel.compiled().signatures) == 1
 
 

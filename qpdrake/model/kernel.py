@@ -24,9 +24,9 @@ import numpy as np
 # prm layout: [m0, g, J0 (9, row-major)] then per quad [m, l, rho (3), J (9), J_inv (9)].
 _HEAD = 11
 _PER_QUAD = 23
-# work layout: R0 (9, row-major), M (36, lower triangle used), b (6), then per cable
-# [g_i = (q_i, -c_i) (6), omega_i (3), u_i (3), centripetal_i (3), |omega_i|^2, q_i.u_i].
-_R0, _M, _B, _CABLES = 0, 9, 45, 51
+# work layout: R0 (9, row-major, from 0), M (36, lower triangle used), b (6), then per
+# cable [g_i = (q_i, -c_i) (6), omega_i (3), u_i (3), centripetal_i (3), |omega_i|^2, q_i.u_i].
+_M, _B, _CABLES = 9, 45, 51
 _PER_CABLE = 17
 
 
@@ -223,7 +223,7 @@ def eom(x, u, prm, n, quad_attitudes, k_stab, xdot, tension, work):
 
 @functools.cache
 def compiled():
-    """eom compiled by numba for float64 arrays (the first call compiles or loads the disk cache)."""
+    """eom compiled by numba for float64 arrays (first call: compile, or load the disk cache)."""
     import numba  # imported here so that importing qpdrake does not import numba
     from numba import types as nt
     # One explicit signature: inputs read-only (so views of Drake's buffers pass without a
@@ -244,7 +244,7 @@ def python_path():
 
 
 def evaluate(x, u, prm, n, quad_attitudes, k_stab):
-    """(xdot, tension) of state x and input u: floats compiled, object arrays in Python."""
+    """(xdot per s, T_i in N) of state x and input u: floats compiled, object arrays in Python."""
     if x.dtype == object or u.dtype == object:
         xdot, tension = np.empty(len(x), dtype=object), np.empty(n, dtype=object)
         python_path()(x, u, prm, n, bool(quad_attitudes), float(k_stab), xdot, tension,
