@@ -53,6 +53,10 @@ def PayloadQuadsPlant_(T):
             # Drake copies them out before the call returns), so the hot path allocates
             # nothing; AutoDiffXd evaluations allocate object arrays instead.
             self._is_float = T is float
+            if self._is_float:
+                # Compile (or load numba's disk cache) now, while the plant is built, never
+                # in the first step of a realtime loop (hwsim would stall at take-off).
+                kernel.compiled()
             self._xdot = np.empty(self.layout.size)
             self._tension = np.empty(n)
             self._kernel_args = (self._prm, n, self._quad_attitudes, self.stabilization_rate,
