@@ -125,3 +125,74 @@ def test_a_zero_quaternion_fails_alike_on_both_paths():
     for state in (x, z):
         with pytest.raises(ValueError, match="not positive definite or not finite"):
             kernel.evaluate(state, u, prm, 2, True, K_STAB)
+
+
+def _pid_case(n, seed):
+    """Packed PID parameters, layout, a state (quaternions of any norm), commands, integrals:
+    some integrals past their limits and some moments large enough to saturate."""
+    rng = np.random.default_rng(seed)
+    sysp = asymmetric_system(n, seed=seed)
+    layout = StateLayout(n, quad_attitudes=True)
+    x = layout.pack(random_state(rng, n, quad_attitudes=True))
+    x[layout["quat"]] *= np.repeat(rng.uniform(0.6, 1.4, n), 4)
+    x[layout["Omega"]] = rng.normal(size=3 * n) * 3.0
+    cmd = np.column_stack([rng.normal(size=(n, 3)) * 0.4, rng.uniform(-0.1, 1.5, n)]).ravel()
+    cmd[2::4] += rng.choice([-3.0, 0.0, 3.0], n)              # yaw errors that need wrapping
+    limit = np.array([q.attitude_pid.integral_limit for q in sysp.quads]).ravel()
+    integ = limit * rng.uniform(-1.5, 1.5, 3 * n)
+    return kernel.pack_pid_params(sysp.quads), layout, x, cmd, integ
+
+
+def _pid_compiled(pp, layout, x, cmd, integ):
+    """[thrust_moment, integral rates] from the compiled PID."""
+    n = layout.n
+    tm, dinteg = np.empty(4 * n), np.empty(3 * n)
+    kernel.compiled_pid()(x, cmd, integ, pp, n, layout["quat"].start, layout["Omega"].start,
+                          tm, dinteg)
+    return np.concatenate([tm, dinteg])
+
+
+@pytest.mark.parametrize("n", [1, 3, 6])
+def test_pid_autodiff_path_matches_compiled_values_and_differences(n):
+    pp, layout, x, cmd, integ = _pid_case(n, seed=40 + n)
+    sizes = (len(x), len(cmd), len(integ))
+    z = InitializeAutoDiff(np.concatenate([x, cmd, integ])).ravel()
+    tm, dinteg = np.empty(4 * n, dtype=object), np.empty(3 * n, dtype=object)
+    kernel.python_pid()(z[:sizes[0]], z[sizes[0]:sizes[0] + sizes[1]], z[sum(sizes[:2]):], pp,
+                        n, layout["quat"].start, layout["Omega"].start, tm, dinteg)
+    out = np.concatenate([tm, dinteg])
+    value = ExtractValue(out).ravel()
+    np.testing.assert_allclose(value, _pid_compiled(pp, layout, x, cmd, integ), rtol=0,
+                               atol=1e-12)
+    # Gradients against central differences of the compiled path, away from the clamps'
+    # switching points (a difference across a clamp is not a derivative).
+    grad = ExtractGradient(out)
+    base = np.concatenate([x, cmd, integ])
+    h = 1e-6
+    for k in np.random.default_rng(n).choice(len(base), 12, replace=False):
+        plus, minus = base.copy(), base.copy()
+        plus[k] += h
+        minus[k] -= h
+        split = np.cumsum(sizes)[:2]
+        fd = (_pid_compiled(pp, layout, *np.split(plus, split))
+              - _pid_compiled(pp, layout, *np.split(minus, split))) / (2 * h)
+        smooth = np.abs(fd - grad[:, k]) < 1e-3 + 1e-3 * np.abs(fd)
+        # A clamp switching inside +-h would show as a huge difference; none is expected
+        # at random states, so every entry must agree.
+        assert smooth.all(), (k, fd[~smooth], grad[~smooth, k])
+
+
+def test_pid_saturates_and_holds_its_integrals():
+    """The law's limits, read off the packed parameters: thrust in [0, max], moments within
+    +-max_moment, and an integral past its limit stops growing outward."""
+    n = 6
+    pp, layout, x, cmd, integ = _pid_case(n, seed=7)
+    out = _pid_compiled(pp, layout, x, cmd, integ)
+    tm, dinteg = out[:4 * n].reshape(n, 4), out[4 * n:].reshape(n, 3)
+    per = pp.reshape(n, 16)
+    assert np.all(tm[:, 0] >= 0) and np.all(tm[:, 0] <= per[:, 15])
+    assert np.all(np.abs(tm[:, 1:]) <= per[:, 12:15] + 1e-15)
+    s, lim = integ.reshape(n, 3), per[:, 9:12]
+    outward = ((s >= lim) & (dinteg > 0)) | ((s <= -lim) & (dinteg < 0))
+    assert not outward.any()
+    assert np.any(np.abs(s) > lim)                       # the case exercises the hold

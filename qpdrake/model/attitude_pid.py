@@ -10,10 +10,10 @@ on object arrays of AutoDiffXd alike; thrust_map.py uses them too.
 import numpy as np
 import pydrake.math as drake_math
 from pydrake.autodiffutils import AutoDiffXd
-from pydrake.common.value import AbstractValue
-from pydrake.systems.framework import LeafSystem_, ValueProducer
+from pydrake.systems.framework import LeafSystem_
 from pydrake.systems.scalar_conversion import TemplateSystem
 
+from . import kernel
 from .state import StateLayout
 
 # --- scalar-generic helpers ---------------------------------------------------
@@ -117,7 +117,7 @@ def AttitudePid_(T):
         cross it by that step's worth (~1e-4 of the limit at default accuracy);
         the value used in M is clamped, so the moment never sees the excess.
 
-        One system covers all quads so the arithmetic is vectorised over them;
+        One system covers all quads, one kernel call for all of them;
         n Python LeafSystems would multiply the per-step Python overhead by n,
         which dominates simulation time for n = 16.
         """
@@ -137,17 +137,15 @@ def AttitudePid_(T):
                                     "attitude_pid.integral_limit")
             self._max_moment = _per_quad(self.quads, lambda q: q.max_moment, "max_moment")
             self._max_thrust = np.array([float(q.max_thrust) for q in self.quads])
+            # The law itself is kernel.pid (compiled for floats, the same source in Python
+            # for AutoDiffXd); the per-quad arrays above only validate the profile.
+            self._pp = kernel.pack_pid_params(self.quads)
+            self._is_float = T is float
+            if self._is_float:
+                kernel.compiled_pid()       # compile or load now, never mid-flight
             self._commands = self.DeclareVectorInputPort("commands", 4 * n)
             self._plant_state = self.DeclareVectorInputPort("plant_state", self.layout.size)
             self.DeclareContinuousState(3 * n)
-            # The output and the derivatives both need the angle errors; cache them so
-            # each integrator stage converts the quaternions once, not twice.
-            self._errors_cache = self.DeclareCacheEntry(
-                description="angle errors and body rates",
-                value_producer=ValueProducer(
-                    allocate=AbstractValue.Make((np.zeros((n, 3)), np.zeros((n, 3)))).Clone,
-                    calc=self._calc_errors_and_rates),
-                prerequisites_of_calc={self._commands.ticket(), self._plant_state.ticket()})
             self.DeclareVectorOutputPort(
                 "thrust_moment", 4 * n, self._calc_thrust_moment,
                 prerequisites_of_calc={self._commands.ticket(), self._plant_state.ticket(),
@@ -156,35 +154,27 @@ def AttitudePid_(T):
         def _construct_copy(self, other, converter=None):
             Impl._construct(self, other.quads, converter=converter)
 
-        def _integrals(self, context):
-            return context.get_continuous_state_vector().CopyToVector().reshape(self.n, 3)
-
-        def _calc_errors_and_rates(self, context, value):
-            cmd = self._commands.Eval(context).reshape(self.n, 4)
+        def _law(self, context):
+            """(thrust_moment (4n), integral rates (3n)) from kernel.pid at this context."""
             x = self._plant_state.Eval(context)
-            rpy = roll_pitch_yaw_from_quaternions(x[self.layout["quat"]].reshape(self.n, 4))
-            e = cmd[:, :3] - rpy
-            e[:, 2] = wrap_angle(e[:, 2])
-            value.set_value((e, x[self.layout["Omega"]].reshape(self.n, 3)))
-
-        def _errors_and_rates(self, context):
-            """Angle errors (n, 3) and measured body rates (n, 3), from the cache."""
-            return self._errors_cache.Eval(context)
+            cmd = self._commands.Eval(context)
+            integ = context.get_continuous_state_vector().CopyToVector()
+            n, L = self.n, self.layout
+            args = (self._pp, n, L["quat"].start, L["Omega"].start)
+            if self._is_float:
+                tm, dinteg = np.empty(4 * n), np.empty(3 * n)
+                kernel.compiled_pid()(np.require(x, float, "C"), np.require(cmd, float, "C"),
+                                      integ, *args, tm, dinteg)
+            else:
+                tm, dinteg = np.empty(4 * n, dtype=object), np.empty(3 * n, dtype=object)
+                kernel.python_pid()(x, cmd, integ, *args, tm, dinteg)
+            return tm, dinteg
 
         def _calc_thrust_moment(self, context, output):
-            e, Omega = self._errors_and_rates(context)
-            integral = _clip(self._integrals(context), -self._limit, self._limit)
-            M = self._kp * e + self._ki * integral - self._kd * Omega
-            M = _clip(M, -self._max_moment, self._max_moment)
-            thrust = self._commands.Eval(context).reshape(self.n, 4)[:, 3]
-            f = _clip(thrust, 0.0, self._max_thrust)
-            output.SetFromVector(np.concatenate([f[:, None], M], axis=1).ravel())
+            output.SetFromVector(self._law(context)[0])
 
         def DoCalcTimeDerivatives(self, context, derivatives):
-            e, _ = self._errors_and_rates(context)
-            integral, ev = _value(self._integrals(context)), _value(e)
-            held = ((integral >= self._limit) & (ev > 0)) | ((integral <= -self._limit) & (ev < 0))
-            derivatives.get_mutable_vector().SetFromVector(_select(held, 0.0, e).ravel())
+            derivatives.get_mutable_vector().SetFromVector(self._law(context)[1])
 
     return Impl
 
