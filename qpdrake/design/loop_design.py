@@ -13,18 +13,31 @@ K_err holds PAC/CAC in exactly the paper's pattern acting on the online errors
 (FollowerErrors), B_f is the effect of the followers' thrust-vector deviations
 through ThrustToAttitude and the PIDs, and A_base is everything else (vehicles,
 PIDs, leader pilot). Every piece is a Drake ``Linearize`` of the real systems.
+
+The refinement (refine_structured_lqr) solves structured_lqr's problem faster by using
+that A_base - B_f K C_f is affine in K: the reachable subspace of (A, B_f) and the
+unobservable one of (A, C_f) are invariant whatever K is. In a basis adapted to them the
+loop is block triangular and only one diagonal block moves with K (_FlagLoop). The others
+hold the quads' yaw loops (yaw, its rate and its PID integral: -0.26 and -6.3 +- 4.6j 1/s,
+which no thrust vector reaches) and some of the delay states (-2/tau). The slowest caps
+the decay rate at 0.26 - margin = 0.21 1/s for these loops; the plain iteration finds that
+by stalling (about 60 % of its cost evaluations at n = 8), here it is known up front.
 """
 
+import contextlib
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.linalg
 from pydrake.systems.primitives import Linearize
+from threadpoolctl import threadpool_limits
 
+from .controllability import controllable_subspace
 from .coordinates import MinimalLayout
 from .full_loop import full_loop_names, linearize_vehicles
 from ..control.follower import ErrorLayout, FollowerErrors, error_gain
 from ..control.leader import make_leader_pilot
-from .gains import FollowerGains, structured_lqr
+from .gains import FollowerGains, _cost_and_grad, _lbfgs, _lyapunov_tri, structured_lqr
 from ..model.hover import hover_equilibrium
 from ..model.plant import PayloadQuadsPlant
 from ..control.thrust_map import ThrustToAttitude
@@ -120,8 +133,234 @@ def loop_weights(params, settings):
     return np.diag(q), np.identity(3 * (n - 1)) * settings.thrust ** -2
 
 
-def design_on_full_loop(scenario, start_gains, params=None, settings=None, margin=0.05):
-    """Refine PAC/CAC on the full loop; returns (FollowerGains, report dict)."""
+@contextlib.contextmanager
+def _single_threaded_blas():
+    """BLAS on one thread inside the block (threadpoolctl), restored after.
+
+    The refinement's matrices (100-300 states) are too small for threads to pay. On the
+    2-core benchmark machine (min of 5): a cost evaluation at n = 16 takes 49 ms on one
+    thread and 146 ms on two; the n = 8 refinement 1.5 s against 6-15 s on two threads
+    while another process keeps a core busy.
+    """
+    with threadpool_limits(limits=1, user_api="blas"):
+        yield
+
+
+def _invariant_flag(A, B, C, tol=1e-6):
+    """Orthonormal [W1, W2, W3, W4] in which A - B K C is block upper triangular for every K.
+
+    W1 spans reachable-and-unobservable, W1 + W2 the reachable subspace of (A, B), W1..W3
+    its sum with the unobservable one of (A, C). C W1 = 0 and B has nothing on W3, W4, so
+    the W1, W3 and W4 diagonal blocks are the same whatever K is.
+    """
+    N = A.shape[0]
+    reach = controllable_subspace(A, B)
+    observable = controllable_subspace(A.T, C.T)
+    W1 = W3 = np.zeros((N, 0))
+    if observable.shape[1] < N:
+        unobs = scipy.linalg.null_space(observable.T)
+        outside, s, Vt = np.linalg.svd(unobs - reach @ (reach.T @ unobs), full_matrices=False)
+        W1 = np.linalg.qr(unobs @ Vt[s <= tol].T)[0]
+        W3 = outside[:, s > tol]
+    W2 = reach @ scipy.linalg.null_space((reach.T @ W1).T) if W1.shape[1] else reach
+    W123 = np.hstack([W1, W2, W3])
+    W4 = scipy.linalg.null_space(W123.T) if W123.shape[1] < N else np.zeros((N, 0))
+    return [W1, W2, W3, W4]
+
+
+class _FlagLoop:
+    """_cost_and_grad's cost and gradient of A - B K C - sigma I, in the invariant flag.
+
+    The fixed diagonal blocks are put in real Schur form once; per evaluation only the
+    K-dependent block is, and the Lyapunov equations use the blocked solver.
+    """
+
+    def __init__(self, A, B, C, Q, R, Sigma, leak_tol=1e-8):
+        """Change to flag coordinates, check the structure holds, factor the fixed blocks."""
+        N = A.shape[0]
+        W = _invariant_flag(A, B, C)
+        dims = [w.shape[1] for w in W]
+        W = np.hstack(W)
+        At, Bt, Ct = W.T @ A @ W, W.T @ B, C @ W
+        edges = np.cumsum([0] + dims)
+        blocks = [slice(edges[i], edges[i + 1]) for i in range(4)]
+        below = np.zeros((N, N), bool)
+        for i in range(4):
+            for j in range(i):
+                below[blocks[i], blocks[j]] = True
+        leak = max(np.abs(At[below]).max(initial=0.0) / max(np.abs(A).max(), 1e-300),
+                   np.abs(Bt[edges[2]:]).max(initial=0.0) / max(np.abs(B).max(), 1e-300),
+                   np.abs(Ct[:, blocks[0]]).max(initial=0.0) / max(np.abs(C).max(), 1e-300))
+        if leak > leak_tol:     # subspaces not resolved cleanly: everything is movable
+            W, dims, below = np.identity(N), [0, N, 0, 0], np.zeros((N, N), bool)
+            At, Bt, Ct = A.copy(), B.copy(), C.copy()
+            blocks = [slice(0, 0), slice(0, N), slice(N, N), slice(N, N)]
+        # What is left below the blocks is rounding in the subspaces (1e-10 of A); zeroing
+        # it makes the structure exact, so cost and gradient stay consistent.
+        At[below] = 0.0
+        Bt[blocks[2].start:] = 0.0
+        Ct[:, blocks[0]] = 0.0
+        self.A, self.B, self.C, self.R = At, Bt, Ct, R
+        self.Q, self.Sigma = W.T @ Q @ W, W.T @ Sigma @ W
+        # W is orthonormal to rounding, so an identity Sigma stays one.
+        self.sigma_is_identity = np.array_equal(Sigma, np.identity(N))
+        self.dims, self.blocks, self.below, self.movable_block = dims, blocks, below, blocks[1]
+        self.U_fixed, self.T_fixed = np.zeros((N, N)), {}
+        for i in (0, 2, 3):
+            if dims[i]:
+                T, U = scipy.linalg.schur(At[blocks[i], blocks[i]], output="real")
+                self.T_fixed[i] = T
+                self.U_fixed[blocks[i], blocks[i]] = U
+        # Spectral abscissa of the modes no K moves (-inf if none), 1/s.
+        self.fixed_abscissa = max([float(np.max(np.linalg.eigvals(T).real))
+                                   for T in self.T_fixed.values()], default=-np.inf)
+
+    def movable_abscissa(self, K):
+        """Spectral abscissa (1/s) of the diagonal block K moves."""
+        m = self.movable_block
+        return float(np.max(np.linalg.eigvals(self.A[m, m] - self.B[m] @ K @ self.C[:, m]).real))
+
+    def __call__(self, K, sigma):
+        """(cost, gradient, info), cost inf and gradient None when not stable.
+
+        info: the movable block's spectral abscissa (of A - B K C) and, when stable,
+        M = C L C^T (L the state covariance) for the preconditioner.
+        """
+        m, N = self.movable_block, self.A.shape[0]
+        Acl = self.A - self.B @ K @ self.C - sigma * np.identity(N)
+        T2, U2 = scipy.linalg.schur(Acl[m, m], output="real")
+        info = dict(abscissa=float(np.max(np.diag(T2))) + sigma)
+        if np.max(np.diag(T2)) >= -1e-9 or self.fixed_abscissa - sigma >= -1e-9:
+            return np.inf, None, info
+        U = self.U_fixed.copy()
+        U[m, m] = U2
+        T = U.T @ Acl @ U
+        # Exact Schur blocks back in: trsyl reads the subdiagonal to find 2x2 blocks, so
+        # the rounding the products leave below the diagonal must not reach it.
+        T[self.below] = 0.0
+        T[m, m] = T2
+        for i, Ti in self.T_fixed.items():
+            T[self.blocks[i], self.blocks[i]] = Ti - sigma * np.identity(Ti.shape[0])
+        Kp = K @ self.C
+        X = _lyapunov_tri(T, -(U.T @ (self.Q + Kp.T @ self.R @ Kp) @ U), transpose=True)
+        S = np.identity(N) if self.sigma_is_identity else U.T @ self.Sigma @ U
+        Y = _lyapunov_tri(T, -S, transpose=False)
+        Cu = self.C @ U
+        YC = Y @ Cu.T
+        info["M"] = Cu @ YC
+        grad = 2.0 * (self.R @ K @ Cu - (U.T @ self.B).T @ X) @ YC
+        return float(np.sum(X * S)), grad, info
+
+
+def _gauss_newton_preconditioner(R, mask):
+    """info -> inverse of 2 (R kron C L C^T) on the pattern: the curvature at fixed P and L.
+
+    Its step is Anderson and Moore's for structured output feedback. As L-BFGS's initial
+    Hessian it puts the gains' scales (N/rad and N s/rad on errors of different sizes) on
+    one footing, so the full step is usually accepted.
+    """
+    rows, cols = np.nonzero(mask)
+    R_pattern = R[np.ix_(rows, rows)]
+
+    def precondition(info):
+        """The inverse as a function of a vector, or None where there is no curvature."""
+        if "M" not in info:
+            return None
+        try:
+            factor = scipy.linalg.cho_factor(2.0 * R_pattern * info["M"][np.ix_(cols, cols)])
+        except np.linalg.LinAlgError:
+            return None
+        return lambda v: scipy.linalg.cho_solve(factor, v)
+
+    return precondition
+
+
+def refine_structured_lqr(A, B, C, Q, R, mask, starts, decay_rate, margin=0.05,
+                          max_iterations=150, what="the full loop"):
+    """structured_lqr's problem, arguments and return value, solved many times faster.
+
+    Measured on bench_design's loops: the modes no gain moves (_FlagLoop.fixed_abscissa)
+    fix beta before any iteration, where the plain iteration spends most of its
+    evaluations stalling against them; a shifted round shifts only 0.1 1/s past the
+    movable modes, which pulls the slowest harder than a far shift, and stops once they
+    moved 0.3 1/s or reached the target (a handful of iterations instead of hundreds);
+    the Anderson-Moore preconditioner ends the same iteration cap at a lower cost; each
+    evaluation factors only the K-dependent block (_FlagLoop), on one BLAS thread. The
+    costs and spectral abscissa returned are computed on the original matrices, the way
+    structured_lqr computes them.
+    """
+    with _single_threaded_blas():
+        eye = np.identity(A.shape[0])
+        loop = _FlagLoop(A, B, C, Q, R, eye)
+        precondition = _gauss_newton_preconditioner(R, mask)
+
+        def minimise(K, sigma, iterations, stop=None, settle=0.0):
+            """(K, iterations) of preconditioned L-BFGS on the cost of A - B K C - sigma I."""
+            def fun(theta):
+                """Cost, gradient on the pattern and info at the pattern entries theta."""
+                Kf = np.zeros(mask.shape)
+                Kf[mask] = theta
+                J, grad, info = loop(Kf, sigma)
+                return (J, grad[mask] if grad is not None else None, info)
+
+            theta, _, it = _lbfgs(fun, K[mask], iterations, precondition=precondition,
+                                  stop=stop, settle=settle)
+            Kf = np.zeros(mask.shape)
+            Kf[mask] = theta
+            return Kf, it
+
+        fixed, beta = loop.fixed_abscissa, float(decay_rate)
+        if fixed >= -margin:
+            raise RuntimeError(f"structured LQR: {what} has modes no gain moves at spectral "
+                               f"abscissa {fixed:.3g} 1/s")
+        # A decay the fixed modes forbid: settle for theirs (the plain iteration ends at
+        # the same beta, by stalling).
+        beta = min(beta, -fixed - margin)
+        how, K = min(starts, key=lambda c: loop.movable_abscissa(np.where(mask, c[1], 0.0)))
+        K = np.where(mask, K, 0.0)
+        target = -beta - margin
+        total = rounds = 0
+        inner = 100
+        while (before := loop.movable_abscissa(K)) > target:
+            rounds += 1
+            if rounds > 60:
+                raise RuntimeError(f"structured LQR: could not stabilise {what} (spectral "
+                                   f"abscissa still {before:.3g} 1/s)")
+            goal = max(target, before - 0.3)
+            K_new, it = minimise(K, before + 0.1, inner,
+                                 stop=lambda J, info, goal=goal: info["abscissa"] < goal)
+            total += it
+            after = loop.movable_abscissa(K_new)
+            if after > before - 1e-3:
+                if inner < 1600:          # slow progress: let the optimiser run longer
+                    inner *= 2
+                    K = K_new
+                    continue
+                if after < -margin:
+                    # Stable, but the requested decay is out of reach with this leader:
+                    # settle for the fastest decay found (reported as decay_rate).
+                    K, beta = K_new, -max(after, fixed) - margin
+                    break
+                raise RuntimeError(f"structured LQR: stabilising {what} stalled at spectral "
+                                   f"abscissa {after:.3g} 1/s")
+            K = K_new
+        if rounds:
+            how += f", stabilised in {rounds} shifted rounds"
+        shifted = (C, A + beta * eye, B, Q, R, eye)
+        J0, _ = _cost_and_grad(K, shifted)
+        # Five iterations lowering the cost by under 1e-7 of it: converged for any use.
+        K, it = minimise(K, -beta, max_iterations, settle=1e-7)
+        J, _ = _cost_and_grad(K, shifted)
+        abscissa = float(np.max(np.linalg.eigvals(A - B @ K @ C).real))
+    return K, J, J0, how, total + it, abscissa, beta
+
+
+def refinement_problem(scenario, start_gains, params=None, settings=None):
+    """(A, B, C, Q, R, mask, starts): what design_on_full_loop hands to the solver.
+
+    The full loop on the vehicles' controllable subspace with the delay model appended,
+    the PAC/CAC pattern on the errors, and the design-model gains scaled as starts.
+    """
     params = params or scenario.system.build()
     settings = settings or scenario.gain_design
     n = params.n
@@ -145,10 +384,23 @@ def design_on_full_loop(scenario, start_gains, params=None, settings=None, margi
     K0 = error_gain(start_gains, n)
     starts = [("design-model gains" + (f" x{f:g}" if f != 1 else ""), f * K0)
               for f in (1.0, 0.5, 0.25, 0.125)]
-    K, J, J0, how, iterations, abscissa, beta = structured_lqr(
-        A, B, C, Qc, R, error_pattern(n), starts, settings.decay_rate, margin,
+    return A, B, C, Qc, R, error_pattern(n), starts
+
+
+def design_on_full_loop(scenario, start_gains, params=None, settings=None, margin=0.05,
+                        plain=False):
+    """Refine PAC/CAC on the full loop; returns (FollowerGains, report dict).
+
+    plain=True runs gains.structured_lqr instead of refine_structured_lqr: the plain
+    iteration this replaced, the benchmark's reference (minutes from n = 8 on).
+    """
+    params = params or scenario.system.build()
+    settings = settings or scenario.gain_design
+    A, B, C, Qc, R, mask, starts = refinement_problem(scenario, start_gains, params, settings)
+    solve = structured_lqr if plain else refine_structured_lqr
+    K, J, J0, how, iterations, abscissa, beta = solve(
+        A, B, C, Qc, R, mask, starts, settings.decay_rate, margin,
         settings.refine_iterations, "the full loop")
     report = dict(cost=J, initial_cost=J0, initialisation=how, iterations=iterations,
                   full_loop_spectral_abscissa=abscissa, decay_rate=beta)
-    return gains_from_error_gain(K, n), report
-
+    return gains_from_error_gain(K, params.n), report
