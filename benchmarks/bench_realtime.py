@@ -1,35 +1,71 @@
-"""Realtime factor of the main job: the full flight Diagram of three_quad_triangle and
-six_quad_hexagon (plant, onboard PIDs, 100 Hz mocap, pilot model, PAC/CAC).
+"""Realtime factor of the closed loop: the full flight Diagram (plant, onboard PIDs,
+100 Hz mocap, pilot model, PAC/CAC) of three_quad_triangle, six_quad_hexagon and a
+16-quad polygon, against the targets, and against MultibodyPlant flying the same
+mechanism open loop (hover thrust, same integrator) in the same run.
 
 Gains are designed first and not timed; the simulation alone is timed, on one core.
-Prints simulated seconds per wall second, the ratio to the 50x target, and the cost
-per simulated second per quad (flat means linear growth in n). With --profile it
-also prints where the time goes (cProfile, top functions by own time).
+Prints simulated seconds per wall second, each against its target (100x, 50x, 10x),
+the cost per simulated second per quad (flat means linear growth in n), and the ratio
+to the MultibodyPlant open-loop run (the C++ floor for this mechanism). With --profile
+it also prints where the time goes (cProfile, top functions by own time).
 
-Usage: python benchmarks/bench_realtime.py [--duration S] [--profile]
+Usage: python benchmarks/bench_realtime.py [--duration S] [--profile] [--skip16]
 """
 
 import argparse
 import cProfile
 import io
 import pstats
+import sys
+import time
+from pathlib import Path
 
-from qpdrake.design.analysis import resolve_gains
-from qpdrake.scenario import DEFAULT_SCENARIO_FILE, load_scenario
-from qpdrake.flight import fly
+import numpy as np
+from pydrake.systems.analysis import ApplySimulatorConfig, Simulator
 
-TARGET = 50.0
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO / "tests"))  # the independent MultibodyPlant model lives there
+
+from mbp_reference import MultibodyReference  # noqa: E402
+from qpdrake import PayloadQuadsPlant  # noqa: E402
+from qpdrake.design.analysis import resolve_gains  # noqa: E402
+from qpdrake.flight import fly  # noqa: E402
+from qpdrake.scenario import DEFAULT_SCENARIO_FILE, load_scenario  # noqa: E402
+
+# (scenario, extra YAML, target realtime factor); the 16-quad plate has a 0.3 m circumradius,
+# as in bench_design.py.
+CASES = [("three_quad_triangle", "", 100.0), ("six_quad_hexagon", "", 50.0),
+         ("six_quad_hexagon", "system: {polygon_sides: 16, polygon_side: 0.117}", 10.0)]
+
+
+def mbp_open_loop_rate(params, config, duration):
+    """Realtime factor of MultibodyPlant flying the mechanism at hover thrust, open loop."""
+    a = params.arrays()
+    ref = MultibodyReference(a["m0"], a["J0"], a["rho"], a["m"], a["J"], a["l"], g=a["g"])
+    plant = PayloadQuadsPlant(params)
+    st = plant.HoverState(x0=[0.0, 0.0, 1.0])
+    st.omega[0] = [0.2, 0.0, 0.0]           # a swing, so the integrator has work to do
+    ref.set_state(st.x0, st.R0, st.v0, st.Omega0, st.q, st.omega, st.R, st.Omega)
+    u = plant.HoverInput().reshape(params.n, 4)
+    ref.set_inputs(u[:, 0], u[:, 1:])
+    simulator = Simulator(ref.diagram, ref.diagram_context)
+    ApplySimulatorConfig(config, simulator)
+    simulator.Initialize()
+    wall = time.perf_counter()
+    simulator.AdvanceTo(duration)
+    return duration / (time.perf_counter() - wall)
 
 
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--duration", type=float, default=20.0, help="simulated s per scenario")
     parser.add_argument("--profile", action="store_true")
+    parser.add_argument("--skip16", action="store_true", help="leave out the 16-quad case")
     args = parser.parse_args()
     rows = []
-    for name in ("three_quad_triangle", "six_quad_hexagon"):
-        scenario = load_scenario(DEFAULT_SCENARIO_FILE, name,
-                                 f"{{simulation: {{duration: {args.duration}}}}}")
+    for name, extra, target in CASES[:2] if args.skip16 else CASES:
+        text = f"{{simulation: {{duration: {args.duration}}}{', ' + extra if extra else ''}}}"
+        scenario = load_scenario(DEFAULT_SCENARIO_FILE, name, text)
         params = scenario.system.build()
         gains, _ = resolve_gains(scenario, params)
         profiler = cProfile.Profile() if args.profile else None
@@ -39,16 +75,22 @@ def main():
         if profiler:
             profiler.disable()
         rtf = info["duration_s"] / info["wall_s"]
-        rows.append((name, params.n, rtf, info["wall_s"] / info["duration_s"] / params.n))
-        print(f"{name:22s} n={params.n}: {rtf:6.2f} x realtime ({rtf / TARGET:.3f} of the "
-              f"{TARGET:.0f}x target), {1e3 * rows[-1][3]:.1f} ms wall per simulated s per quad",
+        mbp = mbp_open_loop_rate(params, scenario.simulation.simulator_config, args.duration)
+        per_quad = info["wall_s"] / info["duration_s"] / params.n
+        rows.append((params.n, per_quad))
+        verdict = "met" if rtf >= target else "missed"
+        print(f"{name:18s} n={params.n:2d}: {rtf:7.2f} x realtime, target {target:.0f}x "
+              f"({rtf / target:.3f}: {verdict}); {1e3 * per_quad:5.1f} ms wall per simulated s "
+              f"per quad; MultibodyPlant open loop {mbp:7.1f} x realtime, closed loop / MBP "
+              f"{rtf / mbp:.3f}{'  (crashed: ' + info['crash_reason'] + ')' if info['crashed'] else ''}",
               flush=True)
         if profiler:
             out = io.StringIO()
             pstats.Stats(profiler, stream=out).sort_stats("tottime").print_stats(12)
             print(out.getvalue())
-    (_, n1, r1, c1), (_, n2, r2, c2) = rows
-    print(f"cost per quad, n={n2} vs n={n1}: x{c2 / c1:.2f} (<= 1 means no worse than linear)")
+    n1, c1 = rows[0]
+    for n, c in rows[1:]:
+        print(f"cost per quad, n={n} vs n={n1}: x{c / c1:.2f} (<= 1 means no worse than linear)")
 
 
 if __name__ == "__main__":
