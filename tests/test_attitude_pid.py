@@ -2,6 +2,7 @@
 
 import numpy as np
 from pydrake.autodiffutils import AutoDiffXd, ExtractGradient, ExtractValue, InitializeAutoDiff
+from pydrake.common.eigen_geometry import Quaternion
 from pydrake.math import RollPitchYaw, RotationMatrix
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
@@ -10,8 +11,8 @@ from pydrake.systems.primitives import Adder, ConstantVectorSource, LogVectorOut
 from helpers import random_state
 from qpdrake import PayloadQuadsPlant, paper_rod_system, paper_triangle_system
 from qpdrake.model.linalg import quaternion_from_rotation
-from qpdrake.model.attitude_pid import (AttitudePid, AttitudePid_, roll_pitch_yaw_from_quaternions,
-                                  wrap_angle)
+from qpdrake.model import kernel
+from qpdrake.model.attitude_pid import AttitudePid, AttitudePid_
 from qpdrake.model.state import StateLayout
 
 
@@ -78,18 +79,40 @@ def test_moment_is_pid_of_angle_errors_and_yaw_wraps():
     np.testing.assert_allclose(out[0, 1:], expected, rtol=1e-12, atol=1e-15)
 
 
-def test_wrap_angle_range_is_minus_pi_exclusive_to_pi_inclusive():
+def drake_rpy(quats):
+    """Drake's RollPitchYaw (k, 3) of quaternions (k, 4) [w, x, y, z] of any norm."""
+    return np.array([RollPitchYaw(Quaternion(q / np.linalg.norm(q))).vector() for q in quats])
+
+
+def _angle_errors(quats, commands):
+    """The PID law's angle errors e = commanded - measured (yaw wrapped), read off kernel.pid
+    as its moments with kp = 1, ki = kd = 0 and no clamp in reach."""
+    k = len(quats)
+    layout = StateLayout(k, True)
+    x = np.zeros(layout.size)
+    x[layout["quat"]] = np.ravel(quats)
+    pp = np.tile(np.r_[np.ones(3), np.zeros(6), np.full(3, 1e9), np.full(3, 1e9), 1.0], k)
+    tm, dinteg = np.empty(4 * k), np.empty(3 * k)
+    cmd = np.column_stack([commands, np.zeros(k)]).ravel()
+    kernel.compiled_pid()(x, cmd, np.zeros(3 * k), pp, k, layout["quat"].start,
+                          layout["Omega"].start, tm, dinteg)
+    np.testing.assert_allclose(dinteg.reshape(k, 3), tm.reshape(k, 4)[:, 1:], atol=0)
+    return tm.reshape(k, 4)[:, 1:]
+
+
+def test_yaw_error_wraps_minus_pi_exclusive_to_pi_inclusive():
     a = np.array([np.pi, -np.pi, 3 * np.pi, 2 * np.pi - 0.2, -2 * np.pi + 0.2, 0.0, 0.2])
-    np.testing.assert_allclose(wrap_angle(a), [np.pi, np.pi, np.pi, -0.2, 0.2, 0.0, 0.2],
-                               atol=1e-15)
+    level = np.tile([1.0, 0.0, 0.0, 0.0], (len(a), 1))
+    e = _angle_errors(level, np.column_stack([np.zeros((len(a), 2)), a]))
+    np.testing.assert_allclose(e[:, 2], [np.pi, np.pi, np.pi, -0.2, 0.2, 0.0, 0.2], atol=1e-15)
 
 
-def test_roll_pitch_yaw_matches_drake():
+def test_measured_angles_are_drakes_roll_pitch_yaw():
     rng = np.random.default_rng(3)
     rpys = rng.uniform([-3, -1.5, -3], [3, 1.5, 3], size=(20, 3))
     quats = np.array([quaternion_from_rotation(RotationMatrix(RollPitchYaw(r)).matrix())
                       for r in rpys]) * rng.uniform(0.5, 2.0, size=(20, 1))
-    np.testing.assert_allclose(roll_pitch_yaw_from_quaternions(quats), rpys, atol=1e-12)
+    np.testing.assert_allclose(-_angle_errors(quats, np.zeros((20, 3))), rpys, atol=1e-12)
 
 
 def test_clamps_thrust_and_moment():
@@ -158,7 +181,7 @@ def _closed_loop(sysp, commands, disturbance=None, log_period=0.001):
 def _quad_rpy(plant, simulator, log):
     data = log.FindLog(simulator.get_context())
     quats = data.data()[plant.layout["quat"]].T.reshape(-1, plant.n, 4)
-    rpy = roll_pitch_yaw_from_quaternions(quats.reshape(-1, 4)).reshape(-1, plant.n, 3)
+    rpy = drake_rpy(quats.reshape(-1, 4)).reshape(-1, plant.n, 3)
     return data.sample_times(), rpy
 
 
@@ -222,7 +245,7 @@ def test_autodiff_matches_float_and_central_differences():
     rng = np.random.default_rng(5)
     st = random_state(rng, n)
     x = PayloadQuadsPlant(sysp).layout.pack(st)
-    rpy = roll_pitch_yaw_from_quaternions(x[StateLayout(n, True)["quat"]].reshape(n, 4))
+    rpy = drake_rpy(x[StateLayout(n, True)["quat"]].reshape(n, 4))
     # Commands near the measured attitude and moderate rates keep every clamp inactive.
     cmd = np.column_stack([rpy + rng.uniform(-0.05, 0.05, (n, 3)), rng.uniform(0.2, 0.8, n)])
     x[StateLayout(n, True)["Omega"]] = rng.normal(size=3 * n) * 0.3

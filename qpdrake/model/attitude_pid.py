@@ -56,31 +56,6 @@ def _clip(x, lo, hi):
     return _select(v < lo, lo, _select(v > hi, hi, x))
 
 
-def wrap_angle(a):
-    """Angle(s) wrapped to (-pi, pi]; the shift is a constant, so gradients are kept."""
-    k = np.ceil((_value(a) - np.pi) / (2.0 * np.pi))
-    return a - 2.0 * np.pi * k
-
-
-def roll_pitch_yaw_from_quaternions(quats):
-    """Drake RollPitchYaw angles (k, 3) of quaternions (k, 4) [w, x, y, z], normalised first.
-
-    R_WB = Rz(yaw) Ry(pitch) Rx(roll); pitch is taken with atan2 against
-    cos(pitch) >= 0 so it stays accurate (and differentiable) near +-90 deg.
-    """
-    q = quats / np.sqrt((quats * quats).sum(-1))[..., None]
-    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
-    R00 = 1.0 - 2.0 * (y * y + z * z)
-    R10 = 2.0 * (x * y + w * z)
-    R20 = 2.0 * (x * z - w * y)
-    R21 = 2.0 * (y * z + w * x)
-    R22 = 1.0 - 2.0 * (x * x + y * y)
-    roll = _atan2(R21, R22)
-    pitch = _atan2(-R20, np.sqrt(R00 * R00 + R10 * R10))
-    yaw = _atan2(R10, R00)
-    return np.stack([roll, pitch, yaw], axis=-1)
-
-
 def _per_quad(quads, getter, name):
     a = np.array([getter(q) for q in quads], dtype=float)
     if a.shape != (len(quads), 3) or not np.all(np.isfinite(a)):
