@@ -128,13 +128,21 @@ class FollowerGains:
     def from_matrix(K, n):
         """FollowerGains (N/rad, N s/rad) read off follower rows on z (the inverse of matrix)."""
         L = MinimalLayout(n)
+        return FollowerGains.from_columns(K, n, L.eta0, L.eta0_rate,
+                                          lambda f: L.cable(f + 1), lambda f: L.cable_rate(f + 1))
+
+    @staticmethod
+    def from_columns(K, n, eta0, eta0dot, xi, xidot):
+        """FollowerGains from the follower rows of K (3 per follower): columns ``eta0`` and
+        ``eta0dot`` (slices) for PAC, ``xi(f)`` and ``xidot(f)`` (slices of follower f's
+        own cable) for CAC, in whatever coordinates K acts on."""
         g = FollowerGains()
         for f in range(n - 1):
-            rows, i = slice(3 * f, 3 * f + 3), f + 1
-            g.K_eta0.append(K[rows, L.eta0].tolist())
-            g.K_eta0dot.append(K[rows, L.eta0_rate].tolist())
-            g.K_xi.append(K[rows, L.cable(i)].tolist())
-            g.K_xidot.append(K[rows, L.cable_rate(i)].tolist())
+            rows = slice(3 * f, 3 * f + 3)
+            g.K_eta0.append(K[rows, eta0].tolist())
+            g.K_eta0dot.append(K[rows, eta0dot].tolist())
+            g.K_xi.append(K[rows, xi(f)].tolist())
+            g.K_xidot.append(K[rows, xidot(f)].tolist())
         return g
 
 

@@ -61,14 +61,7 @@ class LoopModel:
 def gains_from_error_gain(K_err, n):
     """FollowerGains (N/rad, N s/rad) from K_err on the errors (the inverse of error_gain)."""
     E = ErrorLayout(n)
-    g = FollowerGains()
-    for j in range(E.num_followers):
-        rows = slice(3 * j, 3 * j + 3)
-        g.K_eta0.append(K_err[rows, E.e_R0].tolist())
-        g.K_eta0dot.append(K_err[rows, E.e_Omega0].tolist())
-        g.K_xi.append(K_err[rows, E.e_q(j)].tolist())
-        g.K_xidot.append(K_err[rows, E.e_omega(j)].tolist())
-    return g
+    return FollowerGains.from_columns(K_err, n, E.e_R0, E.e_Omega0, E.e_q, E.e_omega)
 
 
 def error_pattern(n):

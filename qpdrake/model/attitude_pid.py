@@ -105,15 +105,16 @@ def AttitudePid_(T):
                 raise ValueError("AttitudePid: need at least one quad")
             self.n = n
             self.layout = StateLayout(n, quad_attitudes=True)
-            self._kp = _per_quad(self.quads, lambda q: q.attitude_pid.kp, "attitude_pid.kp")
-            self._ki = _per_quad(self.quads, lambda q: q.attitude_pid.ki, "attitude_pid.ki")
-            self._kd = _per_quad(self.quads, lambda q: q.attitude_pid.kd, "attitude_pid.kd")
-            self._limit = _per_quad(self.quads, lambda q: q.attitude_pid.integral_limit,
-                                    "attitude_pid.integral_limit")
-            self._max_moment = _per_quad(self.quads, lambda q: q.max_moment, "max_moment")
-            self._max_thrust = np.array([float(q.max_thrust) for q in self.quads])
-            # The law itself is kernel.pid (compiled for floats, the same source in Python
-            # for AutoDiffXd); the per-quad arrays above only validate the profile.
+            # Every gain and limit is checked here, where the error can name the field; the
+            # law itself is kernel.pid (compiled for floats, the same source in Python for
+            # AutoDiffXd) on the packed values.
+            for name, get in (("attitude_pid.kp", lambda q: q.attitude_pid.kp),
+                              ("attitude_pid.ki", lambda q: q.attitude_pid.ki),
+                              ("attitude_pid.kd", lambda q: q.attitude_pid.kd),
+                              ("attitude_pid.integral_limit",
+                               lambda q: q.attitude_pid.integral_limit),
+                              ("max_moment", lambda q: q.max_moment)):
+                _per_quad(self.quads, get, name)
             self._pp = kernel.pack_pid_params(self.quads)
             self._is_float = T is float
             if self._is_float:
