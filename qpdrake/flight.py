@@ -17,6 +17,7 @@ from .link.hardware_vehicles import HardwareVehicles
 from .scenario import dump_scenario, with_gains
 from .sim import outputs
 from .sim.simulate import assemble_flight, run_simulation
+from .sim.compiled_vehicles import CompiledVehicles
 from .sim.vehicles import make_simulated_vehicles
 
 
@@ -24,6 +25,9 @@ def make_vehicles(scenario, params):
     """The Vehicles block the scenario names: (system, hardware?)."""
     if scenario.vehicles == "hardware":
         return HardwareVehicles(params, scenario.hardware, scenario.link_rates()), True
+    if scenario.simulation.engine == "compiled":
+        return CompiledVehicles(params, scenario.mocap, scenario.compute_delay_s,
+                                scenario.simulation.step_s), False
     return make_simulated_vehicles(params, scenario.mocap), False
 
 

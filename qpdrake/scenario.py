@@ -93,6 +93,9 @@ class PilotInput:
     recorded_file: str = ""
 
 
+ENGINES = ("compiled", "drake")
+
+
 @dataclass
 class SimulationSettings:
     """How long and how precisely to simulate, and what counts as a crash."""
@@ -106,6 +109,12 @@ class SimulationSettings:
     simulator_config: SimulatorConfig = field(default_factory=lambda: SimulatorConfig(
         integration_scheme="runge_kutta3", max_step_size=0.01, accuracy=1e-4,
         use_error_control=True))
+    # How the simulated vehicles are advanced: "compiled" (plant and onboard PIDs stepped
+    # frame by frame in compiled code, sim.compiled_vehicles; needs command_rate_hz equal to
+    # mocap.rate_hz) or "drake" (Drake's integrator with simulator_config, the reference).
+    engine: str = "compiled"
+    # Largest RK4 step of the compiled engine, s.
+    step_s: float = 0.002
     # Sample period of the logs, s.
     log_period: float = 0.01
     # Height of the floor, m: a quad or the payload below it has crashed.
@@ -208,6 +217,19 @@ class Scenario:
         if self.mocap.latency_frames < 0:
             raise ScenarioError("mocap.latency_frames: must be >= 0, got "
                                 f"{self.mocap.latency_frames!r}")
+        if sim.engine not in ENGINES:
+            raise ScenarioError(f"simulation.engine: expected one of {', '.join(ENGINES)}, got "
+                                f"{sim.engine!r}")
+        if sim.engine == "compiled":
+            period = 1.0 / max(self.mocap.rate_hz, 1e-9)
+            if not 0 < sim.step_s <= period:
+                raise ScenarioError(f"simulation.step_s: must be in (0, {period:g}] s (one "
+                                    f"mocap frame), got {sim.step_s!r}")
+            if self.vehicles == "sim" and self.command_rate_hz != self.mocap.rate_hz:
+                raise ScenarioError(
+                    f"simulation.engine: 'compiled' sends one command per mocap frame, but "
+                    f"command_rate_hz ({self.command_rate_hz!r}) differs from mocap.rate_hz "
+                    f"({self.mocap.rate_hz!r}); set them equal or use engine: drake")
         if self.leader.feedback not in ("leader_position", "payload_position"):
             raise ScenarioError("leader.feedback: expected 'leader_position' or "
                                 f"'payload_position', got {self.leader.feedback!r}")

@@ -117,14 +117,21 @@ def test_recorded_flight_replays_exactly(tmp_path):
     scenario = load_scenario(DEFAULT_SCENARIO_FILE, "two_quad_rod", short)
     _, logs, _ = fly(scenario, progress=False)
     t_cmd, commands = logs["commands"]
-    # The command link ticks at tau_j = delay + j T (T = 10 ms) and holds what it sampled;
-    # the log row at t_k = k T (k >= 1) shows the command sampled at tau_(k-1) =
-    # t_k - T + delay. Record each row a little before the tick that sent it, so the
-    # replayed link samples exactly the same commands.
-    T, delay = 1.0 / scenario.command_rate_hz, scenario.compute_delay_s
+    # The ground samples its inputs at tau_j = j T + offset (T = 10 ms) and the drones hold
+    # what it sent; the log row at t_k = k T (k >= 1) shows the command sampled at
+    # tau_(k-1) = t_k - T + offset. The compiled engine samples at the frame (offset 0;
+    # the answer reaches the drones compute_delay_s later), the Drake engine's link at
+    # offset compute_delay_s. Record each row a little before the tick that sent it, so
+    # the replayed link samples exactly the same commands.
+    T = 1.0 / scenario.command_rate_hz
+    delay = scenario.compute_delay_s if scenario.simulation.engine == "drake" else 0.0
     path = tmp_path / "sticks.csv"
-    sent_times = np.concatenate([[0.0], t_cmd[1:] - T + delay - 0.1 * T])
-    sent = commands[:, :4]
+    if delay > 0:
+        sent_times = np.concatenate([[0.0], t_cmd[1:] - T + delay - 0.1 * T])
+        sent = commands[:, :4]
+    else:       # row 1 was sampled at t = 0 itself, so it is the first recorded row
+        sent_times = np.concatenate([[0.0], t_cmd[2:] - T - 0.1 * T])
+        sent = commands[1:, :4]
     write_recorded_input(path, sent_times, sent)
     times, back = read_recorded_input(path)
     np.testing.assert_array_equal(back, sent)

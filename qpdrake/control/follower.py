@@ -4,20 +4,19 @@ It reads the vehicles' measured state (the PayloadQuadsPlant state layout) and
 output attitude commands [roll_d, pitch_d, yaw_d, thrust_d] per quad, the
 format the onboard AttitudePid takes.
 
-FollowerController (a Diagram):
-    measured_state -> FollowerErrors -> (PAC MatrixGain) + (CAC MatrixGain)
-                   -> + u_ie -> ThrustToAttitude -> commands (4 (n-1))
+FollowerController (a Diagram around one FollowerLaw, so one callback per frame):
+    measured_state -> errors (FollowerErrors' law) -> u_ie - (PAC + CAC) errors
+                   -> ThrustToAttitude's map -> commands (4 (n-1))
 """
 
 import numpy as np
 from pydrake.autodiffutils import AutoDiffXd
 from pydrake.systems.framework import DiagramBuilder, LeafSystem_
-from pydrake.systems.primitives import Adder, ConstantVectorSource, MatrixGain
 from pydrake.systems.scalar_conversion import TemplateSystem
 
-from ..model.linalg import cross, vee
 from ..model.hover import hover_equilibrium
 from ..model.state import StateLayout
+from . import ground_kernel
 from .thrust_map import ThrustToAttitude
 
 
@@ -72,6 +71,7 @@ def FollowerErrors_(T):
             LeafSystem_[T].__init__(self, converter)
             self.n = n
             self.layout = StateLayout(n, quad_attitudes=True)
+            self._kernel = ground_kernel.functions(T is float)["follower_errors"]
             self.DeclareVectorInputPort("measured_state", self.layout.size)
             # Depends on the input only (not time), so Drake caches it between mocap frames.
             self.DeclareVectorOutputPort("errors", ErrorLayout(n).size, self._calc,
@@ -81,14 +81,10 @@ def FollowerErrors_(T):
             Impl._construct(self, other.n, converter=converter)
 
         def _calc(self, context, output):
-            st = self.layout.unpack(self.get_input_port().Eval(context))
-            R0 = st.R0
-            e_R = 0.5 * vee(R0 - R0.T)
-            q_d = np.array([0.0, 0.0, -1.0])
-            e_q = cross(q_d, st.q[1:])
-            # Interleaved per follower, in ErrorLayout's order: [e_q (2), e_omega (2)] each.
-            per = np.concatenate([e_q[:, :2], st.omega[1:, :2]], axis=1).ravel()
-            output.SetFromVector(np.concatenate([e_R, st.Omega0, per]))
+            x = self.get_input_port().Eval(context)
+            e = np.empty(ErrorLayout(self.n).size, dtype=x.dtype)
+            self._kernel(x, self.n, e, np.empty(6, dtype=x.dtype))
+            output.SetFromVector(e)
 
     return Impl
 
@@ -109,45 +105,67 @@ def error_gain(gains, n):
     return K
 
 
-def pac_cac_matrices(gains, n):
-    """PAC (on ErrorLayout.payload) and CAC (on ErrorLayout.followers) gains, N/rad, N s/rad."""
-    E = ErrorLayout(n)
-    K = error_gain(gains, n)
-    return K[:, E.payload], K[:, E.followers]
+@TemplateSystem.define("FollowerLaw_", T_list=(float, AutoDiffXd))
+def FollowerLaw_(T):
+
+    class Impl(LeafSystem_[T]):
+        """The followers' whole ground-side law in one system (one callback per frame):
+        FollowerErrors, u_id = u_ie - K_err errors (PAC + CAC), then ThrustToAttitude, all
+        through control.ground_kernel.
+
+        Input ``measured_state`` (plant layout); output ``commands`` (4 (n-1)): [roll_d,
+        pitch_d, yaw_d (rad), thrust_d (N)] for quads 1..n-1.
+        """
+
+        def _construct(self, params, K, thrust_map="small_angle", converter=None):
+            LeafSystem_[T].__init__(self, converter)
+            self.params, self.n = params, params.n
+            self.K = np.ascontiguousarray(K, dtype=float)
+            self.thrust_map = thrust_map
+            hover = hover_equilibrium(params, check_thrust_limits=False)
+            self._u_hover = np.ascontiguousarray(hover.thrust_vectors[1:].ravel())
+            # ThrustToAttitude checks the quads' limits and packs the map's arguments.
+            self._map = ThrustToAttitude(params.quads[1:], hover.thrusts[1:], mode=thrust_map)
+            self._kernel = ground_kernel.functions(T is float)["follower_commands"]
+            E = ErrorLayout(self.n)
+            if self.K.shape != (3 * E.num_followers, E.size):
+                raise ValueError(f"FollowerLaw: K must be {3 * E.num_followers} x {E.size}, "
+                                 f"got {self.K.shape}")
+            layout = StateLayout(self.n, quad_attitudes=True)
+            self.DeclareVectorInputPort("measured_state", layout.size)
+            self.DeclareVectorOutputPort("commands", 4 * E.num_followers, self._calc,
+                                         prerequisites_of_calc={self.all_input_ports_ticket()})
+
+        def _construct_copy(self, other, converter=None):
+            Impl._construct(self, other.params, other.K, other.thrust_map, converter=converter)
+
+        def _calc(self, context, output):
+            x = self.get_input_port().Eval(context)
+            n, dt = self.n, x.dtype
+            out = np.empty(4 * (n - 1), dtype=dt)
+            self._kernel(x, n, self.K, self._u_hover, *self._map.map_args, out,
+                         np.empty(self.K.shape[1], dtype=dt), np.empty(3 * (n - 1), dtype=dt),
+                         np.empty(6, dtype=dt))
+            output.SetFromVector(out)
+
+    return Impl
+
+
+FollowerLaw = FollowerLaw_[None]
 
 
 def make_follower_controller(params, gains, thrust_map="small_angle", enabled=True):
-    """The followers' ground-side controller as a Diagram (see the module docstring).
+    """The followers' ground-side controller as a Diagram around one FollowerLaw.
 
     Ports: input ``measured_state``; output ``commands`` (4 (n-1)) for quads 1..n-1.
     enabled=False holds hover thrust and level attitude (the paper's uncontrolled case).
     """
-    n = params.n
-    hover = hover_equilibrium(params, check_thrust_limits=False)
+    K = error_gain(gains, params.n)
     builder = DiagramBuilder()
-    errors = builder.AddNamedSystem("errors", FollowerErrors(n))
-    pac, cac = pac_cac_matrices(gains, n)
-    if not enabled:
-        pac, cac = 0 * pac, 0 * cac
-    E = ErrorLayout(n)
-    sel_pac = np.identity(E.size)[E.payload]
-    sel_cac = np.identity(E.size)[E.followers]
-    # du_i = -(PAC + CAC): the minus sign lives in the gain blocks.
-    pac_block = builder.AddNamedSystem("pac", MatrixGain(-pac @ sel_pac))
-    cac_block = builder.AddNamedSystem("cac", MatrixGain(-cac @ sel_cac))
-    u_hover = builder.AddNamedSystem("hover_thrust",
-                                     ConstantVectorSource(hover.thrust_vectors[1:].ravel()))
-    total = builder.AddNamedSystem("u_id", Adder(3, 3 * (n - 1)))
-    to_attitude = builder.AddNamedSystem(
-        "thrust_to_attitude", ThrustToAttitude(params.quads[1:], hover.thrusts[1:], mode=thrust_map))
-    for block in (pac_block, cac_block):
-        builder.Connect(errors.get_output_port(), block.get_input_port())
-    builder.Connect(pac_block.get_output_port(), total.get_input_port(0))
-    builder.Connect(cac_block.get_output_port(), total.get_input_port(1))
-    builder.Connect(u_hover.get_output_port(), total.get_input_port(2))
-    builder.Connect(total.get_output_port(), to_attitude.get_input_port())
-    builder.ExportInput(errors.get_input_port(), "measured_state")
-    builder.ExportOutput(to_attitude.get_output_port(), "commands")
+    law = builder.AddNamedSystem("law", FollowerLaw(params, K if enabled else 0.0 * K,
+                                                    thrust_map))
+    builder.ExportInput(law.get_input_port(), "measured_state")
+    builder.ExportOutput(law.get_output_port(), "commands")
     diagram = builder.Build()
     diagram.set_name("follower_controller")
     return diagram

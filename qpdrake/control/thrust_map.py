@@ -10,15 +10,9 @@ from pydrake.autodiffutils import AutoDiffXd
 from pydrake.systems.framework import LeafSystem_
 from pydrake.systems.scalar_conversion import TemplateSystem
 
-from ..model.attitude_pid import _atan2, _clip, _select, _value
+from . import ground_kernel
 
 MODES = ("small_angle", "exact")
-
-
-def _safe_sqrt(a, tiny=1e-24):
-    """sqrt(a), with sqrt(1) where a ~ 0 (AutoDiff's sqrt'(0) is infinite; callers
-    replace those entries anyway)."""
-    return np.sqrt(_select(_value(a) > tiny, a, 1.0)), _value(a) > tiny
 
 
 @TemplateSystem.define("ThrustToAttitude_", T_list=(float, AutoDiffXd))
@@ -71,8 +65,11 @@ def ThrustToAttitude_(T):
             tilt = np.radians([float(q.max_tilt_deg) for q in self.quads])
             if not np.all((tilt > 0) & (tilt < np.pi / 2)):
                 raise ValueError("quads[*].max_tilt_deg: must lie in (0, 90)")
-            self._cos_tilt, self._sin_tilt = np.cos(tilt), np.sin(tilt)
-            self._max_thrust = np.array([float(q.max_thrust) for q in self.quads])
+            # Everything attitude_commands takes after (u, n), in its order.
+            self.map_args = (self.hover_thrusts, self.yaw_d, np.cos(tilt), np.sin(tilt),
+                             np.array([float(q.max_thrust) for q in self.quads]),
+                             mode == "small_angle")
+            self._kernel = ground_kernel.functions(T is float)["attitude_commands"]
             self._u = self.DeclareVectorInputPort("thrust_vectors", 3 * n)
             self.DeclareVectorOutputPort("commands", 4 * n, self._calc_commands,
                                          prerequisites_of_calc={self._u.ticket()})
@@ -82,43 +79,10 @@ def ThrustToAttitude_(T):
                             converter=converter)
 
         def _calc_commands(self, context, output):
-            u = self._u.Eval(context).reshape(self.n, 3)
-            c, s = np.cos(self.yaw_d), np.sin(self.yaw_d)
-            ux = c * u[:, 0] + s * u[:, 1]
-            uy = -s * u[:, 0] + c * u[:, 1]
-            uz = u[:, 2]
-            if self.mode == "small_angle":
-                roll, pitch, thrust = -uy / self.hover_thrusts, ux / self.hover_thrusts, uz
-                # Past +-90 deg, cos(roll) cos(pitch) no longer tells a steep
-                # request from a level one; such requests are clamped anyway.
-                roll = _clip(roll, -np.pi / 2, np.pi / 2)
-                pitch = _clip(pitch, -np.pi / 2, np.pi / 2)
-            else:
-                thrust, nonzero = _safe_sqrt(ux * ux + uy * uy + uz * uz)
-                bx = _select(nonzero, ux / thrust, 0.0)
-                by = _select(nonzero, uy / thrust, 0.0)
-                bz = _select(nonzero, uz / thrust, 1.0)
-                thrust = _select(nonzero, thrust, 0.0)
-                roll = np.arcsin(_clip(-by, -1.0, 1.0))
-                pitch = _atan2(bx, bz)
-            roll, pitch = self._limit_tilt(roll, pitch, ux, uy)
-            thrust = _clip(thrust, 0.0, self._max_thrust)
-            yaw = self.yaw_d + 0.0 * thrust
-            output.SetFromVector(np.stack([roll, pitch, yaw, thrust], axis=1).ravel())
-
-        def _limit_tilt(self, roll, pitch, ux, uy):
-            """Where the angles tilt R e3 past the limit, the limit tilt towards (ux, uy)."""
-            # Thrust axis z component in the yaw frame (b3 formula with yaw 0).
-            steep = _value(np.cos(roll) * np.cos(pitch)) < self._cos_tilt
-            if not np.any(steep):
-                return roll, pitch
-            h, has_heading = _safe_sqrt(ux * ux + uy * uy)
-            hx = _select(has_heading, ux / h, 0.0) * self._sin_tilt
-            hy = _select(has_heading, uy / h, 0.0) * self._sin_tilt
-            # No horizontal request (zero or straight down): hx = hy = 0, level.
-            roll_c = np.arcsin(-hy)
-            pitch_c = _atan2(hx, self._cos_tilt + 0.0 * hx)
-            return _select(steep, roll_c, roll), _select(steep, pitch_c, pitch)
+            u = self._u.Eval(context)
+            out = np.empty(4 * self.n, dtype=u.dtype)
+            self._kernel(u, self.n, *self.map_args, out)
+            output.SetFromVector(out)
 
     return Impl
 

@@ -262,7 +262,7 @@ class HardwareVehicles(LeafSystem):
         return estimate_state(self._p, np.array([b.t_prev for b in B]),
                               np.array([b.p_prev for b in B]), np.array([b.R_prev for b in B]),
                               np.array([b.t for b in B]), np.array([b.p for b in B]),
-                              np.array([b.R for b in B]), orthonormalize=False)
+                              np.array([b.R for b in B]))
 
     def InitializeFromLink(self, context):
         """Put the latest estimate into the context (before the first tick)."""

@@ -1,7 +1,7 @@
 """hwsim's physics: the plant and each drone's onboard PID, integrated in realtime steps.
 
-``HwsimPhysics`` holds the Drake Diagram (attitude PIDs -> ``MotorGate`` -> plant) and its
-Simulator. It waits at the scenario's hover start until every firmware is ready (a hand
+``HwsimPhysics`` holds the state of the plant and the PIDs and advances it with the
+compiled kernel (model.kernel.step_vehicles), motors gated by each drone's arming. It waits at the scenario's hover start until every firmware is ready (a hand
 launch), then advances to the wall clock when asked, applies the firmwares' outputs, and
 judges each frame: the payload down on the floor is a touchdown, anything the crash rules
 (``model.crash.CrashRules``) refuse is a crash.
@@ -11,66 +11,44 @@ import time
 
 import numpy as np
 from pydrake.math import RollPitchYaw, RotationMatrix
-from pydrake.systems.analysis import ApplySimulatorConfig, Simulator
-from pydrake.systems.framework import DiagramBuilder, LeafSystem
 
-from ..model import dynamics
-from ..model.attitude_pid import AttitudePid
+from ..model import dynamics, kernel
 from ..model.crash import CrashRules
 from ..model.plant import PayloadQuadsPlant
 
 
-class MotorGate(LeafSystem):
-    """Zeroes a disarmed drone's thrust and moment (inputs ``thrust_moment`` 4n, ``armed`` n)."""
-
-    def __init__(self, n):
-        super().__init__()
-        self.n = n
-        self.DeclareVectorInputPort("thrust_moment", 4 * n)
-        self.DeclareVectorInputPort("armed", n)
-        self.DeclareVectorOutputPort("thrust_moment", 4 * n, self._calc)
-
-    def _calc(self, context, output):
-        u = self.get_input_port(0).Eval(context).reshape(self.n, 4)
-        armed = self.get_input_port(1).Eval(context) > 0.5
-        output.SetFromVector((u * armed[:, None]).ravel())
-
-
 class HwsimPhysics:
-    """The plant, PIDs and motor gate of one hwsim run, from hand launch to touchdown or crash."""
+    """The plant, PIDs and motor gate of one hwsim run, from hand launch to touchdown or crash.
+
+    The physics is model.kernel.step_vehicles (the compiled eom and PID the simulated
+    flights fly, fixed-step RK4 of at most ``simulation.step_s``), called only when
+    something outside must see or change the plant.
+    """
 
     def __init__(self, scenario, params):
         self.scenario, self.n = scenario, params.n
-        b = DiagramBuilder()
-        plant = b.AddNamedSystem("plant", PayloadQuadsPlant(params))
-        pid = b.AddNamedSystem("attitude_pid", AttitudePid(params.quads))
-        gate = b.AddNamedSystem("motors", MotorGate(self.n))
-        b.Connect(pid.GetOutputPort("thrust_moment"), gate.get_input_port(0))
-        b.Connect(gate.get_output_port(), plant.get_input_port())
-        b.Connect(plant.GetOutputPort("state"), pid.GetInputPort("plant_state"))
-        b.ExportInput(pid.GetInputPort("commands"), "commands")
-        b.ExportInput(gate.get_input_port(1), "armed")
-        self.diagram = b.Build()
+        plant = PayloadQuadsPlant(params)       # layout, hover state and parameters
         self.plant = plant
-        self.simulator = Simulator(self.diagram)
-        ApplySimulatorConfig(scenario.simulation.simulator_config, self.simulator)
-        self.context = self.simulator.get_mutable_context()
-        self.plant_context = plant.GetMyMutableContextFromRoot(self.context)
+        self.layout = plant.layout
+        self.p = params.arrays()
         start = scenario.target if not scenario.pilot.waypoints else \
             scenario.pilot.waypoints[0].position
         self.start_state = plant.HoverState(x0=start)
-        plant.SetState(self.plant_context, self.start_state)
-        self._cmd_port = self.diagram.get_input_port(0)
-        self._armed_port = self.diagram.get_input_port(1)
-        self._cmd_port.FixValue(self.context, np.zeros(4 * self.n))
-        self._armed_port.FixValue(self.context, np.zeros(self.n))
-        self.layout = plant.layout
-        self.p = params.arrays()
+        self.x = self.layout.pack(self.start_state)
+        self.integ = np.zeros(3 * self.n)
+        self.commands = np.zeros(4 * self.n)
+        self.motors = np.zeros(self.n)          # 1 where a drone is armed
+        self.slack = np.zeros(self.n)           # s each cable has been slack
+        self.tension = np.zeros(self.n)
+        self._args = (kernel.pack_params(self.p), kernel.pack_pid_params(params.quads), self.n,
+                      plant.stabilization_rate)
+        self._step_s = scenario.simulation.step_s
+        self._step = kernel.compiled_step()
+        self.t = 0.0                            # flight time the state is at, s
         # The floor is a landing here, not a crash: touchdown is judged in check().
         self.rules = CrashRules(params, self.layout, floor_z=None,
                                 tilt_margin_deg=scenario.simulation.tilt_margin_deg,
                                 max_slack_s=scenario.simulation.max_slack_s)
-        self.simulator.Initialize()
         self.released_at = None         # wall time the physics started
         self.flight_t = 0.0
         self.touchdown = None
@@ -79,7 +57,8 @@ class HwsimPhysics:
         self.physics_max_s = 0.0        # the longest single integration, s
 
     def state(self):
-        return self.plant.GetState(self.plant_context)
+        """The plant's state now, as a PlantState."""
+        return self.layout.unpack(self.x)
 
     def sense(self, i):
         """Drone i's (roll, pitch, yaw, vertical speed) as its own sensors see them."""
@@ -106,17 +85,21 @@ class HwsimPhysics:
         # Up to now under the commands in force; what arrived since acts from now on
         # (late by at most one physics step, never early).
         t0 = time.perf_counter()
-        self.simulator.AdvanceTo(self.flight_t)
+        span = self.flight_t - self.t
+        if span > 0:
+            self._step(self.x, self.integ, self.commands, self.commands, 0.0, span,
+                       self._step_s, self.motors, *self._args,
+                       self.slack, self.tension)
+            self.t = self.flight_t
         spent = time.perf_counter() - t0
         self.physics_s += spent
         self.physics_max_s = max(self.physics_max_s, spent)
-        commands = np.concatenate([f.output(now, self.flight_t) for f in firmware])
-        self._cmd_port.FixValue(self.context, commands)
-        self._armed_port.FixValue(self.context, np.array([float(f.armed) for f in firmware]))
+        self.commands = np.concatenate([f.output(now, self.flight_t) for f in firmware])
+        self.motors = np.array([float(f.armed) for f in firmware])
 
     def check(self, t):
         """Judge the state at flight time ``t``: sets ``touchdown`` or ``crash``."""
-        x = self.plant_context.get_continuous_state_vector().CopyToVector()
+        x = self.x
         if np.all(np.isfinite(x)):
             # On the floor: the payload's centre of mass as low as it sits when resting there
             # (the ground station uses the same height to decide it has touched down).
@@ -125,7 +108,6 @@ class HwsimPhysics:
             if st.x0[2] <= floor:
                 self.touchdown = dict(time_s=t, sink_speed_mps=float(-st.v0[2]))
                 return
-        why = self.rules.check_state(x) or self.rules.check_tension(
-            t, self.plant.GetOutputPort("cable_tensions").Eval(self.plant_context))
+        why = self.rules.check_state(x) or self.rules.check_slack_durations(self.slack)
         if why:
             self.crash = (t, why)

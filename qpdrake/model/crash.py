@@ -8,7 +8,7 @@ floor, a quad is tilted past its limit (plus a margin), or a cable has been slac
 
 import numpy as np
 
-from . import dynamics
+from . import poses
 
 
 class CrashRules:
@@ -23,27 +23,40 @@ class CrashRules:
     def __init__(self, params, layout, floor_z=None, tilt_margin_deg=None, max_slack_s=0.0):
         self._p = params.arrays()
         self.layout = layout
+        self.n = params.n
+        self._rho = np.ascontiguousarray(self._p["rho"], float).ravel()
+        self._l = np.ascontiguousarray(self._p["l"], float)
+        self._frame = np.empty(poses.frame_size(self.n))
+        self._measure = poses.compiled()[0]
         self.floor_z = floor_z
-        self._max_tilt = None if tilt_margin_deg is None else np.radians(
-            [q.max_tilt_deg + tilt_margin_deg for q in params.quads])
+        self._cos_max_tilt = None if tilt_margin_deg is None else np.cos(np.radians(
+            [q.max_tilt_deg + tilt_margin_deg for q in params.quads]))
         self.max_slack_s = float(max_slack_s)
         self._slack_since = {}
 
     def check_state(self, x):
         """Why the state vector ``x`` is a crash (a sentence), or None."""
-        if not np.all(np.isfinite(x)):
+        if not self.layout.quad_attitudes:
+            raise ValueError("CrashRules.check_state: needs states with quad attitudes")
+        x = np.ascontiguousarray(x, float)
+        if not np.isfinite(x).all():
             return "non-finite state"
-        st = self.layout.unpack(x)
+        # Every body's pose in one compiled call: this runs at every logged step.
+        self._measure(x, self._rho, self._l, self.n, self._frame)
+        body = self._frame.reshape(self.n + 1, poses.FRAME_PER_BODY)
         if self.floor_z is not None:
-            if st.x0[2] < self.floor_z:
-                return f"payload below the floor (z = {st.x0[2]:.3f} m)"
-            xq = dynamics.quad_positions(self._p, st)
-            for i in np.flatnonzero(xq[:, 2] < self.floor_z):
-                return f"quad {i} below the floor (z = {xq[i, 2]:.3f} m)"
-        if self._max_tilt is not None:
-            tilt = np.arccos(np.clip(st.R[:, 2, 2], -1, 1))
-            for i in np.flatnonzero(tilt > self._max_tilt):
-                return f"quad {i} tilted {np.degrees(tilt[i]):.1f} deg, past its limit"
+            z = body[:, 2]
+            if z[0] < self.floor_z:
+                return f"payload below the floor (z = {z[0]:.3f} m)"
+            for i in np.flatnonzero(z[1:] < self.floor_z):
+                return f"quad {i} below the floor (z = {z[i + 1]:.3f} m)"
+        if self._cos_max_tilt is not None:
+            # The thrust axis' vertical component R_i[2, 2] from the quaternion.
+            w, a, b, c = body[1:, 3], body[1:, 4], body[1:, 5], body[1:, 6]
+            up = 1.0 - 2.0 * (a * a + b * b) / (w * w + a * a + b * b + c * c)
+            for i in np.flatnonzero(up < self._cos_max_tilt):
+                tilt = np.degrees(np.arccos(np.clip(up[i], -1.0, 1.0)))
+                return f"quad {i} tilted {tilt:.1f} deg, past its limit"
         return None
 
     def slack(self, t, tension):
@@ -62,6 +75,14 @@ class CrashRules:
         """Why the tensions at time t are a crash (a cable slack too long), or None."""
         for i, _, duration in self.slack(t, tension):
             if duration > self.max_slack_s or self.max_slack_s <= 0:
+                return f"cable {i} slack for {duration:.3f} s"
+        return None
+
+    def check_slack_durations(self, durations):
+        """Why cables slack for ``durations`` (s each, 0 when taut, timed by the caller) are
+        a crash, or None."""
+        for i, duration in enumerate(durations):
+            if duration > 0 and (duration > self.max_slack_s or self.max_slack_s <= 0):
                 return f"cable {i} slack for {duration:.3f} s"
         return None
 

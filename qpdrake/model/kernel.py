@@ -286,6 +286,64 @@ def pid(x, cmd, integ, pp, n, iquat, iOm, tm, dinteg):
         tm[4 * i] = f
 
 
+def _vehicle_rates(x, integ, cmd, motors, prm, pp, n, k_stab, dx, dinteg, tm, tension, work):
+    """d/dt of the vehicles' physics, plant and onboard PIDs as one continuous system;
+    motors (n, 0 or 1) gates each drone's thrust and moment (0: disarmed)."""
+    npos = 7 + 7 * n
+    pid(x, cmd, integ, pp, n, 7 + 3 * n, npos + 6 + 3 * n, tm, dinteg)
+    for k in range(4 * n):
+        tm[k] = tm[k] * motors[k // 4]
+    eom(x, tm, prm, n, True, k_stab, dx, tension, work)
+
+
+def step_vehicles(x, integ, cmd_old, cmd_new, t_switch, period, h_max, motors, prm, pp, n,
+                  k_stab, slack, tension):
+    """Advance the vehicles' physics (plant in thrust-moment mode + onboard PIDs) by
+    ``period`` s, in place, with classic fixed-step RK4.
+
+    x: plant state (StateLayout, quad attitudes); integ: the PIDs' integrals (rad s);
+    cmd_old holds until ``t_switch`` s into the period, cmd_new after it (the command link's
+    zero-order hold; the switch is a step boundary, so no step straddles the jump). Steps
+    are at most h_max s. motors (n): 1 where a drone's motors run, 0 where they are off
+    (disarmed; its PID still integrates, as a firmware's does). slack (n, s): how long each cable has been slack, judged at every
+    step start (tension < 0), reset when taut; tension (n, N): filled at the final state.
+    """
+    size, m = len(x), len(integ)
+    work = np.empty(_CABLES + _PER_CABLE * n)
+    tm = np.empty(4 * n)
+    kx = np.empty((4, size))
+    ki = np.empty((4, m))
+    yx = np.empty(size)
+    yi = np.empty(m)
+    for seg in range(2):
+        if seg == 0:
+            t0, t1, cmd = 0.0, t_switch, cmd_old
+        else:
+            t0, t1, cmd = t_switch, period, cmd_new
+        span = t1 - t0
+        if span <= 0.0:
+            continue
+        steps = int(ceil(span / h_max - 1e-9))
+        h = span / steps
+        for _ in range(steps):
+            _vehicle_rates(x, integ, cmd, motors, prm, pp, n, k_stab, kx[0], ki[0], tm, tension, work)
+            for i in range(n):
+                slack[i] = slack[i] + h if tension[i] < 0.0 else 0.0
+            for s in range(1, 4):
+                c = 0.5 * h if s < 3 else h
+                for j in range(size):
+                    yx[j] = x[j] + c * kx[s - 1, j]
+                for j in range(m):
+                    yi[j] = integ[j] + c * ki[s - 1, j]
+                _vehicle_rates(yx, yi, cmd, motors, prm, pp, n, k_stab, kx[s], ki[s], tm, tension, work)
+            for j in range(size):
+                x[j] = x[j] + h / 6.0 * (kx[0, j] + 2.0 * kx[1, j] + 2.0 * kx[2, j] + kx[3, j])
+            for j in range(m):
+                integ[j] = integ[j] + h / 6.0 * (ki[0, j] + 2.0 * ki[1, j] + 2.0 * ki[2, j]
+                                                 + ki[3, j])
+    _vehicle_rates(x, integ, cmd_new, motors, prm, pp, n, k_stab, kx[0], ki[0], tm, tension, work)
+
+
 @functools.cache
 def compiled():
     """eom compiled by numba for float64 arrays (first call: compile, or load the disk cache)."""
@@ -308,6 +366,21 @@ def compiled_pid():
     ro, rw = nt.Array(nt.float64, 1, "C", readonly=True), nt.Array(nt.float64, 1, "C")
     signature = nt.void(ro, ro, ro, ro, nt.int64, nt.int64, nt.int64, rw, rw)
     return numba.njit(signature, cache=True, error_model="numpy")(pid)
+
+
+@functools.cache
+def compiled_step():
+    """step_vehicles compiled by numba for float64 arrays, with eom and pid compiled into it.
+
+    It lives in this file because numba's disk cache is invalidated by its own source file
+    only: an edit to eom or pid here also recompiles the stepper that inlines them."""
+    import numba
+    jit = functools.partial(numba.njit, cache=True, error_model="numpy")
+    names = dict(globals())
+    names["eom"], names["pid"] = jit(eom), jit(pid)
+    names["_vehicle_rates"] = jit(types.FunctionType(_vehicle_rates.__code__, names,
+                                                     "_vehicle_rates"))
+    return jit(types.FunctionType(step_vehicles.__code__, names, "step_vehicles"))
 
 
 def _python(f):

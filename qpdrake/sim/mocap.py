@@ -14,9 +14,8 @@ import numpy as np
 from pydrake.systems.framework import LeafSystem
 from scipy.spatial.transform import Rotation
 
-from ..model import dynamics
-from ..model.linalg import cross
-from ..model.state import PlantState, StateLayout
+from ..model.state import StateLayout
+from ..model import poses
 
 
 @dataclass
@@ -34,46 +33,107 @@ class MocapSettings:
     seed: int = 0
 
 
-def _nearest_rotation(R):
-    U, _, Vt = np.linalg.svd(R)
-    return U @ np.diag([1.0, 1.0, np.linalg.det(U @ Vt)]) @ Vt
-
-
-def estimate_state(p, t1, p1, R1, t2, p2, R2, orthonormalize=True):
-    """PlantState from two poses of every body (payload first, then the quads).
+def estimate_vector(p, t1, p1, R1, t2, p2, R2):
+    """The estimated state as a vector (StateLayout with quad attitudes) from two poses of
+    every body (payload first, then the quads); the arithmetic is poses.estimate.
 
     ``p`` is ``SystemParams.arrays()``; t1, t2 are the capture times (s), one for all
-    bodies or one per body (a real mocap link loses frames body by body);
-    p1, p2 (n+1, 3) and R1, R2 (n+1, 3, 3) the older and newer poses. Positions and
-    attitudes are the newer poses; q_i = unit(x0 + R0 rho_i - x_i); v0, Omega0,
-    omega_i and Omega_i come from the differences (zero where dt <= 0).
+    bodies or one per body (a real mocap link loses frames body by body); p1, p2 (n+1, 3)
+    and R1, R2 (n+1, 3, 3) the older and newer poses. Measured rotations that noise has
+    made slightly non-orthogonal are replaced by the nearest rotation (scipy's
+    ``Rotation.from_matrix``) on the way to quaternions.
     """
     n = len(p1) - 1
-    dt = np.broadcast_to(np.asarray(t2, float) - np.asarray(t1, float), (n + 1,))
-    ok = dt > 0
-    inv = np.where(ok, 1.0 / np.where(ok, dt, 1.0), 0.0)
+    frames = [_frame(np.asarray(pos, float), np.asarray(R, float)) for pos, R in ((p1, R1),
+                                                                                (p2, R2))]
+    times = [np.ascontiguousarray(np.broadcast_to(np.asarray(t, float), (n + 1,)))
+             for t in (t1, t2)]
+    x = np.empty(StateLayout(n, quad_attitudes=True).size)
+    poses.compiled()[1](times[0], times[1], frames[0], frames[1],
+                               np.ascontiguousarray(p["rho"], float).ravel(), n, x)
+    return x
 
-    def cables(pos, R):
-        attach = pos[0] + p["rho"] @ R[0].T
-        d = attach - pos[1:]
-        return d / np.linalg.norm(d, axis=1)[:, None]
 
-    q1, q2 = cables(p1, R1), cables(p2, R2)
-    v0 = (p2[0] - p1[0]) * inv[0]
-    # Body rates from the relative rotation R1^T R2 = exp(hat(w dt)) (body frame).
-    rel = np.einsum("kji,kjl->kil", R1, R2)
-    w_body = np.stack([rel[:, 2, 1] - rel[:, 1, 2], rel[:, 0, 2] - rel[:, 2, 0],
-                       rel[:, 1, 0] - rel[:, 0, 1]], axis=1) * (0.5 * inv[:, None])
-    # A cable moves with both its ends: difference over both bodies' mean interval.
-    cable_inv = np.where(ok[0] & ok[1:], 2.0 / np.where(ok[1:], dt[0] + dt[1:], 1.0), 0.0)
-    omega = cross(q2, (q2 - q1) * cable_inv[:, None])      # omega = q x q', normal to q
-    omega = omega - np.sum(omega * q2, axis=1)[:, None] * q2
-    # Re-orthonormalise measured rotations (noise breaks orthogonality slightly); rotations
-    # decoded from unit quaternions off the wire are already orthonormal.
-    if orthonormalize:
-        R2 = np.array([_nearest_rotation(R) for R in R2])
-    return PlantState(x0=p2[0], R0=R2[0], v0=v0, Omega0=w_body[0], q=q2, omega=omega,
-                      R=R2[1:], Omega=w_body[1:])
+def estimate_state(p, t1, p1, R1, t2, p2, R2):
+    """PlantState from two poses of every body: ``estimate_vector``, unpacked. Positions
+    and attitudes are the newer poses; q_i = unit(x0 + R0 rho_i - x_i); v0, Omega0,
+    omega_i and Omega_i come from the differences (zero where dt <= 0)."""
+    x = estimate_vector(p, t1, p1, R1, t2, p2, R2)
+    return StateLayout(len(p1) - 1, quad_attitudes=True).unpack(x)
+
+
+def _frame(positions, rotations):
+    """A frame (model.poses) from positions (k, 3) and rotation matrices (k, 3, 3)."""
+    xyzw = Rotation.from_matrix(rotations).as_quat()
+    return np.ascontiguousarray(np.hstack([positions, xyzw[:, 3:], xyzw[:, :3]])).ravel()
+
+
+class MocapFrames:
+    """The frames a mocap link has delivered: measuring (with noise), keeping the last
+    ``latency_frames + 2``, and the estimate from the two the latency selects.
+
+    Shared by the Drake-engine MocapEstimator and the compiled vehicles, so both see the
+    same poses and noise. Each kept frame is [time (s), then a model.poses frame].
+    """
+
+    def __init__(self, params, settings):
+        self.settings = settings
+        if not settings.rate_hz > 0:
+            raise ValueError(f"mocap.rate_hz: must be positive, got {settings.rate_hz}")
+        if settings.latency_frames < 0:
+            raise ValueError("mocap.latency_frames: must be >= 0")
+        self.n = params.n
+        a = params.arrays()
+        self._rho = np.ascontiguousarray(a["rho"], float).ravel()
+        self._l = np.ascontiguousarray(a["l"], float)
+        self.period = 1.0 / settings.rate_hz
+        self.kept = settings.latency_frames + 2
+        self.row = 1 + poses.frame_size(self.n)
+        self.size = self.kept * self.row
+        self._rng = np.random.default_rng(settings.seed)
+        self._measure, self._estimate = poses.compiled()
+        self._times = np.empty((2, self.n + 1))
+
+    def measure(self, t, x):
+        """One kept-frame row: time t (s) and the poses of state x, noise added."""
+        row = np.empty(self.row)
+        row[0] = t
+        self._measure(np.ascontiguousarray(x, float), self._rho, self._l, self.n, row[1:])
+        s = self.settings
+        if s.position_noise_m > 0 or s.orientation_noise_rad > 0:
+            body = row[1:].reshape(self.n + 1, poses.FRAME_PER_BODY)
+            if s.position_noise_m > 0:
+                body[:, :3] += self._rng.normal(scale=s.position_noise_m, size=(self.n + 1, 3))
+            if s.orientation_noise_rad > 0:
+                tilt = Rotation.from_rotvec(self._rng.normal(scale=s.orientation_noise_rad,
+                                                             size=(self.n + 1, 3)))
+                wxyz = body[:, 3:]
+                xyzw = (Rotation.from_quat(np.hstack([wxyz[:, 1:], wxyz[:, :1]])) * tilt
+                        ).as_quat()
+                body[:, 3:] = np.hstack([xyzw[:, 3:], xyzw[:, :3]])
+        return row
+
+    def initial(self, t, x):
+        """Every kept row filled with one measurement of x at t (as at start-up)."""
+        return np.tile(self.measure(t, x), self.kept)
+
+    def push(self, frames, row):
+        """The kept rows with the oldest dropped and ``row`` appended."""
+        return np.concatenate([frames[self.row:], row])
+
+    def estimate_into(self, frames, x):
+        """Fill x (plant layout) from the oldest two kept rows (latency_frames behind the
+        newest)."""
+        r = self.row
+        self._times[0] = frames[0]
+        self._times[1] = frames[r]
+        self._estimate(self._times[0], self._times[1], frames[1:r], frames[r + 1:2 * r],
+                       self._rho, self.n, x)
+        return x
+
+    def frame_time(self, frames):
+        """Capture time (s) of the newer frame the estimate rests on."""
+        return frames[self.row]
 
 
 class MocapEstimator(LeafSystem):
@@ -89,21 +149,13 @@ class MocapEstimator(LeafSystem):
     def __init__(self, params, settings=None):
         super().__init__()
         self.settings = settings or MocapSettings()
-        if not self.settings.rate_hz > 0:
-            raise ValueError(f"mocap.rate_hz: must be positive, got {self.settings.rate_hz}")
-        if self.settings.latency_frames < 0:
-            raise ValueError("mocap.latency_frames: must be >= 0")
         self.params = params
-        self._p = params.arrays()
         self.n = params.n
+        self.frames = MocapFrames(params, self.settings)
         self.layout = StateLayout(self.n, quad_attitudes=True)
-        self.period = 1.0 / self.settings.rate_hz
-        self._rng = np.random.default_rng(self.settings.seed)
-        k = self.settings.latency_frames + 2        # frames kept: latency + two for rates
-        self._frame_size = 1 + 12 * (self.n + 1)     # time, then (p, R) per body
-        self._k = k
+        self.period = self.frames.period
         self._in = self.DeclareVectorInputPort("true_state", self.layout.size)
-        self._frames = self.DeclareDiscreteState(k * self._frame_size)
+        self.DeclareDiscreteState(self.frames.size)
         self.DeclarePeriodicDiscreteUpdateEvent(self.period, 0.0, self._update)
         self.DeclareInitializationDiscreteUpdateEvent(self._initialize)
         self.DeclareVectorOutputPort("measured_state", self.layout.size, self._calc_state,
@@ -111,54 +163,27 @@ class MocapEstimator(LeafSystem):
         self.DeclareVectorOutputPort("frame_time", 1, self._calc_time,
                                      prerequisites_of_calc={self.xd_ticket()})
 
-    # --- measuring ----------------------------------------------------------
-
     def _measure(self, context):
-        st = self.layout.unpack(self._in.Eval(context))
-        bodies_p = np.vstack([st.x0[None], dynamics.quad_positions(self._p, st)])
-        bodies_R = np.concatenate([st.R0[None], st.R])
-        s = self.settings
-        if s.position_noise_m > 0:
-            bodies_p = bodies_p + self._rng.normal(scale=s.position_noise_m, size=bodies_p.shape)
-        if s.orientation_noise_rad > 0:
-            tilt = Rotation.from_rotvec(self._rng.normal(scale=s.orientation_noise_rad,
-                                                         size=(len(bodies_R), 3)))
-            bodies_R = bodies_R @ tilt.as_matrix()
-        return np.concatenate([[context.get_time()],
-                               np.hstack([bodies_p, bodies_R.reshape(-1, 9)]).ravel()])
+        return self.frames.measure(context.get_time(), self._in.Eval(context))
 
     def InitializeFrames(self, context):
         """Fill every kept frame with a measurement of the current input (as at start-up)."""
-        context.SetDiscreteState(np.tile(self._measure(context), self._k))
+        context.SetDiscreteState(self.frames.initial(context.get_time(), self._in.Eval(context)))
 
     def _initialize(self, context, discrete_state):
-        frame = self._measure(context)
-        discrete_state.get_mutable_vector().SetFromVector(np.tile(frame, self._k))
+        discrete_state.get_mutable_vector().SetFromVector(
+            self.frames.initial(context.get_time(), self._in.Eval(context)))
 
     def _update(self, context, discrete_state):
-        frames = context.get_discrete_state_vector().CopyToVector().reshape(self._k, -1)
-        frames = np.vstack([frames[1:], self._measure(context)[None]])
-        discrete_state.get_mutable_vector().SetFromVector(frames.ravel())
-
-    # --- estimating -----------------------------------------------------------
-
-    def _unframe(self, frame):
-        bodies = frame[1:].reshape(self.n + 1, 12)
-        return frame[0], bodies[:, :3], bodies[:, 3:].reshape(-1, 3, 3)
-
-    def estimate(self, frames):
-        """PlantState from the two frames the latency selects (older, newer)."""
-        t1, p1, R1 = self._unframe(frames[0])
-        t2, p2, R2 = self._unframe(frames[1])
-        return estimate_state(self._p, t1, p1, R1, t2, p2, R2)
-
-    def _frames_used(self, context):
-        frames = context.get_discrete_state_vector().CopyToVector().reshape(self._k, -1)
-        return frames[:2]     # the oldest two: latency_frames behind the newest
+        frames = context.get_discrete_state_vector().get_value()
+        discrete_state.get_mutable_vector().SetFromVector(
+            self.frames.push(frames, self._measure(context)))
 
     def _calc_state(self, context, output):
-        output.SetFromVector(self.layout.pack(self.estimate(self._frames_used(context))))
+        x = np.empty(self.layout.size)
+        output.SetFromVector(self.frames.estimate_into(
+            context.get_discrete_state_vector().get_value(), x))
 
     def _calc_time(self, context, output):
-        output.SetFromVector(self._frames_used(context)[1][:1])
-
+        output.SetFromVector([self.frames.frame_time(context.get_discrete_state_vector()
+                                                     .get_value())])

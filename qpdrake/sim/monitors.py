@@ -37,7 +37,11 @@ class CrashMonitor:
         vehicles = self.flight.vehicles
         vc = vehicles.GetMyContextFromRoot(root)
         why = self.rules.check_state(vehicles.GetOutputPort("true_state").Eval(vc))
-        if why is None and not self.flight.hardware:
+        if why is None and vehicles.HasOutputPort("cable_slack_s"):
+            # The compiled vehicles time each slack spell at every RK4 step themselves.
+            why = self.rules.check_slack_durations(
+                vehicles.GetOutputPort("cable_slack_s").Eval(vc))
+        elif why is None and not self.flight.hardware:
             why = self.rules.check_tension(t, vehicles.GetOutputPort("cable_tensions").Eval(vc))
         if why is None:
             return EventStatus.Succeeded()

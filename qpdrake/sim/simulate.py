@@ -28,7 +28,8 @@ class FlightDiagram:
 
     diagram: object
     vehicles: object
-    plant: object     # the simulated plant (None on hardware)
+    plant: object     # the simulated plant, or the CompiledVehicles that hold its state
+                      # (None on hardware)
     link: object      # the command link (ZeroOrderHold; None on hardware, which samples
     mux: object       # itself) and the multiplexer feeding it
     params: object
@@ -62,19 +63,23 @@ def assemble_flight(scenario, params, gains, vehicles, hardware=False, human=Non
     # the frame before and add a whole period of delay the real ground station has not.
     # On hardware, HardwareVehicles samples its `commands` input on the same schedule.
     link = None
-    if not hardware:
+    compiled = vehicles.HasOutputPort("applied_commands")
+    if not hardware and not compiled:
         link = builder.AddNamedSystem("command_link", ZeroOrderHold(
             1.0 / scenario.command_rate_hz, 4 * n, offset_sec=scenario.compute_delay_s))
         builder.Connect(mux.get_output_port(), link.get_input_port())
         builder.Connect(link.get_output_port(), vehicles.GetInputPort("commands"))
     else:
+        # HardwareVehicles samples its input on the link's schedule; CompiledVehicles holds
+        # the command of each frame from compute_delay_s after it (its own link).
         builder.Connect(mux.get_output_port(), vehicles.GetInputPort("commands"))
     period = scenario.simulation.log_period
     loggers = dict(
         true_state=LogVectorOutput(vehicles.GetOutputPort("true_state"), builder, period),
         measured_state=LogVectorOutput(vehicles.GetOutputPort("measured_state"), builder, period),
         tension=LogVectorOutput(vehicles.GetOutputPort("cable_tensions"), builder, period),
-        commands=LogVectorOutput((link or mux).get_output_port(), builder, period),
+        commands=LogVectorOutput(vehicles.GetOutputPort("applied_commands") if compiled
+                                 else (link or mux).get_output_port(), builder, period),
     )
     if hardware:
         loggers["link_health"] = LogVectorOutput(vehicles.GetOutputPort("link_health"), builder,
@@ -83,7 +88,8 @@ def assemble_flight(scenario, params, gains, vehicles, hardware=False, human=Non
         extras(builder, vehicles, human)
     diagram = builder.Build()
     diagram.set_name("qpdrake_flight")
-    plant = None if hardware else vehicles.GetSubsystemByName("plant")
+    # The compiled vehicles hold the plant's state themselves and serve its set-up calls.
+    plant = None if hardware else vehicles if compiled else vehicles.GetSubsystemByName("plant")
     return FlightDiagram(diagram=diagram, vehicles=vehicles, plant=plant, link=link, mux=mux,
                          params=params, gains=gains, loggers=loggers,
                          layout=vehicles.layout if hardware else plant.layout, hardware=hardware)
@@ -119,10 +125,15 @@ def run_simulation(flight, scenario, progress=True, initial_state=None, realtime
     # Until its first tick the link would hold zeros (motors off): start it on the commands
     # the controllers give for the first mocap frame, as a ground station does before
     # take-off, and do it before Initialize so the t = 0 log rows are right too.
-    mocap = flight.vehicles.GetSubsystemByName("mocap")
-    mocap.InitializeFrames(mocap.GetMyMutableContextFromRoot(context))
-    initial = flight.mux.get_output_port().Eval(flight.mux.GetMyContextFromRoot(context))
-    flight.link.GetMyMutableContextFromRoot(context).SetDiscreteState(initial)
+    mux_context = flight.mux.GetMyContextFromRoot(context)
+    if flight.link is None:          # CompiledVehicles: SetState measured the first frame
+        initial = flight.mux.get_output_port().Eval(mux_context)
+        flight.vehicles.SetCommands(flight.vehicles.GetMyMutableContextFromRoot(context), initial)
+    else:
+        mocap = flight.vehicles.GetSubsystemByName("mocap")
+        mocap.InitializeFrames(mocap.GetMyMutableContextFromRoot(context))
+        initial = flight.mux.get_output_port().Eval(mux_context)
+        flight.link.GetMyMutableContextFromRoot(context).SetDiscreteState(initial)
     wall = time.perf_counter()
     simulator.Initialize()
     simulator.AdvanceTo(sim_settings.duration)

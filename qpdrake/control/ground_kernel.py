@@ -1,0 +1,201 @@
+"""The ground station's laws, written once as scalar loops (as model/kernel.py is): the
+followers' online errors, the leader's pilot-model thrust, and the thrust-vector to
+attitude-command map.
+
+numba compiles them for float arrays (``compiled()``); the same source runs as plain
+Python on object arrays of AutoDiffXd (``python()``), with the math functions taken from
+pydrake.math, so FollowerErrors, LeaderPd, ThrustToAttitude and the fused
+FollowerController law linearize through exactly the code that flies.
+
+States are in StateLayout order with quad attitudes (model/state.py): x0 (3), q (3n),
+quat0 (4), quat (4n), v0 (3), Omega0 (3), omega (3n), Omega (3n). Cable vectors are
+normalised on read and omega_i made normal to q_i, as StateLayout.unpack does.
+"""
+
+import functools
+import types
+from math import asin, atan2, cos, sin, sqrt
+
+# Below this squared norm a vector has no direction (N^2); the maps then fall back to level.
+TINY = 1e-24
+
+
+def _cable(x, n, i, out):
+    """Unit q_i and omega_i made normal to it: out = [q (3), omega (3)]."""
+    sx, sy, sz = x[3 + 3 * i], x[4 + 3 * i], x[5 + 3 * i]
+    inv = 1.0 / sqrt(sx * sx + sy * sy + sz * sz)
+    ex, ey, ez = sx * inv, sy * inv, sz * inv
+    iom = 13 + 7 * n + 3 * i
+    ox, oy, oz = x[iom], x[iom + 1], x[iom + 2]
+    along = ox * ex + oy * ey + oz * ez
+    out[0], out[1], out[2] = ex, ey, ez
+    out[3], out[4], out[5] = ox - along * ex, oy - along * ey, oz - along * ez
+
+
+def follower_errors(x, n, e, scratch):
+    """Fill e (ErrorLayout, follower.py) with the online errors about level hover:
+    e_R0 = 1/2 (R0 - R0^T)^vee (rad), e_Omega0 = Omega0 (rad/s), then per follower j
+    (quad j + 1) C^T e_q = first two of (-e3) x q (rad) and of omega (rad/s)."""
+    iq0 = 3 + 3 * n
+    qw, qx, qy, qz = x[iq0], x[iq0 + 1], x[iq0 + 2], x[iq0 + 3]
+    # With R0 from the normalised quaternion, R0 - R0^T = 4 w hat(v) / |quat|^2.
+    k = 2.0 * qw / (qw * qw + qx * qx + qy * qy + qz * qz)
+    e[0], e[1], e[2] = k * qx, k * qy, k * qz
+    iW0 = 10 + 7 * n
+    e[3], e[4], e[5] = x[iW0], x[iW0 + 1], x[iW0 + 2]
+    for j in range(n - 1):
+        _cable(x, n, j + 1, scratch)
+        b = 6 + 4 * j
+        # (-e3) x q = (q_y, -q_x, 0).
+        e[b], e[b + 1] = scratch[1], -scratch[0]
+        e[b + 2], e[b + 3] = scratch[3], scratch[4]
+
+
+def leader_thrust(x, n, target, rho, length, u_hover, kp, kd, leader_position, u, scratch):
+    """Fill u (3, N, world) with the leader's PD pilot model u_1e - kp (p - p*) - kd p'.
+
+    p is quad 0's position x0 + R0 rho_0 - l_0 q_0 (target then target + rho_0 + l_0 e3)
+    when ``leader_position``, else the payload's; kp, kd (3 each, N/m, N s/m)."""
+    iv0 = 7 + 7 * n
+    if not leader_position:
+        for a in range(3):
+            u[a] = u_hover[a] - kp[a] * (x[a] - target[a]) - kd[a] * x[iv0 + a]
+        return
+    iq0 = 3 + 3 * n
+    qw, qx, qy, qz = x[iq0], x[iq0 + 1], x[iq0 + 2], x[iq0 + 3]
+    inv = 1.0 / (qw * qw + qx * qx + qy * qy + qz * qz)
+    R = scratch
+    R[6] = 1.0 - 2.0 * (qy * qy + qz * qz) * inv
+    R[7] = 2.0 * (qx * qy - qw * qz) * inv
+    R[8] = 2.0 * (qx * qz + qw * qy) * inv
+    R[9] = 2.0 * (qx * qy + qw * qz) * inv
+    R[10] = 1.0 - 2.0 * (qx * qx + qz * qz) * inv
+    R[11] = 2.0 * (qy * qz - qw * qx) * inv
+    R[12] = 2.0 * (qx * qz - qw * qy) * inv
+    R[13] = 2.0 * (qy * qz + qw * qx) * inv
+    R[14] = 1.0 - 2.0 * (qx * qx + qy * qy) * inv
+    _cable(x, n, 0, scratch)
+    iW0 = iv0 + 3
+    Wx, Wy, Wz = x[iW0], x[iW0 + 1], x[iW0 + 2]
+    rx, ry, rz = rho[0], rho[1], rho[2]
+    cx, cy, cz = Wy * rz - Wz * ry, Wz * rx - Wx * rz, Wx * ry - Wy * rx
+    ex, ey, ez, ox, oy, oz = (scratch[0], scratch[1], scratch[2], scratch[3], scratch[4],
+                              scratch[5])
+    wq = (oy * ez - oz * ey, oz * ex - ox * ez, ox * ey - oy * ex)
+    e = (ex, ey, ez)
+    for a in range(3):
+        r = 6 + 3 * a
+        p = x[a] + R[r] * rx + R[r + 1] * ry + R[r + 2] * rz - length * e[a]
+        v = x[iv0 + a] + R[r] * cx + R[r + 1] * cy + R[r + 2] * cz - length * wq[a]
+        goal = target[a] + rho[a] + (length if a == 2 else 0.0)
+        u[a] = u_hover[a] - kp[a] * (p - goal) - kd[a] * v
+
+
+def attitude_commands(u, n, hover_thrusts, yaw_d, cos_tilt, sin_tilt, max_thrust,
+                      small_angle, out):
+    """Fill out (4n) with [roll_d, pitch_d, yaw_d (rad), thrust_d (N)] per quad from the
+    desired thrust vectors u (3n, N, world); ThrustToAttitude's docstring states the map.
+    """
+    for i in range(n):
+        c, s = cos(yaw_d[i]), sin(yaw_d[i])
+        ux = c * u[3 * i] + s * u[3 * i + 1]
+        uy = -s * u[3 * i] + c * u[3 * i + 1]
+        uz = u[3 * i + 2]
+        if small_angle:
+            roll = -uy / hover_thrusts[i]
+            pitch = ux / hover_thrusts[i]
+            thrust = uz
+            # Past +-90 deg, cos(roll) cos(pitch) no longer tells a steep request from a
+            # level one; such requests are clamped anyway.
+            half = 0.5 * 3.141592653589793
+            if roll > half:
+                roll = half + 0.0 * roll
+            elif roll < -half:
+                roll = -half + 0.0 * roll
+            if pitch > half:
+                pitch = half + 0.0 * pitch
+            elif pitch < -half:
+                pitch = -half + 0.0 * pitch
+        else:
+            sq = ux * ux + uy * uy + uz * uz
+            if sq > TINY:
+                thrust = sqrt(sq)
+                bx, by, bz = ux / thrust, uy / thrust, uz / thrust
+            else:
+                thrust = 0.0 * sq
+                bx, by, bz = 0.0 * sq, 0.0 * sq, 1.0 + 0.0 * sq
+            if by > 1.0:
+                by = 1.0 + 0.0 * by
+            elif by < -1.0:
+                by = -1.0 + 0.0 * by
+            roll = asin(-by)
+            pitch = atan2(bx, bz)
+        # Steeper than the limit: the thrust axis tilted exactly max_tilt towards the
+        # requested horizontal direction (level when there is none).
+        if cos(roll) * cos(pitch) < cos_tilt[i]:
+            h2 = ux * ux + uy * uy
+            if h2 > TINY:
+                h = sqrt(h2)
+                hx, hy = ux / h * sin_tilt[i], uy / h * sin_tilt[i]
+            else:
+                hx, hy = 0.0 * h2, 0.0 * h2
+            roll = asin(-hy)
+            pitch = atan2(hx, cos_tilt[i] + 0.0 * hx)
+        if thrust > max_thrust[i]:
+            thrust = max_thrust[i] + 0.0 * thrust
+        elif thrust < 0.0:
+            thrust = 0.0 * thrust
+        out[4 * i], out[4 * i + 1] = roll, pitch
+        out[4 * i + 2], out[4 * i + 3] = yaw_d[i] + 0.0 * thrust, thrust
+
+
+def follower_commands(x, n, K, u_hover, hover_thrusts, yaw_d, cos_tilt, sin_tilt,
+                      max_thrust, small_angle, out, e, u, scratch):
+    """The whole follower law in one call: errors e, u = u_hover - K e (3(n-1), N),
+    then attitude_commands for quads 1..n-1 into out (4(n-1))."""
+    follower_errors(x, n, e, scratch)
+    rows, cols = K.shape
+    for r in range(rows):
+        acc = u_hover[r]
+        for c in range(cols):
+            acc = acc - K[r, c] * e[c]
+        u[r] = acc
+    attitude_commands(u, n - 1, hover_thrusts, yaw_d, cos_tilt, sin_tilt, max_thrust,
+                      small_angle, out)
+
+
+_FUNCTIONS = ("_cable", "follower_errors", "leader_thrust", "attitude_commands",
+              "follower_commands")
+
+
+def _rebound(names, wrap):
+    """Every function of this module re-created on ``names`` (its callees looked up there),
+    each passed through ``wrap``; returns {name: function}."""
+    out = {}
+    for name in _FUNCTIONS:
+        f = globals()[name]
+        out[name] = names[name] = wrap(types.FunctionType(f.__code__, names, name))
+    return out
+
+
+@functools.cache
+def compiled():
+    """{name: numba-compiled function} for float64 arrays (first call: compile, or load
+    the disk cache)."""
+    import numba
+    return _rebound(dict(globals()), functools.partial(numba.njit, cache=True,
+                                                       error_model="numpy"))
+
+
+@functools.cache
+def python():
+    """{name: plain-Python function} for AutoDiffXd object arrays (pydrake.math's functions)."""
+    import pydrake.math as dm
+    names = {**globals(), "sqrt": dm.sqrt, "sin": dm.sin, "cos": dm.cos, "asin": dm.asin,
+             "atan2": dm.atan2}
+    return _rebound(names, lambda f: f)
+
+
+def functions(is_float):
+    """compiled() for floats, python() for AutoDiffXd."""
+    return compiled() if is_float else python()

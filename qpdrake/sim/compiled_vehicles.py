@@ -1,0 +1,143 @@
+"""The simulated Vehicles block on the compiled fast path (``simulation.engine: compiled``).
+
+Same physics and same ports as sim.vehicles (plant + onboard attitude PIDs + motion
+capture), built for speed: one Drake event per mocap frame advances the plant and the
+PIDs, as one continuous system, through the frame period with fixed-step RK4 in compiled
+code (model.kernel.step_vehicles, the very eom and pid the Drake engine integrates), then
+measures the new frame (mocap_kernel). The command link's zero-order hold lives inside:
+the command read at frame time t_k is applied from t_k + compute_delay_s, where the
+ground station's answer reaches the drones.
+
+Why: a Python callback into Drake costs ~10 us, and the Drake engine needs ~700 of them
+per simulated second (plant and PIDs at every integrator stage, around two event streams
+2 ms apart). Here it is one callback per frame; every output is a state output port, read
+in C++ with no callback at all.
+
+Ports (the Vehicles contract, plus what the flight logs):
+- input  ``commands`` (4n): per quad [roll_d, pitch_d, yaw_d (rad), thrust_d (N)];
+- output ``measured_state`` (plant layout): the estimate from the last mocap frames;
+- output ``true_state`` (plant layout): ground truth at the last frame time;
+- output ``cable_tensions`` (n, N): at the last frame time;
+- output ``cable_slack_s`` (n, s): how long each cable has been slack, judged every step;
+- output ``applied_commands`` (4n): the command the drones hold at the last frame time.
+"""
+
+import numpy as np
+from pydrake.systems.framework import BasicVector, LeafSystem
+
+from ..model import kernel
+from ..model.plant import PayloadQuadsPlant
+from .mocap import MocapFrames, MocapSettings
+
+
+class CompiledVehicles(LeafSystem):
+    """Plant + onboard PIDs + mocap advanced frame by frame in compiled code (module doc).
+
+    params: SystemParams; mocap: MocapSettings; compute_delay_s: when the command read at a
+    frame reaches the drones, s after the frame (0 <= delay < frame period); step_s: the
+    largest RK4 step, s.
+    """
+
+    def __init__(self, params, mocap=None, compute_delay_s=0.002, step_s=0.001):
+        super().__init__()
+        self.params = params
+        self.n = n = params.n
+        # The plant object serves its layout, hover state and parameters; it is not in the
+        # Diagram, its equations run inside the compiled step.
+        self._plant = PayloadQuadsPlant(params)
+        self.layout = self._plant.layout
+        self.frames = MocapFrames(params, mocap or MocapSettings())
+        self.period = self.frames.period
+        if not 0.0 <= compute_delay_s < self.period:
+            raise ValueError(f"compute_delay_s: must be >= 0 and below the mocap period "
+                             f"{self.period} s, got {compute_delay_s!r}")
+        if not 0.0 < step_s <= self.period:
+            raise ValueError(f"simulation.step_s: must be in (0, {self.period}] s, got "
+                             f"{step_s!r}")
+        self.compute_delay_s, self.step_s = float(compute_delay_s), float(step_s)
+        self._prm = kernel.pack_params(params.arrays())
+        self._pp = kernel.pack_pid_params(params.quads)
+        self._k_stab = self._plant.stabilization_rate
+        self._motors = np.ones(n)               # simulated drones fly armed throughout
+        self._step = kernel.compiled_step()     # compile or load now, never mid-flight
+        size = self.layout.size
+        self._commands = self.DeclareVectorInputPort("commands", 4 * n)
+        groups = dict(true_state=size, pid_integrals=3 * n, applied_commands=4 * n,
+                      frames=self.frames.size, measured_state=size, cable_tensions=n,
+                      cable_slack_s=n)
+        self._group = {}
+        for name, width in groups.items():
+            self._group[name] = self.DeclareDiscreteState(BasicVector(np.zeros(width)))
+        for name in ("measured_state", "true_state", "cable_tensions", "cable_slack_s",
+                     "applied_commands"):
+            self.DeclareStateOutputPort(name, self._group[name])
+        self.DeclarePeriodicDiscreteUpdateEvent(self.period, 0.0, self._advance)
+
+    # --- set-up -------------------------------------------------------------------------
+
+    def HoverState(self, x0=(0.0, 0.0, 1.0)):
+        """PlantState at rest at hover with the payload's centre of mass at x0 (m)."""
+        return self._plant.HoverState(x0)
+
+    def SetState(self, context, state, commands=None):
+        """Start from PlantState ``state`` at the context's time: PID integrals zero, every
+        mocap frame a measurement of it, the drones holding ``commands`` (4n; default
+        hover thrust, level)."""
+        x = self.layout.pack(state)
+        t = context.get_time()
+        frames = self.frames.initial(t, x)
+        if commands is None:
+            hover = np.zeros((self.n, 4))
+            hover[:, 3] = self._plant.HoverInput().reshape(self.n, 4)[:, 0]
+            commands = hover.ravel()
+        values = dict(true_state=x, pid_integrals=np.zeros(3 * self.n),
+                      applied_commands=np.asarray(commands, float), frames=frames,
+                      measured_state=self.frames.estimate_into(frames, np.empty(len(x))),
+                      cable_tensions=self._tensions(x, commands),
+                      cable_slack_s=np.zeros(self.n))
+        for name, value in values.items():
+            context.SetDiscreteState(self._group[name], value)
+
+    def SetCommands(self, context, commands):
+        """Set the command the drones hold now (4n), e.g. the ground's first answer."""
+        commands = np.asarray(commands, float)
+        context.SetDiscreteState(self._group["applied_commands"], commands)
+        x = context.get_discrete_state(self._group["true_state"]).get_value()
+        context.SetDiscreteState(self._group["cable_tensions"], self._tensions(x, commands))
+
+    def GetState(self, context):
+        """The true state at the last frame time as a PlantState."""
+        return self.layout.unpack(context.get_discrete_state(self._group["true_state"])
+                                  .CopyToVector())
+
+    def _tensions(self, x, commands):
+        """Cable tensions (N) at state x with the PIDs (integrals zero) flying ``commands``."""
+        xs, integ = np.array(x, float), np.zeros(3 * self.n)
+        tension, slack = np.empty(self.n), np.zeros(self.n)
+        cmd = np.asarray(commands, float)
+        # A zero-length period runs no step and evaluates the tensions at the state only.
+        self._step(xs, integ, cmd, cmd, 0.0, 0.0, self.step_s, self._motors, self._prm,
+                   self._pp, self.n, self._k_stab, slack, tension)
+        return tension
+
+    # --- the frame --------------------------------------------------------------------------
+
+    def _advance(self, context, discrete_state):
+        g = self._group
+        get = context.get_discrete_state
+        x = get(g["true_state"]).CopyToVector()
+        integ = get(g["pid_integrals"]).CopyToVector()
+        slack = get(g["cable_slack_s"]).CopyToVector()
+        old = get(g["applied_commands"]).get_value()
+        new = np.array(self._commands.Eval(context), float)
+        tension = np.empty(self.n)
+        self._step(x, integ, old, new, self.compute_delay_s, self.period, self.step_s,
+                   self._motors, self._prm, self._pp, self.n, self._k_stab, slack, tension)
+        row = self.frames.measure(context.get_time() + self.period, x)
+        frames = self.frames.push(get(g["frames"]).get_value(), row)
+        measured = self.frames.estimate_into(frames, np.empty(len(x)))
+        for name, value in ((g["true_state"], x), (g["pid_integrals"], integ),
+                            (g["applied_commands"], new), (g["frames"], frames),
+                            (g["measured_state"], measured), (g["cable_tensions"], tension),
+                            (g["cable_slack_s"], slack)):
+            discrete_state.get_mutable_vector(name).SetFromVector(value)
