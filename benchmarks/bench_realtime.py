@@ -3,7 +3,8 @@
 16-quad polygon, against the targets, and against MultibodyPlant flying the same
 mechanism open loop (hover thrust, same integrator) in the same run.
 
-Gains are designed first and not timed; the simulation alone is timed, on one core.
+Gains are designed first and not timed; the simulation alone is timed, on one core, on the
+compiled engine (the default) and on the Drake engine (the old path) in the same run.
 Prints simulated seconds per wall second, each against its target (100x, 50x, 10x),
 the cost per simulated second per quad (flat means linear growth in n), and the ratio
 to the MultibodyPlant open-loop run (the C++ floor for this mechanism). With --profile
@@ -33,9 +34,29 @@ from qpdrake.flight import fly  # noqa: E402
 from qpdrake.scenario import DEFAULT_SCENARIO_FILE, load_scenario  # noqa: E402
 
 # (scenario, extra YAML, target realtime factor); the 16-quad plate has a 0.3 m circumradius,
-# as in bench_design.py.
+# as in bench_design.py. Its 50 g on 16 cables leaves ~0.03 N per cable, so the hexagon's
+# 2 m legs in 6 s slacken a cable (the taut-cable model's limit, not the engine's): it
+# flies 1 m legs in 15 s instead.
+GENTLE = ("pilot: {waypoints: [{time: 0, position: [0, 0, 1]}, {time: 2, position: [0, 0, 1]}, "
+          "{time: 17, position: [1, 0, 1]}, {time: 32, position: [1, 1, 1]}]}")
 CASES = [("three_quad_triangle", "", 100.0), ("six_quad_hexagon", "", 50.0),
-         ("six_quad_hexagon", "system: {polygon_sides: 16, polygon_side: 0.117}", 10.0)]
+         ("six_quad_hexagon", "system: {polygon_sides: 16, polygon_side: 0.117}, " + GENTLE,
+          10.0)]
+
+
+def flight_rate(name, extra, duration, engine, gains, profiler=None):
+    """(realtime factor, run info) of one flight of the scenario on ``engine``, after a
+    1 s warm-up flight (first calls, caches) that is not timed."""
+    for seconds, prof in ((1.0, None), (duration, profiler)):
+        text = (f"{{simulation: {{duration: {seconds}, engine: {engine}}}"
+                f"{', ' + extra if extra else ''}}}")
+        scenario = load_scenario(DEFAULT_SCENARIO_FILE, name, text)
+        if prof:
+            prof.enable()
+        _, _, info = fly(scenario, gains=gains, progress=False)
+        if prof:
+            prof.disable()
+    return info["duration_s"] / info["wall_s"], info
 
 
 def mbp_open_loop_rate(params, config, duration):
@@ -69,12 +90,8 @@ def main():
         params = scenario.system.build()
         gains, _ = resolve_gains(scenario, params)
         profiler = cProfile.Profile() if args.profile else None
-        if profiler:
-            profiler.enable()
-        _, _, info = fly(scenario, gains=gains, progress=False)
-        if profiler:
-            profiler.disable()
-        rtf = info["duration_s"] / info["wall_s"]
+        rtf, info = flight_rate(name, extra, args.duration, "compiled", gains, profiler)
+        before, _ = flight_rate(name, extra, args.duration, "drake", gains)
         mbp = mbp_open_loop_rate(params, scenario.simulation.simulator_config, args.duration)
         per_quad = info["wall_s"] / info["duration_s"] / params.n
         rows.append((params.n, per_quad))
@@ -82,7 +99,9 @@ def main():
         print(f"{name:18s} n={params.n:2d}: {rtf:7.2f} x realtime, target {target:.0f}x "
               f"({rtf / target:.3f}: {verdict}); {1e3 * per_quad:5.1f} ms wall per simulated s "
               f"per quad; MultibodyPlant open loop {mbp:7.1f} x realtime, closed loop / MBP "
-              f"{rtf / mbp:.3f}{'  (crashed: ' + info['crash_reason'] + ')' if info['crashed'] else ''}",
+              f"{rtf / mbp:.3f}; Drake engine (the old path) {before:6.1f} x, "
+              f"compiled / Drake {rtf / before:.1f}"
+              f"{'  (crashed: ' + info['crash_reason'] + ')' if info['crashed'] else ''}",
               flush=True)
         if profiler:
             out = io.StringIO()
