@@ -25,7 +25,8 @@ import numpy as np
 _HEAD = 11
 _PER_QUAD = 23
 # work layout: R0 (9, row-major, from 0), M (36, lower triangle used), b (6), then per
-# cable [g_i = (q_i, -c_i) (6), omega_i (3), u_i (3), centripetal_i (3), |omega_i|^2, q_i.u_i].
+# cable [g_i = (q_i, -c_i) (6), omega_i (3), u_i (3), centripetal_i (3), |omega_i|^2, q_i.u_i],
+# then a floor force (3) and a jerk's g_i (6).
 _M, _B, _CABLES = 9, 45, 51
 _PER_CABLE = 17
 
@@ -41,12 +42,53 @@ def pack_params(p):
 
 def work_size(n):
     """Length of the scratch array eom needs for n quads (entries, no unit)."""
-    return _CABLES + _PER_CABLE * n
+    return _CABLES + _PER_CABLE * n + 9
 
 
 def eom(x, u, prm, n, quad_attitudes, k_stab, xdot, tension, work):
-    """Fill xdot (d/dt of x, per s) and tension (T_i, N) for state x, input u; k_stab in 1/s."""
+    """Fill xdot (d/dt of x, per s) and tension (T_i, N) for state x, input u; k_stab in 1/s:
+    every cable taut, no floor (the model the gains are designed on)."""
+    taut = np.ones(n)
+    env = np.zeros(ENV_SIZE)
+    eom_hybrid(x, u, taut, env, prm, n, quad_attitudes, k_stab, xdot, tension, work)
+
+
+# env layout (floor contact): [on (0/1), floor_z (m), static sink (m), damping ratio,
+# friction coefficient, slip speed (m/s)].
+ENV_SIZE = 6
+
+
+def _floor_force(z, vx, vy, vz, mass, g, env, out):
+    """out = world force (N) of the floor on a contact point at height z (m), velocity
+    (vx, vy, vz) (m/s), carrying ``mass`` (kg): a spring-damper that sinks env[2] under
+    that weight, critically damped at env[3] = 1, with regularised Coulomb friction."""
+    depth = env[1] - z
+    if env[0] < 0.5 or depth <= 0.0:
+        out[0], out[1], out[2] = 0.0 * z, 0.0 * z, 0.0 * z
+        return
+    k = mass * g / env[2]
+    c = 2.0 * env[3] * sqrt(k * mass)
+    fn = k * depth - c * vz
+    if fn < 0.0:
+        fn = 0.0 * fn            # a floor pulls nothing down
+    # Coulomb friction mu fn against the sliding direction, smoothed below the slip speed
+    # so a resting body has no discontinuity to chatter on.
+    ft = env[4] * fn / sqrt(vx * vx + vy * vy + env[5] * env[5])
+    out[0], out[1], out[2] = -ft * vx, -ft * vy, fn
+
+
+def eom_hybrid(x, u, taut, env, prm, n, quad_attitudes, k_stab, xdot, tension, work):
+    """eom with each cable taut or slack and an optional floor (docs/dynamics.md, "Slack
+    cables and the floor").
+
+    taut (n): 1 where cable i is taut (its slots hold q_i and omega_i, as in eom), 0 where
+    it is slack: then its q slot holds r_i = (attachment_i - x_i) / l_i (|r_i| <= 1, no
+    unit) and its omega slot r_i' (1/s); the quad flies free and pulls nothing; its tension
+    is reported as 0. env: the floor (ENV_SIZE layout above). With every cable taut and no
+    floor this is exactly eom.
+    """
     w = work
+    f3 = work[_CABLES + _PER_CABLE * n:]        # the floor's force on one contact point (3)
     iquat0 = 3 + 3 * n
     npos = 7 + 3 * n + (4 * n if quad_attitudes else 0)
     iv0, iW0, iom, iOm = npos, npos + 3, npos + 6, npos + 6 + 3 * n
@@ -82,13 +124,18 @@ def eom(x, u, prm, n, quad_attitudes, k_stab, xdot, tension, work):
         p = _HEAD + _PER_QUAD * i
         mi, li, rx, ry, rz = prm[p], prm[p + 1], prm[p + 2], prm[p + 3], prm[p + 4]
         sx, sy, sz = x[3 + 3 * i], x[4 + 3 * i], x[5 + 3 * i]
-        s_sq = sx * sx + sy * sy + sz * sz
-        inv = 1.0 / sqrt(s_sq)
-        ex, ey, ez = sx * inv, sy * inv, sz * inv
-        # Only the part of omega_i perpendicular to q_i is physical (no cable spin).
         ox, oy, oz = x[iom + 3 * i], x[iom + 3 * i + 1], x[iom + 3 * i + 2]
-        along = ox * ex + oy * ey + oz * ez
-        ox, oy, oz = ox - along * ex, oy - along * ey, oz - along * ez
+        is_taut = taut[i] > 0.5
+        if is_taut:
+            s_sq = sx * sx + sy * sy + sz * sz
+            inv = 1.0 / sqrt(s_sq)
+            ex, ey, ez = sx * inv, sy * inv, sz * inv
+            # Only the part of omega_i perpendicular to q_i is physical (no cable spin).
+            along = ox * ex + oy * ey + oz * ez
+            ox, oy, oz = ox - along * ex, oy - along * ey, oz - along * ez
+        else:
+            # Slack: r_i and r_i' as stored; (e, o) below are (r, r').
+            ex, ey, ez = sx, sy, sz
         if quad_attitudes:
             k4 = iquat0 + 4 + 4 * i
             aw, ax, ay, az = x[k4], x[k4 + 1], x[k4 + 2], x[k4 + 3]
@@ -99,6 +146,20 @@ def eom(x, u, prm, n, quad_attitudes, k_stab, xdot, tension, work):
             uz = f * (aw * aw - ax * ax - ay * ay + az * az)
         else:
             ux, uy, uz = u[3 * i], u[3 * i + 1], u[3 * i + 2]
+        if env[0] > 0.5:
+            # The floor acts on the quad at x_i = x0 + R0 rho_i - l_i e, moving at
+            # x_i' = v0 + R0 (Omega0 x rho_i) - l_i (o x e if taut, else o).
+            tx, ty, tz = Wy * rz - Wz * ry, Wz * rx - Wx * rz, Wx * ry - Wy * rx
+            if is_taut:
+                dx, dy, dz = oy * ez - oz * ey, oz * ex - ox * ez, ox * ey - oy * ex
+            else:
+                dx, dy, dz = ox, oy, oz
+            zq = x[2] + w[6] * rx + w[7] * ry + w[8] * rz - li * ez
+            vqx = x[iv0] + w[0] * tx + w[1] * ty + w[2] * tz - li * dx
+            vqy = x[iv0 + 1] + w[3] * tx + w[4] * ty + w[5] * tz - li * dy
+            vqz = x[iv0 + 2] + w[6] * tx + w[7] * ty + w[8] * tz - li * dz
+            _floor_force(zq, vqx, vqy, vqz, mi, g, env, f3)
+            ux, uy, uz = ux + f3[0], uy + f3[1], uz + f3[2]
         # w_i = R0^T q_i, c_i = w_i x rho_i.
         vx = w[0] * ex + w[3] * ey + w[6] * ez
         vy = w[1] * ex + w[4] * ey + w[7] * ez
@@ -119,6 +180,12 @@ def eom(x, u, prm, n, quad_attitudes, k_stab, xdot, tension, work):
         w[c + 9], w[c + 10], w[c + 11] = ux, uy, uz
         w[c + 12], w[c + 13], w[c + 14] = bx, by, bz
         w[c + 15], w[c + 16] = o_sq, q_u
+        if not is_taut:
+            # A slack cable moves freely: r' as stored, r'' added below; it pulls nothing.
+            xdot[3 + 3 * i], xdot[4 + 3 * i], xdot[5 + 3 * i] = ox, oy, oz
+            for a in range(3):
+                xdot[iom + 3 * i + a] = 0.0 * ox
+            continue
         s_i = q_u - mi * li * o_sq - mi * (ex * cwx + ey * cwy + ez * cwz)
         for a in range(6):
             w[_B + a] = w[_B + a] + s_i * w[c + a]
@@ -131,6 +198,27 @@ def eom(x, u, prm, n, quad_attitudes, k_stab, xdot, tension, work):
         xdot[iom + 3 * i] = -k_stab * along * ex
         xdot[iom + 3 * i + 1] = -k_stab * along * ey
         xdot[iom + 3 * i + 2] = -k_stab * along * ez
+
+    if env[0] > 0.5:
+        # The floor on the payload, at its attachment points (its corners or ends):
+        # force f on b's translation, rho_i x R0^T f on its rotation.
+        for i in range(n):
+            p = _HEAD + _PER_QUAD * i
+            rx, ry, rz = prm[p + 2], prm[p + 3], prm[p + 4]
+            tx, ty, tz = Wy * rz - Wz * ry, Wz * rx - Wx * rz, Wx * ry - Wy * rx
+            zp = x[2] + w[6] * rx + w[7] * ry + w[8] * rz
+            vpx = x[iv0] + w[0] * tx + w[1] * ty + w[2] * tz
+            vpy = x[iv0 + 1] + w[3] * tx + w[4] * ty + w[5] * tz
+            vpz = x[iv0 + 2] + w[6] * tx + w[7] * ty + w[8] * tz
+            _floor_force(zp, vpx, vpy, vpz, m0 / n, g, env, f3)
+            bx = w[0] * f3[0] + w[3] * f3[1] + w[6] * f3[2]
+            by = w[1] * f3[0] + w[4] * f3[1] + w[7] * f3[2]
+            bz = w[2] * f3[0] + w[5] * f3[1] + w[8] * f3[2]
+            for a in range(3):
+                w[_B + a] = w[_B + a] + f3[a]
+            w[_B + 3] = w[_B + 3] + ry * bz - rz * by
+            w[_B + 4] = w[_B + 4] + rz * bx - rx * bz
+            w[_B + 5] = w[_B + 5] + rx * by - ry * bx
 
     # Gyroscopic term: b[3:] -= Omega0 x J0 Omega0.
     jx = prm[2] * Wx + prm[3] * Wy + prm[4] * Wz
@@ -186,6 +274,13 @@ def eom(x, u, prm, n, quad_attitudes, k_stab, xdot, tension, work):
         aiy = ay_ + w[3] * tx + w[4] * ty + w[5] * tz
         aiz = az_ + w[6] * tx + w[7] * ty + w[8] * tz
         hx, hy, hz = aix - ux / mi, aiy - uy / mi, aiz - uz / mi
+        if taut[i] <= 0.5:
+            # r'' = (attachment'' - x_i'') / l_i, with x_i'' = u_i / m_i - g e3.
+            xdot[iom + 3 * i] = hx / li
+            xdot[iom + 3 * i + 1] = hy / li
+            xdot[iom + 3 * i + 2] = hz / li
+            tension[i] = 0.0 * hx
+            continue
         xdot[iom + 3 * i] = xdot[iom + 3 * i] + (ey * hz - ez * hy) / li
         xdot[iom + 3 * i + 1] = xdot[iom + 3 * i + 1] + (ez * hx - ex * hz) / li
         xdot[iom + 3 * i + 2] = xdot[iom + 3 * i + 2] + (ex * hy - ey * hx) / li
@@ -219,6 +314,112 @@ def eom(x, u, prm, n, quad_attitudes, k_stab, xdot, tension, work):
             xdot[ir] = prm[p] * hx + prm[p + 1] * hy + prm[p + 2] * hz
             xdot[ir + 1] = prm[p + 3] * hx + prm[p + 4] * hy + prm[p + 5] * hz
             xdot[ir + 2] = prm[p + 6] * hx + prm[p + 7] * hy + prm[p + 8] * hz
+
+
+def _slots(n, quad_attitudes):
+    """(start of the v0 slot, start of the omega slots) in StateLayout."""
+    npos = 7 + 3 * n + (4 * n if quad_attitudes else 0)
+    return npos, npos + 6
+
+
+def slacken(x, i, n, quad_attitudes):
+    """Cable i goes slack, in place: its slots become r_i = q_i (unit) and r_i' =
+    omega_i x q_i (omega_i's part normal to q_i), so positions and velocities carry on."""
+    iom = _slots(n, quad_attitudes)[1] + 3 * i
+    sx, sy, sz = x[3 + 3 * i], x[4 + 3 * i], x[5 + 3 * i]
+    inv = 1.0 / sqrt(sx * sx + sy * sy + sz * sz)
+    ex, ey, ez = sx * inv, sy * inv, sz * inv
+    ox, oy, oz = x[iom], x[iom + 1], x[iom + 2]
+    x[3 + 3 * i], x[4 + 3 * i], x[5 + 3 * i] = ex, ey, ez
+    x[iom], x[iom + 1], x[iom + 2] = oy * ez - oz * ey, oz * ex - ox * ez, ox * ey - oy * ex
+
+
+def retension(x, u, taut, env, prm, n, quad_attitudes, k_stab, i, xdot, tension, work):
+    """Slack cable i reaches its length: the inelastic jerk, in place; returns the impulse
+    P (N s) along the cable (0 when the ends are not separating).
+
+    The cable stops its ends separating: the quad gets +P n, the payload -P n at the
+    attachment, and the payload's other taut cables carry it on to their quads (their
+    quads keep their motion normal to their cables). With M the reduced mass of the
+    payload and its taut quads (eom's), g_i the cable's generalised direction and v_c the
+    separation speed, P = v_c / (g_i^T M^-1 g_i + 1 / m_i), and the kinetic energy lost is
+    v_c P / 2. Cable i's slots become taut ones (q_i, omega_i); the caller marks it taut.
+    ``taut`` must still mark cable i slack.
+    """
+    w = work
+    iv0, iom = _slots(n, quad_attitudes)
+    iW0 = iv0 + 3
+    # M (Cholesky factor in w[_M]) and R0 (w[0:9]) of the motion just before the jerk.
+    eom_hybrid(x, u, taut, env, prm, n, quad_attitudes, k_stab, xdot, tension, w)
+    p = _HEAD + _PER_QUAD * i
+    mi, li, rx, ry, rz = prm[p], prm[p + 1], prm[p + 2], prm[p + 3], prm[p + 4]
+    sx, sy, sz = x[3 + 3 * i], x[4 + 3 * i], x[5 + 3 * i]
+    inv = 1.0 / sqrt(sx * sx + sy * sy + sz * sz)
+    ex, ey, ez = sx * inv, sy * inv, sz * inv
+    # v_rel = attachment' - x_i' = l_i r_i'.
+    vrx, vry, vrz = li * x[iom + 3 * i], li * x[iom + 3 * i + 1], li * x[iom + 3 * i + 2]
+    closing = ex * vrx + ey * vry + ez * vrz
+    # g_i = (n, -c_i), c_i = (R0^T n) x rho_i; y = M^-1 g_i in w[_B:_B+6].
+    vx = w[0] * ex + w[3] * ey + w[6] * ez
+    vy = w[1] * ex + w[4] * ey + w[7] * ez
+    vz = w[2] * ex + w[5] * ey + w[8] * ez
+    w[_B], w[_B + 1], w[_B + 2] = ex, ey, ez
+    w[_B + 3] = -(vy * rz - vz * ry)
+    w[_B + 4] = -(vz * rx - vx * rz)
+    w[_B + 5] = -(vx * ry - vy * rx)
+    gi = w[_CABLES + _PER_CABLE * n + 3:]          # g_i, kept beside y = M^-1 g_i
+    for a in range(6):
+        gi[a] = w[_B + a]
+    for r in range(6):
+        e = w[_B + r]
+        for k in range(r):
+            e = e - w[_M + 6 * r + k] * w[_B + k]
+        w[_B + r] = e / w[_M + 7 * r]
+    for r in range(5, -1, -1):
+        e = w[_B + r]
+        for k in range(r + 1, 6):
+            e = e - w[_M + 6 * k + r] * w[_B + k]
+        w[_B + r] = e / w[_M + 7 * r]
+    gy = 0.0 * closing
+    for a in range(6):
+        gy = gy + gi[a] * w[_B + a]
+    P = closing / (gy + 1.0 / mi) if closing > 0.0 else 0.0 * closing
+    # Payload: d(v0, Omega0) = -P M^-1 g_i.
+    for a in range(3):
+        x[iv0 + a] = x[iv0 + a] - P * w[_B + a]
+        x[iW0 + a] = x[iW0 + a] - P * w[_B + 3 + a]
+    dWx, dWy, dWz = -P * w[_B + 3], -P * w[_B + 4], -P * w[_B + 5]
+    for j in range(n):
+        pj = _HEAD + _PER_QUAD * j
+        lj, rjx, rjy, rjz = prm[pj + 1], prm[pj + 2], prm[pj + 3], prm[pj + 4]
+        tx, ty, tz = dWy * rjz - dWz * rjy, dWz * rjx - dWx * rjz, dWx * rjy - dWy * rjx
+        # The attachment's jump d(v0) + R0 (dOmega0 x rho_j).
+        ax_ = -P * w[_B] + w[0] * tx + w[1] * ty + w[2] * tz
+        ay_ = -P * w[_B + 1] + w[3] * tx + w[4] * ty + w[5] * tz
+        az_ = -P * w[_B + 2] + w[6] * tx + w[7] * ty + w[8] * tz
+        k = iom + 3 * j
+        if j == i:
+            # Its quad gains P n / m_i; the relative velocity is now normal to the cable.
+            vrx = vrx + ax_ - P * ex / mi
+            vry = vry + ay_ - P * ey / mi
+            vrz = vrz + az_ - P * ez / mi
+            x[3 + 3 * i], x[4 + 3 * i], x[5 + 3 * i] = ex, ey, ez
+            # omega_i = n x v_rel / l_i (taut: quad' = attachment' - l_i omega_i x n).
+            x[k] = (ey * vrz - ez * vry) / li
+            x[k + 1] = (ez * vrx - ex * vrz) / li
+            x[k + 2] = (ex * vry - ey * vrx) / li
+        elif taut[j] > 0.5:
+            # Its quad keeps its motion normal to the cable: d omega_j = q_j x d attach / l_j.
+            sx, sy, sz = x[3 + 3 * j], x[4 + 3 * j], x[5 + 3 * j]
+            inv = 1.0 / sqrt(sx * sx + sy * sy + sz * sz)
+            ex_, ey_, ez_ = sx * inv, sy * inv, sz * inv
+            x[k] = x[k] + (ey_ * az_ - ez_ * ay_) / lj
+            x[k + 1] = x[k + 1] + (ez_ * ax_ - ex_ * az_) / lj
+            x[k + 2] = x[k + 2] + (ex_ * ay_ - ey_ * ax_) / lj
+        else:
+            # A slack quad is untouched: r_j' = (attachment' - x_j') / l_j jumps with it.
+            x[k], x[k + 1], x[k + 2] = x[k] + ax_ / lj, x[k + 1] + ay_ / lj, x[k + 2] + az_ / lj
+    return P
 
 
 # pid_params layout, per quad: kp (3), ki (3), kd (3), integral_limit (3), max_moment (3),
@@ -309,7 +510,7 @@ def step_vehicles(x, integ, cmd_old, cmd_new, t_switch, period, h_max, motors, p
     step start (tension < 0), reset when taut; tension (n, N): filled at the final state.
     """
     size, m = len(x), len(integ)
-    work = np.empty(_CABLES + _PER_CABLE * n)
+    work = np.empty(_CABLES + _PER_CABLE * n + 9)
     tm = np.empty(4 * n)
     kx = np.empty((4, size))
     ki = np.empty((4, m))
@@ -355,7 +556,20 @@ def compiled():
     # model lets 1/0 give inf as it does for AutoDiffXd, so both paths fail alike (below).
     ro, rw = nt.Array(nt.float64, 1, "C", readonly=True), nt.Array(nt.float64, 1, "C")
     signature = nt.void(ro, ro, ro, nt.int64, nt.boolean, nt.float64, rw, rw, rw)
-    return numba.njit(signature, cache=True, error_model="numpy")(eom)
+    names = _jitted_helpers(numba)
+    return numba.njit(signature, cache=True, error_model="numpy")(
+        types.FunctionType(eom.__code__, names, "eom"))
+
+
+def _jitted_helpers(numba):
+    """This module's globals with the helpers eom calls replaced by numba-compiled ones."""
+    jit = functools.partial(numba.njit, cache=True, error_model="numpy")
+    names = dict(globals())
+    names["_slots"] = jit(_slots)
+    names["_floor_force"] = jit(types.FunctionType(_floor_force.__code__, names,
+                                                   "_floor_force"))
+    names["eom_hybrid"] = jit(types.FunctionType(eom_hybrid.__code__, names, "eom_hybrid"))
+    return names
 
 
 @functools.cache
@@ -376,8 +590,9 @@ def compiled_step():
     only: an edit to eom or pid here also recompiles the stepper that inlines them."""
     import numba
     jit = functools.partial(numba.njit, cache=True, error_model="numpy")
-    names = dict(globals())
-    names["eom"], names["pid"] = jit(eom), jit(pid)
+    names = _jitted_helpers(numba)
+    names["eom"] = jit(types.FunctionType(eom.__code__, names, "eom"))
+    names["pid"] = jit(pid)
     names["_vehicle_rates"] = jit(types.FunctionType(_vehicle_rates.__code__, names,
                                                      "_vehicle_rates"))
     return jit(types.FunctionType(step_vehicles.__code__, names, "step_vehicles"))
@@ -394,7 +609,31 @@ def _python(f):
 
     names = {**f.__globals__, "sqrt": drake_math.sqrt, "atan2": drake_math.atan2,
              "ceil": value_ceil}
+    # The helpers f calls see the same names, so they too run on AutoDiffXd.
+    for helper in (_floor_force, eom_hybrid, _slots):
+        names[helper.__name__] = types.FunctionType(helper.__code__, names, helper.__name__)
     return types.FunctionType(f.__code__, names, f.__name__ + "_python")
+
+
+HYBRID = ("eom_hybrid", "slacken", "retension")
+
+
+@functools.cache
+def compiled_hybrid():
+    """{name: numba-compiled function} of HYBRID, for float64 arrays."""
+    import numba
+    jit = functools.partial(numba.njit, cache=True, error_model="numpy")
+    names = _jitted_helpers(numba)
+    for name in ("slacken", "retension"):
+        f = globals()[name]
+        names[name] = jit(types.FunctionType(f.__code__, names, name))
+    return {name: names[name] for name in HYBRID}
+
+
+@functools.cache
+def python_hybrid():
+    """{name: plain-Python function} of HYBRID, for AutoDiffXd object arrays."""
+    return {name: _python(globals()[name]) for name in HYBRID}
 
 
 @functools.cache
