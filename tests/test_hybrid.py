@@ -229,3 +229,64 @@ def test_payload_dropped_on_the_floor_comes_to_rest_on_it():
     assert np.linalg.norm(end[layout["v0"]]) < 1e-3          # at rest
     assert end[0] - x[0] > 0.01                               # after sliding
     np.testing.assert_allclose(corners[:, -1], -env[2], rtol=0.05)
+
+
+def _plant_run(hybrid, u_scale, duration, accuracy=1e-10, samples=200):
+    """Thrust-vector PayloadQuadsPlant of the paper's triangle from hover, quad 0's thrust
+    scaled by u_scale; returns (plant, times, states, modes, jerk counts) sampled along."""
+    from pydrake.systems.analysis import Simulator
+    from pydrake.systems.framework import DiagramBuilder
+    from pydrake.systems.primitives import ConstantVectorSource
+    from qpdrake.model.plant import PayloadQuadsPlant
+    params = paper_triangle_system()
+    builder = DiagramBuilder()
+    plant = builder.AddSystem(PayloadQuadsPlant(params, input_mode="thrust_vector",
+                                                hybrid=hybrid))
+    u = plant.HoverInput().reshape(params.n, 3).copy()
+    u[0] *= u_scale
+    u[1, 0] += 0.02                              # a sideways push, so the swing is 3-D
+    source = builder.AddSystem(ConstantVectorSource(u.ravel()))
+    builder.Connect(source.get_output_port(), plant.get_input_port())
+    simulator = Simulator(builder.Build())
+    context = simulator.get_mutable_context()
+    context.SetAccuracy(accuracy)
+    simulator.get_mutable_integrator().set_target_accuracy(accuracy)
+    pc = plant.GetMyMutableContextFromRoot(context)
+    plant.SetState(pc, plant.HoverState())
+    times, states, modes, jerks = [], [], [], []
+    for t in np.linspace(0, duration, samples + 1)[1:]:
+        simulator.AdvanceTo(t)
+        times.append(t)
+        states.append(pc.get_continuous_state_vector().CopyToVector())
+        modes.append(plant.taut(pc).copy())
+        jerks.append(plant.GetOutputPort("cable_jerks").Eval(pc)[0::3].sum() if hybrid else 0)
+    return plant, u, np.array(times), np.array(states), np.array(modes), np.array(jerks)
+
+
+def test_hybrid_plant_with_taut_cables_flies_as_todays_plant():
+    _, _, _, A, _, _ = _plant_run(False, 1.0, 1.0, samples=10)
+    _, _, _, B, modes, _ = _plant_run(True, 1.0, 1.0, samples=10)
+    assert modes.min() == 1.0                      # nothing went slack
+    np.testing.assert_allclose(B, A, rtol=0, atol=1e-12)
+
+
+def test_work_energy_is_kept_between_switches_and_only_jerks_lose_it():
+    """Constant thrust vectors: H = E - sum_i u_i . x_i is conserved by the smooth motion
+    (taut or slack), kept by a cable going slack, and lowered only by a jerk."""
+    plant, u, t, X, modes, jerks = _plant_run(True, 0.3, 1.0)
+    p = plant.params.arrays()
+    layout = plant.layout
+    m = np.concatenate([[p["m0"]], p["m"]])
+    H = []
+    for x, taut in zip(X, modes):
+        pos, vel, R0, W0 = bodies(p, layout, x, taut > 0.5)
+        E = (0.5 * (m * (vel * vel).sum(axis=1)).sum() + 0.5 * W0 @ p["J0"] @ W0
+             + p["g"] * (m * pos[:, 2]).sum())
+        H.append(E - (u * pos[1:]).sum())
+    H = np.array(H)
+    dH = np.diff(H)
+    jerked = np.diff(jerks) > 0
+    assert jerked.any() and (modes < 0.5).any()     # it did go slack and jerk taut
+    scale = abs(H).max()
+    assert np.all(dH[~jerked] == pytest.approx(0.0, abs=1e-7 * scale)), dH[~jerked]
+    assert np.all(dH[jerked] < 0)

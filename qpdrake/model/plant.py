@@ -19,6 +19,7 @@ from pydrake.systems.scalar_conversion import TemplateSystem
 
 from . import dynamics, kernel
 from .hover import hover_equilibrium
+from .hybrid import HybridCables
 from .state import PlantState, StateLayout
 
 INPUT_MODES = ("thrust_moment", "thrust_vector")
@@ -34,7 +35,7 @@ def PayloadQuadsPlant_(T):
         """n quads + cables + rigid payload (see the module docstring for ports)."""
 
         def _construct(self, params, input_mode="thrust_moment", stabilization_rate=10.0,
-                       converter=None):
+                       hybrid=False, floor=None, converter=None):
             LeafSystem_[T].__init__(self, converter)
             if input_mode not in INPUT_MODES:
                 raise ValueError(f"input_mode: expected one of {INPUT_MODES}, got {input_mode!r}")
@@ -62,6 +63,12 @@ def PayloadQuadsPlant_(T):
             self._kernel_args = (self._prm, n, self._quad_attitudes, self.stabilization_rate,
                                  self._xdot, self._tension, np.empty(kernel.work_size(n)))
             self.DeclareContinuousState(self.layout.size)
+            # hybrid: cables may go slack and jerk taut again (model/hybrid.py); floor: a
+            # FloorContact (model/floor.py) or None. Neither: today's taut model exactly.
+            self.hybrid, self.floor = bool(hybrid), floor
+            self._env = floor.env() if floor is not None else np.zeros(kernel.ENV_SIZE)
+            self._all_taut = np.ones(n)
+            self._cables = HybridCables(self) if self.hybrid else None
             width = 4 if input_mode == "thrust_moment" else 3
             # [f_i, M_i] per quad (N, N m body) or u_i per quad (N, world).
             self._u_port = self.DeclareVectorInputPort(input_mode, width * n)
@@ -89,7 +96,7 @@ def PayloadQuadsPlant_(T):
 
         def _construct_copy(self, other, converter=None):
             Impl._construct(self, other.params, other.input_mode, other.stabilization_rate,
-                            converter=converter)
+                            other.hybrid, other.floor, converter=converter)
 
         # --- state access -------------------------------------------------
 
@@ -128,8 +135,15 @@ def PayloadQuadsPlant_(T):
         def _x(self, context):
             return context.get_continuous_state_vector().CopyToVector()
 
+        def taut(self, context):
+            """1.0 per taut cable, 0.0 per slack one (all taut unless hybrid)."""
+            return self._cables.taut(context) if self._cables else self._all_taut
+
         def _run_kernel(self, context):
             """(xdot, T_i in N) at the context's state and input, from kernel.eom."""
+            if self.hybrid or self.floor is not None:
+                x, u = self._x(context), self._u_port.Eval(context)
+                return self._hybrid_kernel(x, u, self.taut(context))
             if not self._is_float:
                 return kernel.evaluate(self._x(context), self._u_port.Eval(context), self._prm,
                                        self.n, self._quad_attitudes, self.stabilization_rate)
@@ -141,6 +155,19 @@ def PayloadQuadsPlant_(T):
             kernel.compiled()(context.get_continuous_state_vector().get_value(), u.get_value(),
                               *self._kernel_args)
             return self._xdot, self._tension
+
+        def _hybrid_kernel(self, x, u, taut):
+            """(xdot, T_i) from kernel.eom_hybrid with the given cable modes and this floor."""
+            f = kernel.compiled_hybrid() if self._is_float else kernel.python_hybrid()
+            dtype = float if self._is_float else object
+            xdot, tension = np.empty(len(x), dtype=dtype), np.empty(self.n, dtype=dtype)
+            f["eom_hybrid"](x, u, np.asarray(taut, float), self._env, self._prm, self.n,
+                            self._quad_attitudes, self.stabilization_rate, xdot, tension,
+                            np.empty(kernel.work_size(self.n), dtype=dtype))
+            return xdot, tension
+
+        def DoGetWitnessFunctions(self, context):
+            return self._cables.witnesses(context) if self._cables else []
 
         def DoCalcTimeDerivatives(self, context, derivatives):
             derivatives.get_mutable_vector().SetFromVector(self._run_kernel(context)[0])

@@ -1,0 +1,53 @@
+"""The floor the payload and the quads stand on (kernel.eom_hybrid's contact model).
+
+A compliant floor: each contact point (every quad at its centre of mass, the payload at
+each of its attachment points, i.e. its corners or ends) meets a spring-damper sized by
+the weight it carries, so every body sinks the same small ``sink_m`` at rest whatever its
+mass, critically damped at ``damping_ratio`` 1, with Coulomb friction smoothed below
+``slip_speed``. Penetration is ``sink_m`` at rest and about v / sqrt(g / sink_m) while a
+body lands at v (3 mm at 1 m/s with the default 0.1 mm).
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import kernel
+
+
+@dataclass
+class FloorContact:
+    """A floor at height ``z``, and how it holds what rests on it."""
+
+    # True: the floor holds bodies up; False: no floor (bodies fall through it).
+    enabled: bool = True
+    # Height of the floor, m, world z.
+    z: float = 0.0
+    # How far a body sinks into the floor at rest under its own weight, m.
+    sink_m: float = 1e-4
+    # Damping of the contact relative to critical (1: no bounce), no unit.
+    damping_ratio: float = 1.0
+    # Coulomb friction coefficient, no unit.
+    friction: float = 0.5
+    # Below this sliding speed friction fades linearly to zero (no stick-slip chatter), m/s.
+    slip_speed: float = 1e-3
+
+    def validate(self, prefix="floor"):
+        """Check the fields; errors name them (``prefix.field``). Returns self."""
+        for name in ("sink_m", "damping_ratio", "slip_speed"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{prefix}.{name}: must be positive, got "
+                                 f"{getattr(self, name)!r}")
+        if not self.friction >= 0:
+            raise ValueError(f"{prefix}.friction: must be >= 0, got {self.friction!r}")
+        if not np.isfinite(self.z):
+            raise ValueError(f"{prefix}.z: must be finite, got {self.z!r}")
+        return self
+
+    def env(self):
+        """The kernel's env vector (kernel.ENV_SIZE layout)."""
+        self.validate()
+        out = np.array([1.0 if self.enabled else 0.0, self.z, self.sink_m, self.damping_ratio,
+                        self.friction, self.slip_speed])
+        assert len(out) == kernel.ENV_SIZE
+        return out

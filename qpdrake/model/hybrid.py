@@ -1,0 +1,118 @@
+"""Slack and taut cables on PayloadQuadsPlant, switched by Drake's witness functions.
+
+Each cable is taut (today's reduced dynamics, its slots q_i and omega_i) or slack (its quad
+flies free; the slots hold r_i = (attachment_i - x_i) / l_i and r_i', docs/dynamics.md,
+"Slack cables and the floor"). Drake isolates the switching instants:
+
+- a taut cable whose tension T_i falls through zero goes slack (kernel.slacken: positions
+  and velocities carry on);
+- a slack cable whose |r_i| reaches 1 while its ends separate jerks taut
+  (kernel.retension: an inelastic impulse along the cable). If the cable would need to
+  push right after (T_i < 0), it stays slack, its ends no longer separating.
+
+The plant's discrete state holds the modes (``cable_taut``, 1 taut / 0 slack) and each
+cable's jerks so far (``cable_jerks``: count, largest impulse N s, time of the last, s).
+"""
+
+import numpy as np
+from pydrake.systems.framework import (BasicVector, UnrestrictedUpdateEvent,
+                                       WitnessFunctionDirection)
+
+from . import kernel
+
+# After a jerk that leaves the cable slack, r_i is pulled this far inside its length, so
+# the length witness starts negative again (a witness that starts at zero never fires).
+INSIDE = 1e-9
+
+
+class HybridCables:
+    """The modes, jerk records, witness functions and switching events of one plant."""
+
+    def __init__(self, plant):
+        self.plant = plant
+        n = self.n = plant.n
+        self._taut = plant.DeclareDiscreteState(BasicVector(np.ones(n)))
+        self._jerks = plant.DeclareDiscreteState(BasicVector(np.zeros(3 * n)))
+        # 1.0 per taut cable, 0.0 per slack one.
+        plant.DeclareStateOutputPort("cable_taut", self._taut)
+        # Per cable: [jerks so far, largest impulse (N s), time of the last jerk (s)].
+        plant.DeclareStateOutputPort("cable_jerks", self._jerks)
+        self._q = plant.layout["q"].start
+        self._tension_witness, self._length_witness = [], []
+        if not plant._is_float:
+            return          # AutoDiffXd copies linearize one mode; they never switch
+        for i in range(n):
+            self._tension_witness.append(plant.MakeWitnessFunction(
+                f"cable {i} tension", WitnessFunctionDirection.kPositiveThenNonPositive,
+                lambda context, i=i: float(plant._run_kernel(context)[1][i]),
+                UnrestrictedUpdateEvent(lambda context, event, state, i=i:
+                                        self._slacken(context, state, i))))
+            self._length_witness.append(plant.MakeWitnessFunction(
+                f"cable {i} length", WitnessFunctionDirection.kNegativeThenNonNegative,
+                lambda context, i=i: self._stretch(context, i),
+                UnrestrictedUpdateEvent(lambda context, event, state, i=i:
+                                        self._retension(context, state, i))))
+
+    def taut(self, context):
+        """The cable modes (n; 1.0 taut, 0.0 slack)."""
+        return context.get_discrete_state(self._taut).get_value()
+
+    def witnesses(self, context):
+        """The witness functions that can fire from this context's modes."""
+        if not self._tension_witness:
+            return []
+        taut = self.taut(context) > 0.5
+        return ([w for w, on in zip(self._tension_witness, taut) if on]
+                + [w for w, on in zip(self._length_witness, taut) if not on])
+
+    def _stretch(self, context, i):
+        """|r_i|^2 - 1 of slack cable i: negative while the cable hangs loose."""
+        x = context.get_continuous_state_vector().get_value()
+        r = x[self._q + 3 * i:self._q + 3 * i + 3]
+        return float(r @ r - 1.0)
+
+    def _settle(self, x, u, taut):
+        """Slacken, in place, every taut cable that would now have to push (T < 0): a switch
+        elsewhere can make a tension jump below zero, which no witness sees cross."""
+        for _ in range(self.n):
+            tension = self.plant._hybrid_kernel(x, u, taut)[1]
+            pushing = [j for j in range(self.n) if taut[j] > 0.5 and tension[j] < 0]
+            if not pushing:
+                return
+            for j in pushing:
+                kernel.slacken(x, j, self.n, self.plant.layout.quad_attitudes)
+                taut[j] = 0.0
+
+    def _slacken(self, context, state, i):
+        x = context.get_continuous_state_vector().CopyToVector()
+        taut = self.taut(context).copy()
+        kernel.slacken(x, i, self.n, self.plant.layout.quad_attitudes)
+        taut[i] = 0.0
+        self._settle(x, self.plant._u_port.Eval(context), taut)
+        state.get_mutable_continuous_state().SetFromVector(x)
+        state.get_mutable_discrete_state(self._taut).SetFromVector(taut)
+
+    def _retension(self, context, state, i):
+        plant = self.plant
+        x = context.get_continuous_state_vector().CopyToVector()
+        u = plant._u_port.Eval(context)
+        taut = self.taut(context).copy()
+        n = self.n
+        impulse = kernel.compiled_hybrid()["retension"](
+            x, np.asarray(u, float), taut, plant._env, plant._prm, n,
+            plant.layout.quad_attitudes, plant.stabilization_rate, i, np.empty(len(x)),
+            np.empty(n), np.empty(kernel.work_size(n)))
+        taut[i] = 1.0
+        if plant._hybrid_kernel(x, u, taut)[1][i] < 0:
+            # Pulled straight back: the ends have stopped separating, the cable hangs on.
+            kernel.slacken(x, i, n, plant.layout.quad_attitudes)
+            x[self._q + 3 * i:self._q + 3 * i + 3] *= 1.0 - INSIDE
+            taut[i] = 0.0
+        self._settle(x, u, taut)
+        jerks = context.get_discrete_state(self._jerks).CopyToVector()
+        jerks[3 * i] += 1.0
+        jerks[3 * i + 1] = max(jerks[3 * i + 1], impulse)
+        jerks[3 * i + 2] = context.get_time()
+        state.get_mutable_continuous_state().SetFromVector(x)
+        state.get_mutable_discrete_state(self._taut).SetFromVector(taut)
+        state.get_mutable_discrete_state(self._jerks).SetFromVector(jerks)
