@@ -11,7 +11,7 @@ from pydrake.systems.primitives import Adder, ConstantVectorSource, LogVectorOut
 from helpers import random_state
 from qpdrake import PayloadQuadsPlant, paper_rod_system, paper_triangle_system
 from qpdrake.model.linalg import quaternion_from_rotation
-from qpdrake.model import kernel
+from qpdrake.model import kernel, pid_kernel
 from qpdrake.model.attitude_pid import AttitudePid, AttitudePid_
 from qpdrake.model.state import StateLayout
 
@@ -85,7 +85,7 @@ def drake_rpy(quats):
 
 
 def _angle_errors(quats, commands):
-    """The PID law's angle errors e = commanded - measured (yaw wrapped), read off kernel.pid
+    """The PID law's angle errors e = commanded - measured (yaw wrapped), read off pid_kernel.pid
     as its moments with kp = 1, ki = kd = 0 and no clamp in reach."""
     k = len(quats)
     layout = StateLayout(k, True)
@@ -94,7 +94,7 @@ def _angle_errors(quats, commands):
     pp = np.tile(np.r_[np.ones(3), np.zeros(6), np.full(3, 1e9), np.full(3, 1e9), 1.0], k)
     tm, dinteg = np.empty(4 * k), np.empty(3 * k)
     cmd = np.column_stack([commands, np.zeros(k)]).ravel()
-    kernel.compiled_pid()(x, cmd, np.zeros(3 * k), pp, k, layout["quat"].start,
+    pid_kernel.compiled_pid()(x, cmd, np.zeros(3 * k), pp, k, layout["quat"].start,
                           layout["Omega"].start, tm, dinteg)
     np.testing.assert_allclose(dinteg.reshape(k, 3), tm.reshape(k, 4)[:, 1:], atol=0)
     return tm.reshape(k, 4)[:, 1:]

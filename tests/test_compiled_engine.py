@@ -22,13 +22,15 @@ from qpdrake.control.leader import LeaderPd
 from qpdrake.design.gains import LeaderModel
 from qpdrake.design.analysis import resolve_gains
 from qpdrake.flight import fly
-from qpdrake.model import dynamics, kernel
+from qpdrake.model import dynamics, kernel, pid_kernel, stepper
 from qpdrake.model.airframe import add_plant_and_pids
 from qpdrake.model.hover import hover_equilibrium
 from qpdrake.model.presets import paper_triangle_system
 from qpdrake.model.state import StateLayout
 from qpdrake.scenario import DEFAULT_SCENARIO_FILE, ScenarioError, load_scenario
 from qpdrake.sim.metrics import flight_metrics
+
+NO_FLOOR = np.zeros(kernel.ENV_SIZE)
 
 
 def _drake_reference(params, x0, cmd_before, cmd_after, t_switch, duration):
@@ -68,13 +70,14 @@ def test_step_matches_drakes_integrator_across_a_command_switch(n):
     after = before.copy()
     after[:, :3] = rng.uniform(-0.1, 0.1, size=(n, 3))
     want_x, want_i = _drake_reference(params, x0, before.ravel(), after.ravel(), 0.002, 0.01)
-    prm, pp = kernel.pack_params(params.arrays()), kernel.pack_pid_params(params.quads)
+    prm, pp = kernel.pack_params(params.arrays()), pid_kernel.pack_pid_params(params.quads)
 
     def run(h):
         x, integ = x0.copy(), np.zeros(3 * n)
         slack, tension = np.zeros(n), np.zeros(n)
-        kernel.compiled_step()(x, integ, before.ravel(), after.ravel(), 0.002, 0.01, h,
-                               np.ones(n), prm, pp, n, 10.0, slack, tension)
+        stepper.compiled_step()(x, integ, before.ravel(), after.ravel(), 0.002, 0.01, h,
+                                np.ones(n), np.ones(n), NO_FLOOR, prm, pp, n, 10.0, False,
+                                slack, np.zeros(3 * n), 0.0, tension)
         return x, integ, tension
 
     errors = []
@@ -96,7 +99,7 @@ def _pid_output(params, x, integ, cmd):
     n = params.n
     layout = StateLayout(n, quad_attitudes=True)
     tm, dinteg = np.empty(4 * n), np.empty(3 * n)
-    kernel.compiled_pid()(x, cmd, integ, kernel.pack_pid_params(params.quads), n,
+    pid_kernel.compiled_pid()(x, cmd, integ, pid_kernel.pack_pid_params(params.quads), n,
                           layout["quat"].start, layout["Omega"].start, tm, dinteg)
     return tm
 
@@ -114,10 +117,11 @@ def test_motors_off_conserve_energy_under_gravity_alone():
     e0 = dynamics.energy(p, layout.unpack(x))
     integ, slack, tension = np.zeros(3 * n), np.zeros(n), np.zeros(n)
     cmd = np.tile([0.3, -0.2, 0.1, 1.0], n)       # ignored: the motors are off
-    step = kernel.compiled_step()
+    step = stepper.compiled_step()
     for _ in range(50):
-        step(x, integ, cmd, cmd, 0.0, 0.01, 0.001, np.zeros(n), kernel.pack_params(p),
-             kernel.pack_pid_params(params.quads), n, 10.0, slack, tension)
+        step(x, integ, cmd, cmd, 0.0, 0.01, 0.001, np.zeros(n), np.ones(n), NO_FLOOR,
+             kernel.pack_params(p), pid_kernel.pack_pid_params(params.quads), n, 10.0, False,
+             slack, np.zeros(3 * n), 0.0, tension)
     drift = abs(dynamics.energy(p, layout.unpack(x)) - e0)
     assert drift < 1e-7 * max(1.0, abs(e0)), drift
     assert np.max(np.abs(x[layout["v0"]])) > 1.0      # it did fall for 0.5 s

@@ -10,7 +10,7 @@ from scipy.integrate import solve_ivp
 
 from helpers import asymmetric_system, random_state
 from qpdrake.model.presets import paper_triangle_system
-from qpdrake.model import kernel
+from qpdrake.model import kernel, switches
 from qpdrake.model.linalg import rotations_from_quaternions
 from qpdrake.model.state import StateLayout
 
@@ -64,7 +64,7 @@ def kinetic(p, layout, x, taut):
 
 def rates(prm, n, taut, env, u):
     """The thrust-vector plant's d/dt (compiled eom_hybrid) as a solve_ivp right-hand side."""
-    f = kernel.compiled_hybrid()["eom_hybrid"]
+    f = kernel.compiled_hybrid()
     layout = StateLayout(n, quad_attitudes=False)
     out, tension, work = np.empty(layout.size), np.empty(n), np.empty(kernel.work_size(n))
 
@@ -83,7 +83,7 @@ def test_all_taut_without_floor_is_exactly_eom():
         a, ta = np.empty(layout.size), np.empty(n)
         b, tb = np.empty(layout.size), np.empty(n)
         kernel.compiled()(x, u, prm, n, True, K_STAB, a, ta, np.empty(kernel.work_size(n)))
-        kernel.compiled_hybrid()["eom_hybrid"](x, u, np.ones(n), NO_FLOOR, prm, n, True,
+        kernel.compiled_hybrid()(x, u, np.ones(n), NO_FLOOR, prm, n, True,
                                                K_STAB, b, tb, np.empty(kernel.work_size(n)))
         np.testing.assert_array_equal(a, b)
         np.testing.assert_array_equal(ta, tb)
@@ -104,7 +104,7 @@ def test_every_cable_slack_is_ballistic_flight():
     x = layout.pack(st)
     taut = np.zeros(n)
     for i in range(n):
-        kernel.slacken(x, i, n, False)
+        switches.slacken(x, i, n, False)
     x[layout["q"]] *= 0.9                         # quads 10 % inside their cable lengths
     pos0, vel0, _, _ = bodies(p, layout, x, taut)
     u = rng.normal(scale=0.3, size=3 * n)
@@ -130,7 +130,7 @@ def test_jerk_conserves_momentum_and_loses_the_closed_form_energy(others_taut):
     x = layout.pack(random_state(rng, n, quad_attitudes=False))
     taut = np.ones(n) if others_taut else np.zeros(n)
     for i in (range(1) if others_taut else range(n)):
-        kernel.slacken(x, i, n, False)
+        switches.slacken(x, i, n, False)
     taut[0] = 0.0
     # Cable 0 at its length with its ends separating at 0.7 m/s.
     e = x[layout["q"]][:3] / np.linalg.norm(x[layout["q"]][:3])
@@ -140,11 +140,8 @@ def test_jerk_conserves_momentum_and_loses_the_closed_form_energy(others_taut):
     lin0, ang0 = momenta(p, layout, x, taut)
     ke0 = kinetic(p, layout, x, taut)
     closing = p["l"][0] * e @ x[iom:iom + 3]
-    work = np.empty(kernel.work_size(n))
-    P = kernel.compiled_hybrid()["retension"](x, np.zeros(3 * n), taut, NO_FLOOR, prm, n,
-                                              False, K_STAB, 0, np.empty(layout.size),
-                                              np.empty(n), work)
-    taut[0] = 1.0
+    P = switches.compiled()["retension"](x, taut, prm, n, False, 0, switches.SWEEPS)
+    assert taut[0] == 1.0
     lin1, ang1 = momenta(p, layout, x, taut)
     ke1 = kinetic(p, layout, x, taut)
     assert P > 0
@@ -168,12 +165,12 @@ def test_slackening_keeps_positions_velocities_and_energy():
     taut = np.ones(n)
     before = bodies(p, layout, x, taut)
     ke = kinetic(p, layout, x, taut)
-    kernel.slacken(x, 1, n, True)
+    switches.slacken(x, 1, n, True)
     taut[1] = 0.0
     after = bodies(p, layout, x, taut)
     for a, b in zip(before[:2], after[:2]):
-        np.testing.assert_allclose(a, b, atol=1e-14)
-    assert kinetic(p, layout, x, taut) == pytest.approx(ke, rel=1e-14)
+        np.testing.assert_allclose(a, b, atol=1e-8)     # the quad moved in by l INSIDE
+    assert kinetic(p, layout, x, taut) == pytest.approx(ke, rel=1e-12)
 
 
 def test_hybrid_autodiff_path_matches_the_compiled_values():
@@ -182,16 +179,16 @@ def test_hybrid_autodiff_path_matches_the_compiled_values():
     layout = StateLayout(n, quad_attitudes=True)
     prm = kernel.pack_params(asymmetric_system(n, seed=2).arrays())
     x = layout.pack(random_state(rng, n))
-    kernel.slacken(x, 1, n, True)
+    switches.slacken(x, 1, n, True)
     x[layout["q"].start + 3:layout["q"].start + 6] *= 0.95
     x[2] = 0.01                                  # the payload touching a floor at 0.02 m
     taut, u, env = np.array([1.0, 0.0, 1.0]), rng.normal(size=4 * n), floor(z=0.02)
     fast, ft = np.empty(layout.size), np.empty(n)
-    kernel.compiled_hybrid()["eom_hybrid"](x, u, taut, env, prm, n, True, K_STAB, fast, ft,
+    kernel.compiled_hybrid()(x, u, taut, env, prm, n, True, K_STAB, fast, ft,
                                            np.empty(kernel.work_size(n)))
     slow = np.empty(layout.size, dtype=object)
     st = np.empty(n, dtype=object)
-    kernel.python_hybrid()["eom_hybrid"](InitializeAutoDiff(x).ravel(), u, taut, env, prm,
+    kernel.python_hybrid()(InitializeAutoDiff(x).ravel(), u, taut, env, prm,
                                          n, True, K_STAB, slow, st,
                                          np.empty(kernel.work_size(n), dtype=object))
     np.testing.assert_allclose(ExtractValue(slow).ravel(), fast, rtol=0, atol=1e-12)
@@ -215,7 +212,7 @@ def test_payload_dropped_on_the_floor_comes_to_rest_on_it():
     x[2] = drop - p["rho"][:, 2].min()           # lowest corner 5 cm up
     taut = np.zeros(n)
     for i in range(n):
-        kernel.slacken(x, i, n, False)
+        switches.slacken(x, i, n, False)
     u = (p["m"][:, None] * np.array([0.0, 0.0, p["g"]])).ravel()
     env = floor(z=0.0)
     sol = solve_ivp(rates(prm, n, taut, env, u), (0, 2.0), x, rtol=1e-9, atol=1e-10,
@@ -290,3 +287,90 @@ def test_work_energy_is_kept_between_switches_and_only_jerks_lose_it():
     scale = abs(H).max()
     assert np.all(dH[~jerked] == pytest.approx(0.0, abs=1e-7 * scale)), dH[~jerked]
     assert np.all(dH[jerked] < 0)
+
+
+def test_compiled_stepper_switches_where_drakes_witnesses_do():
+    """Plant + PIDs with quad 0's thrust cut to 30 %: its cable goes slack, jerks taut,
+    and so on. The compiled stepper (bisected switches, RK4 at 1 ms) and Drake's
+    integrator with witness functions (accuracy 1e-10) agree on the jerks and the state."""
+    from pydrake.systems.analysis import Simulator
+    from pydrake.systems.framework import DiagramBuilder
+    from pydrake.systems.primitives import ConstantVectorSource
+    from qpdrake.model import pid_kernel, stepper
+    from qpdrake.model.attitude_pid import AttitudePid
+    from qpdrake.model.plant import PayloadQuadsPlant
+    params = paper_triangle_system()
+    n = params.n
+    builder = DiagramBuilder()
+    plant = builder.AddSystem(PayloadQuadsPlant(params, hybrid=True))
+    pid = builder.AddSystem(AttitudePid(params.quads))
+    builder.Connect(pid.GetOutputPort("thrust_moment"), plant.get_input_port())
+    builder.Connect(plant.GetOutputPort("state"), pid.GetInputPort("plant_state"))
+    cmd = np.zeros((n, 4))
+    cmd[:, 3] = plant.HoverInput().reshape(n, 4)[:, 0]
+    cmd[0, 3] *= 0.3
+    cmd[1, 0] = 0.05
+    source = builder.AddSystem(ConstantVectorSource(cmd.ravel()))
+    builder.Connect(source.get_output_port(), pid.GetInputPort("commands"))
+    simulator = Simulator(builder.Build())
+    context = simulator.get_mutable_context()
+    context.SetAccuracy(1e-10)
+    simulator.get_mutable_integrator().set_target_accuracy(1e-10)
+    pc = plant.GetMyMutableContextFromRoot(context)
+    plant.SetState(pc, plant.HoverState())
+    x = pc.get_continuous_state_vector().CopyToVector()
+    duration = 0.6
+    simulator.AdvanceTo(duration)
+    want_x = pc.get_continuous_state_vector().CopyToVector()
+    want_jerks = plant.GetOutputPort("cable_jerks").Eval(pc)
+    want_taut = plant.taut(pc).copy()
+
+    integ, taut = np.zeros(3 * n), np.ones(n)
+    slack, jerks, tension = np.zeros(n), np.zeros(3 * n), np.zeros(n)
+    step = stepper.compiled_step()
+    for k in range(60):
+        step(x, integ, cmd.ravel(), cmd.ravel(), 0.0, 0.01, 0.001, np.ones(n), taut,
+             NO_FLOOR, kernel.pack_params(params.arrays()),
+             pid_kernel.pack_pid_params(params.quads), n, 10.0, True, slack, jerks,
+             0.01 * k, tension)
+    assert want_jerks[0::3].sum() >= 1                      # something did jerk
+    np.testing.assert_array_equal(taut, want_taut)
+    np.testing.assert_array_equal(jerks[0::3], want_jerks[0::3])
+    np.testing.assert_allclose(jerks[2::3], want_jerks[2::3], atol=1e-6)   # when, s
+    np.testing.assert_allclose(jerks[1::3], want_jerks[1::3], rtol=1e-4)   # impulse
+    np.testing.assert_allclose(x, want_x, atol=1e-6)
+
+
+@pytest.mark.parametrize("stiffness", [
+    (1e3, 1e4),
+    pytest.param((1e3, 1e4, 1e5), marks=pytest.mark.slow),   # ~1 min: Radau at 1e5 N/m
+])
+def test_stiff_spring_cables_converge_to_the_hybrid_model(stiffness):
+    """The independent maximal-coordinate model with tension-only spring-damper cables
+    (tests/spring_reference.py) approaches the hybrid trajectory as the stiffness grows,
+    through a slack phase and its jerks (quad 0 at 30 % thrust for 0.6 s)."""
+    from spring_reference import SpringCables
+    from qpdrake.model.hover import hover_equilibrium
+    plant, u, t, X, modes, jerks = _plant_run(True, 0.3, 0.6, samples=1)
+    assert jerks[-1] >= 1
+    p = plant.params.arrays()
+    layout = plant.layout
+    want, _, _, _ = bodies(p, layout, X[-1], modes[-1] > 0.5)
+    hover = hover_equilibrium(plant.params, check_thrust_limits=False)
+    start = plant.HoverState()
+    errors = []
+    for k in stiffness:
+        model = SpringCables(p, u, k)
+        attach = start.x0 + p["rho"] @ start.R0.T
+        xq = attach + (p["l"] + hover.tensions / k)[:, None] * np.array([0.0, 0.0, 1.0])
+        y = model.fly(model.pack(start.x0, start.R0, start.v0, start.Omega0, xq,
+                                 np.zeros((3, 3))), 0.6)
+        got = np.vstack([y[:3], y[13:22].reshape(3, 3)])
+        errors.append(np.max(np.linalg.norm(got - want, axis=1)))
+    rates = np.log(np.array(errors[:-1]) / errors[1:]) / np.log(10.0)
+    print("spring model: stiffness", stiffness, "max position error (m)", errors,
+          "order per decade", rates)
+    # First order in 1/k (measured: x10 per decade of stiffness, 1.2e-6 m at 1e5 N/m).
+    assert errors[0] > errors[1] > errors[2]
+    assert errors[-1] < 2e-5 if len(stiffness) == 2 else errors[-1] < 5e-6
+    assert rates.min() > 0.8

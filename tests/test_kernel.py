@@ -17,7 +17,7 @@ import pytest
 from pydrake.autodiffutils import ExtractGradient, ExtractValue, InitializeAutoDiff
 
 from helpers import asymmetric_system, random_state
-from qpdrake.model import kernel
+from qpdrake.model import kernel, pid_kernel
 from qpdrake.model.state import StateLayout
 
 K_STAB = 10.0
@@ -140,14 +140,14 @@ def _pid_case(n, seed):
     cmd[2::4] += rng.choice([-3.0, 0.0, 3.0], n)              # yaw errors that need wrapping
     limit = np.array([q.attitude_pid.integral_limit for q in sysp.quads]).ravel()
     integ = limit * rng.uniform(-1.5, 1.5, 3 * n)
-    return kernel.pack_pid_params(sysp.quads), layout, x, cmd, integ
+    return pid_kernel.pack_pid_params(sysp.quads), layout, x, cmd, integ
 
 
 def _pid_compiled(pp, layout, x, cmd, integ):
     """[thrust_moment, integral rates] from the compiled PID."""
     n = layout.n
     tm, dinteg = np.empty(4 * n), np.empty(3 * n)
-    kernel.compiled_pid()(x, cmd, integ, pp, n, layout["quat"].start, layout["Omega"].start,
+    pid_kernel.compiled_pid()(x, cmd, integ, pp, n, layout["quat"].start, layout["Omega"].start,
                           tm, dinteg)
     return np.concatenate([tm, dinteg])
 
@@ -158,7 +158,7 @@ def test_pid_autodiff_path_matches_compiled_values_and_differences(n):
     sizes = (len(x), len(cmd), len(integ))
     z = InitializeAutoDiff(np.concatenate([x, cmd, integ])).ravel()
     tm, dinteg = np.empty(4 * n, dtype=object), np.empty(3 * n, dtype=object)
-    kernel.python_pid()(z[:sizes[0]], z[sizes[0]:sizes[0] + sizes[1]], z[sum(sizes[:2]):], pp,
+    pid_kernel.python_pid()(z[:sizes[0]], z[sizes[0]:sizes[0] + sizes[1]], z[sum(sizes[:2]):], pp,
                         n, layout["quat"].start, layout["Omega"].start, tm, dinteg)
     out = np.concatenate([tm, dinteg])
     value = ExtractValue(out).ravel()

@@ -1,8 +1,8 @@
 """hwsim's physics: the plant and each drone's onboard PID, integrated in realtime steps.
 
 ``HwsimPhysics`` holds the state of the plant and the PIDs and advances it with the
-compiled kernel (model.kernel.step_vehicles), motors gated by each drone's arming. It waits at the scenario's hover start until every firmware is ready (a hand
-launch), then advances to the wall clock when asked, applies the firmwares' outputs, and
+compiled stepper (model.stepper.step_vehicles), motors gated by each drone's arming. It
+waits at the scenario's hover start until every firmware is ready (a hand launch), then advances to the wall clock when asked, applies the firmwares' outputs, and
 judges each frame: the payload down on the floor is a touchdown, anything the crash rules
 (``model.crash.CrashRules``) refuse is a crash.
 """
@@ -12,7 +12,7 @@ import time
 import numpy as np
 from pydrake.math import RollPitchYaw, RotationMatrix
 
-from ..model import dynamics, kernel
+from ..model import dynamics, kernel, pid_kernel, stepper
 from ..model.crash import CrashRules
 from ..model.plant import PayloadQuadsPlant
 
@@ -20,7 +20,7 @@ from ..model.plant import PayloadQuadsPlant
 class HwsimPhysics:
     """The plant, PIDs and motor gate of one hwsim run, from hand launch to touchdown or crash.
 
-    The physics is model.kernel.step_vehicles (the compiled eom and PID the simulated
+    The physics is model.stepper.step_vehicles (the compiled eom and PID the simulated
     flights fly, fixed-step RK4 of at most ``simulation.step_s``), called only when
     something outside must see or change the plant.
     """
@@ -40,10 +40,14 @@ class HwsimPhysics:
         self.motors = np.zeros(self.n)          # 1 where a drone is armed
         self.slack = np.zeros(self.n)           # s each cable has been slack
         self.tension = np.zeros(self.n)
-        self._args = (kernel.pack_params(self.p), kernel.pack_pid_params(params.quads), self.n,
+        self.taut = np.ones(self.n)             # cable modes (stay taut: no floor here yet)
+        self.jerks = np.zeros(3 * self.n)
+        self._env = np.zeros(kernel.ENV_SIZE)
+        self._args = (kernel.pack_params(self.p), pid_kernel.pack_pid_params(params.quads),
+                      self.n,
                       plant.stabilization_rate)
         self._step_s = scenario.simulation.step_s
-        self._step = kernel.compiled_step()
+        self._step = stepper.compiled_step()
         self.t = 0.0                            # flight time the state is at, s
         # The floor is a landing here, not a crash: touchdown is judged in check().
         self.rules = CrashRules(params, self.layout, floor_z=None,
@@ -88,8 +92,8 @@ class HwsimPhysics:
         span = self.flight_t - self.t
         if span > 0:
             self._step(self.x, self.integ, self.commands, self.commands, 0.0, span,
-                       self._step_s, self.motors, *self._args,
-                       self.slack, self.tension)
+                       self._step_s, self.motors, self.taut, self._env, *self._args,
+                       False, self.slack, self.jerks, self.t, self.tension)
             self.t = self.flight_t
         spent = time.perf_counter() - t0
         self.physics_s += spent

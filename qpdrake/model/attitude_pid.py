@@ -13,7 +13,7 @@ from pydrake.autodiffutils import AutoDiffXd
 from pydrake.systems.framework import LeafSystem_
 from pydrake.systems.scalar_conversion import TemplateSystem
 
-from . import kernel
+from . import pid_kernel
 from .state import StateLayout
 
 # --- scalar-generic helpers ---------------------------------------------------
@@ -106,7 +106,7 @@ def AttitudePid_(T):
             self.n = n
             self.layout = StateLayout(n, quad_attitudes=True)
             # Every gain and limit is checked here, where the error can name the field; the
-            # law itself is kernel.pid (compiled for floats, the same source in Python for
+            # law itself is pid_kernel.pid (compiled for floats, the same source in Python for
             # AutoDiffXd) on the packed values.
             for name, get in (("attitude_pid.kp", lambda q: q.attitude_pid.kp),
                               ("attitude_pid.ki", lambda q: q.attitude_pid.ki),
@@ -115,10 +115,10 @@ def AttitudePid_(T):
                                lambda q: q.attitude_pid.integral_limit),
                               ("max_moment", lambda q: q.max_moment)):
                 _per_quad(self.quads, get, name)
-            self._pp = kernel.pack_pid_params(self.quads)
+            self._pp = pid_kernel.pack_pid_params(self.quads)
             self._is_float = T is float
             if self._is_float:
-                kernel.compiled_pid()       # compile or load now, never mid-flight
+                pid_kernel.compiled_pid()       # compile or load now, never mid-flight
             self._commands = self.DeclareVectorInputPort("commands", 4 * n)
             self._plant_state = self.DeclareVectorInputPort("plant_state", self.layout.size)
             self.DeclareContinuousState(3 * n)
@@ -131,7 +131,7 @@ def AttitudePid_(T):
             Impl._construct(self, other.quads, converter=converter)
 
         def _law(self, context):
-            """(thrust_moment (4n), integral rates (3n)) from kernel.pid at this context."""
+            """(thrust_moment (4n), integral rates (3n)) from pid_kernel.pid at this context."""
             x = self._plant_state.Eval(context)
             cmd = self._commands.Eval(context)
             integ = context.get_continuous_state_vector().CopyToVector()
@@ -139,11 +139,11 @@ def AttitudePid_(T):
             args = (self._pp, n, L["quat"].start, L["Omega"].start)
             if self._is_float:
                 tm, dinteg = np.empty(4 * n), np.empty(3 * n)
-                kernel.compiled_pid()(np.require(x, float, "C"), np.require(cmd, float, "C"),
+                pid_kernel.compiled_pid()(np.require(x, float, "C"), np.require(cmd, float, "C"),
                                       integ, *args, tm, dinteg)
             else:
                 tm, dinteg = np.empty(4 * n, dtype=object), np.empty(3 * n, dtype=object)
-                kernel.python_pid()(x, cmd, integ, *args, tm, dinteg)
+                pid_kernel.python_pid()(x, cmd, integ, *args, tm, dinteg)
             return tm, dinteg
 
         def _calc_thrust_moment(self, context, output):

@@ -49,14 +49,17 @@ def cable_tensions(p, layout, x, inputs):
 
 
 def quad_positions(p, st):
-    """x_i = x0 + R0 rho_i - l_i q_i, (n,3), m."""
+    """x_i = x0 + R0 rho_i - l_i q_i, (n,3), m (q_i is r_i for a slack cable: the same)."""
     return st.x0 + p["rho"] @ st.R0.T - p["l"][:, None] * st.q
 
 
 def quad_velocities(p, st):
-    """x_i' = v0 + R0 (Omega0 x rho_i) - l_i omega_i x q_i, (n,3), m/s."""
-    return (st.v0 + cross(st.Omega0, p["rho"]) @ st.R0.T
-            - p["l"][:, None] * cross(st.omega, st.q))
+    """x_i' = v0 + R0 (Omega0 x rho_i) - l_i omega_i x q_i, (n,3), m/s; for a slack cable
+    (st.taut False) x_i' = v0 + R0 (Omega0 x rho_i) - l_i r_i'."""
+    rel = cross(st.omega, st.q)
+    if st.taut is not None:
+        rel = np.where(np.asarray(st.taut, bool)[:, None], rel, st.omega)
+    return st.v0 + cross(st.Omega0, p["rho"]) @ st.R0.T - p["l"][:, None] * rel
 
 
 def energy(p, st):

@@ -4,11 +4,13 @@ Each cable is taut (today's reduced dynamics, its slots q_i and omega_i) or slac
 flies free; the slots hold r_i = (attachment_i - x_i) / l_i and r_i', docs/dynamics.md,
 "Slack cables and the floor"). Drake isolates the switching instants:
 
-- a taut cable whose tension T_i falls through zero goes slack (kernel.slacken: positions
+- a taut cable whose tension T_i falls through zero goes slack (switches.slacken: positions
   and velocities carry on);
 - a slack cable whose |r_i| reaches 1 while its ends separate jerks taut
-  (kernel.retension: an inelastic impulse along the cable). If the cable would need to
-  push right after (T_i < 0), it stays slack, its ends no longer separating.
+  (switches.retension: inelastic impulses on every cable that is taut or jerking, so a
+  jerk can slacken other cables);
+- after either, switches.settle picks the modes of the cables at their length: taut
+  exactly where they must pull (a cable pulled straight back hangs on slack).
 
 The plant's discrete state holds the modes (``cable_taut``, 1 taut / 0 slack) and each
 cable's jerks so far (``cable_jerks``: count, largest impulse N s, time of the last, s).
@@ -18,11 +20,7 @@ import numpy as np
 from pydrake.systems.framework import (BasicVector, UnrestrictedUpdateEvent,
                                        WitnessFunctionDirection)
 
-from . import kernel
-
-# After a jerk that leaves the cable slack, r_i is pulled this far inside its length, so
-# the length witness starts negative again (a witness that starts at zero never fires).
-INSIDE = 1e-9
+from . import kernel, switches
 
 
 class HybridCables:
@@ -72,21 +70,18 @@ class HybridCables:
         return float(r @ r - 1.0)
 
     def _settle(self, x, u, taut):
-        """Slacken, in place, every taut cable that would now have to push (T < 0): a switch
-        elsewhere can make a tension jump below zero, which no witness sees cross."""
-        for _ in range(self.n):
-            tension = self.plant._hybrid_kernel(x, u, taut)[1]
-            pushing = [j for j in range(self.n) if taut[j] > 0.5 and tension[j] < 0]
-            if not pushing:
-                return
-            for j in pushing:
-                kernel.slacken(x, j, self.n, self.plant.layout.quad_attitudes)
-                taut[j] = 0.0
+        """switches.settle on this plant: the modes of the cables at their length."""
+        p = self.plant
+        n = self.n
+        switches.compiled()["settle"](x, np.asarray(u, float), taut, p._env, p._prm, n,
+                                      p.layout.quad_attitudes, p.stabilization_rate,
+                                      np.empty(len(x)), np.empty(n),
+                                      np.empty(kernel.work_size(n)))
 
     def _slacken(self, context, state, i):
         x = context.get_continuous_state_vector().CopyToVector()
         taut = self.taut(context).copy()
-        kernel.slacken(x, i, self.n, self.plant.layout.quad_attitudes)
+        switches.slacken(x, i, self.n, self.plant.layout.quad_attitudes)
         taut[i] = 0.0
         self._settle(x, self.plant._u_port.Eval(context), taut)
         state.get_mutable_continuous_state().SetFromVector(x)
@@ -98,16 +93,9 @@ class HybridCables:
         u = plant._u_port.Eval(context)
         taut = self.taut(context).copy()
         n = self.n
-        impulse = kernel.compiled_hybrid()["retension"](
-            x, np.asarray(u, float), taut, plant._env, plant._prm, n,
-            plant.layout.quad_attitudes, plant.stabilization_rate, i, np.empty(len(x)),
-            np.empty(n), np.empty(kernel.work_size(n)))
-        taut[i] = 1.0
-        if plant._hybrid_kernel(x, u, taut)[1][i] < 0:
-            # Pulled straight back: the ends have stopped separating, the cable hangs on.
-            kernel.slacken(x, i, n, plant.layout.quad_attitudes)
-            x[self._q + 3 * i:self._q + 3 * i + 3] *= 1.0 - INSIDE
-            taut[i] = 0.0
+        impulse = switches.compiled()["retension"](x, taut, plant._prm, n,
+                                                   plant.layout.quad_attitudes, i,
+                                                   switches.SWEEPS)
         self._settle(x, u, taut)
         jerks = context.get_discrete_state(self._jerks).CopyToVector()
         jerks[3 * i] += 1.0

@@ -16,10 +16,11 @@ Object arrays are accepted everywhere on the Python path, so gradients flow thro
 """
 
 import functools
-import types
-from math import atan2, ceil, pi, sqrt
+from math import sqrt
 
 import numpy as np
+
+from . import jit
 
 # prm layout: [m0, g, J0 (9, row-major)] then per quad [m, l, rho (3), J (9), J_inv (9)].
 _HEAD = 11
@@ -316,336 +317,38 @@ def eom_hybrid(x, u, taut, env, prm, n, quad_attitudes, k_stab, xdot, tension, w
             xdot[ir + 2] = prm[p + 6] * hx + prm[p + 7] * hy + prm[p + 8] * hz
 
 
-def _slots(n, quad_attitudes):
-    """(start of the v0 slot, start of the omega slots) in StateLayout."""
-    npos = 7 + 3 * n + (4 * n if quad_attitudes else 0)
-    return npos, npos + 6
-
-
-def slacken(x, i, n, quad_attitudes):
-    """Cable i goes slack, in place: its slots become r_i = q_i (unit) and r_i' =
-    omega_i x q_i (omega_i's part normal to q_i), so positions and velocities carry on."""
-    iom = _slots(n, quad_attitudes)[1] + 3 * i
-    sx, sy, sz = x[3 + 3 * i], x[4 + 3 * i], x[5 + 3 * i]
-    inv = 1.0 / sqrt(sx * sx + sy * sy + sz * sz)
-    ex, ey, ez = sx * inv, sy * inv, sz * inv
-    ox, oy, oz = x[iom], x[iom + 1], x[iom + 2]
-    x[3 + 3 * i], x[4 + 3 * i], x[5 + 3 * i] = ex, ey, ez
-    x[iom], x[iom + 1], x[iom + 2] = oy * ez - oz * ey, oz * ex - ox * ez, ox * ey - oy * ex
-
-
-def retension(x, u, taut, env, prm, n, quad_attitudes, k_stab, i, xdot, tension, work):
-    """Slack cable i reaches its length: the inelastic jerk, in place; returns the impulse
-    P (N s) along the cable (0 when the ends are not separating).
-
-    The cable stops its ends separating: the quad gets +P n, the payload -P n at the
-    attachment, and the payload's other taut cables carry it on to their quads (their
-    quads keep their motion normal to their cables). With M the reduced mass of the
-    payload and its taut quads (eom's), g_i the cable's generalised direction and v_c the
-    separation speed, P = v_c / (g_i^T M^-1 g_i + 1 / m_i), and the kinetic energy lost is
-    v_c P / 2. Cable i's slots become taut ones (q_i, omega_i); the caller marks it taut.
-    ``taut`` must still mark cable i slack.
-    """
-    w = work
-    iv0, iom = _slots(n, quad_attitudes)
-    iW0 = iv0 + 3
-    # M (Cholesky factor in w[_M]) and R0 (w[0:9]) of the motion just before the jerk.
-    eom_hybrid(x, u, taut, env, prm, n, quad_attitudes, k_stab, xdot, tension, w)
-    p = _HEAD + _PER_QUAD * i
-    mi, li, rx, ry, rz = prm[p], prm[p + 1], prm[p + 2], prm[p + 3], prm[p + 4]
-    sx, sy, sz = x[3 + 3 * i], x[4 + 3 * i], x[5 + 3 * i]
-    inv = 1.0 / sqrt(sx * sx + sy * sy + sz * sz)
-    ex, ey, ez = sx * inv, sy * inv, sz * inv
-    # v_rel = attachment' - x_i' = l_i r_i'.
-    vrx, vry, vrz = li * x[iom + 3 * i], li * x[iom + 3 * i + 1], li * x[iom + 3 * i + 2]
-    closing = ex * vrx + ey * vry + ez * vrz
-    # g_i = (n, -c_i), c_i = (R0^T n) x rho_i; y = M^-1 g_i in w[_B:_B+6].
-    vx = w[0] * ex + w[3] * ey + w[6] * ez
-    vy = w[1] * ex + w[4] * ey + w[7] * ez
-    vz = w[2] * ex + w[5] * ey + w[8] * ez
-    w[_B], w[_B + 1], w[_B + 2] = ex, ey, ez
-    w[_B + 3] = -(vy * rz - vz * ry)
-    w[_B + 4] = -(vz * rx - vx * rz)
-    w[_B + 5] = -(vx * ry - vy * rx)
-    gi = w[_CABLES + _PER_CABLE * n + 3:]          # g_i, kept beside y = M^-1 g_i
-    for a in range(6):
-        gi[a] = w[_B + a]
-    for r in range(6):
-        e = w[_B + r]
-        for k in range(r):
-            e = e - w[_M + 6 * r + k] * w[_B + k]
-        w[_B + r] = e / w[_M + 7 * r]
-    for r in range(5, -1, -1):
-        e = w[_B + r]
-        for k in range(r + 1, 6):
-            e = e - w[_M + 6 * k + r] * w[_B + k]
-        w[_B + r] = e / w[_M + 7 * r]
-    gy = 0.0 * closing
-    for a in range(6):
-        gy = gy + gi[a] * w[_B + a]
-    P = closing / (gy + 1.0 / mi) if closing > 0.0 else 0.0 * closing
-    # Payload: d(v0, Omega0) = -P M^-1 g_i.
-    for a in range(3):
-        x[iv0 + a] = x[iv0 + a] - P * w[_B + a]
-        x[iW0 + a] = x[iW0 + a] - P * w[_B + 3 + a]
-    dWx, dWy, dWz = -P * w[_B + 3], -P * w[_B + 4], -P * w[_B + 5]
-    for j in range(n):
-        pj = _HEAD + _PER_QUAD * j
-        lj, rjx, rjy, rjz = prm[pj + 1], prm[pj + 2], prm[pj + 3], prm[pj + 4]
-        tx, ty, tz = dWy * rjz - dWz * rjy, dWz * rjx - dWx * rjz, dWx * rjy - dWy * rjx
-        # The attachment's jump d(v0) + R0 (dOmega0 x rho_j).
-        ax_ = -P * w[_B] + w[0] * tx + w[1] * ty + w[2] * tz
-        ay_ = -P * w[_B + 1] + w[3] * tx + w[4] * ty + w[5] * tz
-        az_ = -P * w[_B + 2] + w[6] * tx + w[7] * ty + w[8] * tz
-        k = iom + 3 * j
-        if j == i:
-            # Its quad gains P n / m_i; the relative velocity is now normal to the cable.
-            vrx = vrx + ax_ - P * ex / mi
-            vry = vry + ay_ - P * ey / mi
-            vrz = vrz + az_ - P * ez / mi
-            x[3 + 3 * i], x[4 + 3 * i], x[5 + 3 * i] = ex, ey, ez
-            # omega_i = n x v_rel / l_i (taut: quad' = attachment' - l_i omega_i x n).
-            x[k] = (ey * vrz - ez * vry) / li
-            x[k + 1] = (ez * vrx - ex * vrz) / li
-            x[k + 2] = (ex * vry - ey * vrx) / li
-        elif taut[j] > 0.5:
-            # Its quad keeps its motion normal to the cable: d omega_j = q_j x d attach / l_j.
-            sx, sy, sz = x[3 + 3 * j], x[4 + 3 * j], x[5 + 3 * j]
-            inv = 1.0 / sqrt(sx * sx + sy * sy + sz * sz)
-            ex_, ey_, ez_ = sx * inv, sy * inv, sz * inv
-            x[k] = x[k] + (ey_ * az_ - ez_ * ay_) / lj
-            x[k + 1] = x[k + 1] + (ez_ * ax_ - ex_ * az_) / lj
-            x[k + 2] = x[k + 2] + (ex_ * ay_ - ey_ * ax_) / lj
-        else:
-            # A slack quad is untouched: r_j' = (attachment' - x_j') / l_j jumps with it.
-            x[k], x[k + 1], x[k + 2] = x[k] + ax_ / lj, x[k + 1] + ay_ / lj, x[k + 2] + az_ / lj
-    return P
-
-
-# pid_params layout, per quad: kp (3), ki (3), kd (3), integral_limit (3), max_moment (3),
-# max_thrust, i.e. roll, pitch, yaw in that order (rad, rad s, N m, N).
-_PID_PER_QUAD = 16
-
-
-def pack_pid_params(quads):
-    """One float vector of every quad's onboard PID gains and limits, layout above."""
-    rows = [np.concatenate([q.attitude_pid.kp, q.attitude_pid.ki, q.attitude_pid.kd,
-                            q.attitude_pid.integral_limit, q.max_moment, [q.max_thrust]])
-            for q in quads]
-    return np.asarray(rows, float).ravel()
-
-
-def pid(x, cmd, integ, pp, n, iquat, iOm, tm, dinteg):
-    """The drones' onboard angle PID (AttitudePid's law, attitude_pid.py): fill tm with
-    [f (N), M (N m, body)] per quad and dinteg with the integrals' rates (rad), from the
-    state x (quad quaternions from index iquat, body rates from iOm), the commands cmd
-    [roll_d, pitch_d, yaw_d (rad), thrust_d (N)] per quad and the integrals integ (rad s)."""
-    for i in range(n):
-        b = i * _PID_PER_QUAD
-        qi = iquat + 4 * i
-        qw, qx, qy, qz = x[qi], x[qi + 1], x[qi + 2], x[qi + 3]
-        inv = 1.0 / sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
-        qw, qx, qy, qz = qw * inv, qx * inv, qy * inv, qz * inv
-        R00 = 1.0 - 2.0 * (qy * qy + qz * qz)
-        R10 = 2.0 * (qx * qy + qw * qz)
-        R20 = 2.0 * (qx * qz - qw * qy)
-        R21 = 2.0 * (qy * qz + qw * qx)
-        R22 = 1.0 - 2.0 * (qx * qx + qy * qy)
-        # Drake's RollPitchYaw; pitch against cos(pitch) >= 0 stays accurate near +-90 deg.
-        rpy0 = atan2(R21, R22)
-        rpy1 = atan2(-R20, sqrt(R00 * R00 + R10 * R10))
-        rpy2 = atan2(R10, R00)
-        for a in range(3):
-            e = cmd[4 * i + a] - (rpy0 if a == 0 else rpy1 if a == 1 else rpy2)
-            if a == 2:
-                # Yaw error wrapped to (-pi, pi]; the shift is a constant, gradients pass.
-                e = e - 2.0 * pi * ceil((e - pi) / (2.0 * pi))
-            lim = pp[b + 9 + a]
-            s = integ[3 * i + a]
-            # Anti-windup: an integral at its limit stops growing outward.
-            if (s >= lim and e > 0.0) or (s <= -lim and e < 0.0):
-                dinteg[3 * i + a] = 0.0 * e
-            else:
-                dinteg[3 * i + a] = e
-            if s > lim:
-                s = lim + 0.0 * s
-            elif s < -lim:
-                s = -lim + 0.0 * s
-            M = pp[b + a] * e + pp[b + 3 + a] * s - pp[b + 6 + a] * x[iOm + 3 * i + a]
-            mmax = pp[b + 12 + a]
-            if M > mmax:
-                M = mmax + 0.0 * M
-            elif M < -mmax:
-                M = -mmax + 0.0 * M
-            tm[4 * i + 1 + a] = M
-        f = cmd[4 * i + 3]
-        fmax = pp[b + 15]
-        if f > fmax:
-            f = fmax + 0.0 * f
-        elif f < 0.0:
-            f = 0.0 * f
-        tm[4 * i] = f
-
-
-def _vehicle_rates(x, integ, cmd, motors, prm, pp, n, k_stab, dx, dinteg, tm, tension, work):
-    """d/dt of the vehicles' physics, plant and onboard PIDs as one continuous system;
-    motors (n, 0 or 1) gates each drone's thrust and moment (0: disarmed)."""
-    npos = 7 + 7 * n
-    pid(x, cmd, integ, pp, n, 7 + 3 * n, npos + 6 + 3 * n, tm, dinteg)
-    for k in range(4 * n):
-        tm[k] = tm[k] * motors[k // 4]
-    eom(x, tm, prm, n, True, k_stab, dx, tension, work)
-
-
-def step_vehicles(x, integ, cmd_old, cmd_new, t_switch, period, h_max, motors, prm, pp, n,
-                  k_stab, slack, tension):
-    """Advance the vehicles' physics (plant in thrust-moment mode + onboard PIDs) by
-    ``period`` s, in place, with classic fixed-step RK4.
-
-    x: plant state (StateLayout, quad attitudes); integ: the PIDs' integrals (rad s);
-    cmd_old holds until ``t_switch`` s into the period, cmd_new after it (the command link's
-    zero-order hold; the switch is a step boundary, so no step straddles the jump). Steps
-    are at most h_max s. motors (n): 1 where a drone's motors run, 0 where they are off
-    (disarmed; its PID still integrates, as a firmware's does). slack (n, s): how long each cable has been slack, judged at every
-    step start (tension < 0), reset when taut; tension (n, N): filled at the final state.
-    """
-    size, m = len(x), len(integ)
-    work = np.empty(_CABLES + _PER_CABLE * n + 9)
-    tm = np.empty(4 * n)
-    kx = np.empty((4, size))
-    ki = np.empty((4, m))
-    yx = np.empty(size)
-    yi = np.empty(m)
-    for seg in range(2):
-        if seg == 0:
-            t0, t1, cmd = 0.0, t_switch, cmd_old
-        else:
-            t0, t1, cmd = t_switch, period, cmd_new
-        span = t1 - t0
-        if span <= 0.0:
-            continue
-        steps = int(ceil(span / h_max - 1e-9))
-        h = span / steps
-        for _ in range(steps):
-            _vehicle_rates(x, integ, cmd, motors, prm, pp, n, k_stab, kx[0], ki[0], tm, tension, work)
-            for i in range(n):
-                slack[i] = slack[i] + h if tension[i] < 0.0 else 0.0
-            for s in range(1, 4):
-                c = 0.5 * h if s < 3 else h
-                for j in range(size):
-                    yx[j] = x[j] + c * kx[s - 1, j]
-                for j in range(m):
-                    yi[j] = integ[j] + c * ki[s - 1, j]
-                _vehicle_rates(yx, yi, cmd, motors, prm, pp, n, k_stab, kx[s], ki[s], tm, tension, work)
-            for j in range(size):
-                x[j] = x[j] + h / 6.0 * (kx[0, j] + 2.0 * kx[1, j] + 2.0 * kx[2, j] + kx[3, j])
-            for j in range(m):
-                integ[j] = integ[j] + h / 6.0 * (ki[0, j] + 2.0 * ki[1, j] + 2.0 * ki[2, j]
-                                                 + ki[3, j])
-    _vehicle_rates(x, integ, cmd_new, motors, prm, pp, n, k_stab, kx[0], ki[0], tm, tension, work)
-
-
 @functools.cache
 def compiled():
-    """eom compiled by numba for float64 arrays (first call: compile, or load the disk cache)."""
-    import numba  # imported here so that importing qpdrake does not import numba
+    """eom compiled by numba for float64 arrays (first call: compile, or load the disk cache).
+
+    One explicit signature: inputs read-only (so views of Drake's buffers pass without a
+    copy, and writable arrays convert to it), outputs writable, C-contiguous throughout."""
     from numba import types as nt
-    # One explicit signature: inputs read-only (so views of Drake's buffers pass without a
-    # copy, and writable arrays convert to it), outputs writable, C-contiguous throughout.
-    # It also means no caller can trigger a second, silent compilation. The numpy error
-    # model lets 1/0 give inf as it does for AutoDiffXd, so both paths fail alike (below).
     ro, rw = nt.Array(nt.float64, 1, "C", readonly=True), nt.Array(nt.float64, 1, "C")
     signature = nt.void(ro, ro, ro, nt.int64, nt.boolean, nt.float64, rw, rw, rw)
-    names = _jitted_helpers(numba)
-    return numba.njit(signature, cache=True, error_model="numpy")(
-        types.FunctionType(eom.__code__, names, "eom"))
+    return jit.compiled(eom, HELPERS, signature=signature)
 
 
-def _jitted_helpers(numba):
-    """This module's globals with the helpers eom calls replaced by numba-compiled ones."""
-    jit = functools.partial(numba.njit, cache=True, error_model="numpy")
-    names = dict(globals())
-    names["_slots"] = jit(_slots)
-    names["_floor_force"] = jit(types.FunctionType(_floor_force.__code__, names,
-                                                   "_floor_force"))
-    names["eom_hybrid"] = jit(types.FunctionType(eom_hybrid.__code__, names, "eom_hybrid"))
-    return names
-
-
-@functools.cache
-def compiled_pid():
-    """pid compiled by numba for float64 arrays (first call: compile, or load the disk cache)."""
-    import numba
-    from numba import types as nt
-    ro, rw = nt.Array(nt.float64, 1, "C", readonly=True), nt.Array(nt.float64, 1, "C")
-    signature = nt.void(ro, ro, ro, ro, nt.int64, nt.int64, nt.int64, rw, rw)
-    return numba.njit(signature, cache=True, error_model="numpy")(pid)
-
-
-@functools.cache
-def compiled_step():
-    """step_vehicles compiled by numba for float64 arrays, with eom and pid compiled into it.
-
-    It lives in this file because numba's disk cache is invalidated by its own source file
-    only: an edit to eom or pid here also recompiles the stepper that inlines them."""
-    import numba
-    jit = functools.partial(numba.njit, cache=True, error_model="numpy")
-    names = _jitted_helpers(numba)
-    names["eom"] = jit(types.FunctionType(eom.__code__, names, "eom"))
-    names["pid"] = jit(pid)
-    names["_vehicle_rates"] = jit(types.FunctionType(_vehicle_rates.__code__, names,
-                                                     "_vehicle_rates"))
-    return jit(types.FunctionType(step_vehicles.__code__, names, "step_vehicles"))
-
-
-def _python(f):
-    """f as plain Python for AutoDiffXd object arrays: the same code object, with sqrt and
-    atan2 from pydrake.math and ceil taken on the value (a constant shift)."""
-    import math
-    import pydrake.math as drake_math
-
-    def value_ceil(a):
-        return math.ceil(a.value() if hasattr(a, "value") else a)
-
-    names = {**f.__globals__, "sqrt": drake_math.sqrt, "atan2": drake_math.atan2,
-             "ceil": value_ceil}
-    # The helpers f calls see the same names, so they too run on AutoDiffXd.
-    for helper in (_floor_force, eom_hybrid, _slots):
-        names[helper.__name__] = types.FunctionType(helper.__code__, names, helper.__name__)
-    return types.FunctionType(f.__code__, names, f.__name__ + "_python")
-
-
-HYBRID = ("eom_hybrid", "slacken", "retension")
+# What eom calls.
+HELPERS = (_floor_force, eom_hybrid)
 
 
 @functools.cache
 def compiled_hybrid():
-    """{name: numba-compiled function} of HYBRID, for float64 arrays."""
-    import numba
-    jit = functools.partial(numba.njit, cache=True, error_model="numpy")
-    names = _jitted_helpers(numba)
-    for name in ("slacken", "retension"):
-        f = globals()[name]
-        names[name] = jit(types.FunctionType(f.__code__, names, name))
-    return {name: names[name] for name in HYBRID}
+    """eom_hybrid compiled by numba for float64 arrays."""
+    return jit.compiled(eom_hybrid, HELPERS)
 
 
 @functools.cache
 def python_hybrid():
-    """{name: plain-Python function} of HYBRID, for AutoDiffXd object arrays."""
-    return {name: _python(globals()[name]) for name in HYBRID}
+    """eom_hybrid as plain Python, for AutoDiffXd object arrays."""
+    return jit.python(eom_hybrid, HELPERS)
 
 
 @functools.cache
 def python_path():
     """eom as plain Python, for AutoDiffXd object arrays."""
-    return _python(eom)
-
-
-@functools.cache
-def python_pid():
-    """pid as plain Python, for AutoDiffXd object arrays."""
-    return _python(pid)
+    return jit.python(eom, HELPERS)
 
 
 def evaluate(x, u, prm, n, quad_attitudes, k_stab):

@@ -161,7 +161,7 @@ def PayloadQuadsPlant_(T):
             f = kernel.compiled_hybrid() if self._is_float else kernel.python_hybrid()
             dtype = float if self._is_float else object
             xdot, tension = np.empty(len(x), dtype=dtype), np.empty(self.n, dtype=dtype)
-            f["eom_hybrid"](x, u, np.asarray(taut, float), self._env, self._prm, self.n,
+            f(x, u, np.asarray(taut, float), self._env, self._prm, self.n,
                             self._quad_attitudes, self.stabilization_rate, xdot, tension,
                             np.empty(kernel.work_size(self.n), dtype=dtype))
             return xdot, tension

@@ -33,10 +33,13 @@ class PlantState:
     R0: np.ndarray      # payload attitude R_WP, (3, 3)
     v0: np.ndarray      # payload velocity, world, m/s, (3,)
     Omega0: np.ndarray  # payload angular velocity, payload frame, rad/s, (3,)
-    q: np.ndarray       # cable unit vectors, quad -> attachment, world, (n, 3)
-    omega: np.ndarray   # cable angular velocities, world, rad/s, (n, 3), omega_i . q_i = 0
+    q: np.ndarray       # cable unit vectors, quad -> attachment, world, (n, 3); for a slack
+                        # cable r_i = (attachment_i - x_i) / l_i, |r_i| <= 1
+    omega: np.ndarray   # cable angular velocities, world, rad/s, (n, 3), omega_i . q_i = 0;
+                        # for a slack cable r_i' (1/s)
     R: np.ndarray = None      # quad attitudes R_WB_i, (n, 3, 3); None in thrust-vector mode
     Omega: np.ndarray = None  # quad angular velocities, quad frame, rad/s, (n, 3)
+    taut: np.ndarray = None   # cable modes (n bools, True taut); None: every cable taut
 
 
 class StateLayout:
@@ -76,8 +79,20 @@ class StateLayout:
                 out += [f"{label}.{c}" for c in comps]
         return out
 
-    def unpack(self, x):
-        """PlantState from a state vector (normalising rotations and cable directions)."""
+    def _modes(self, taut):
+        """Cable modes as n bools (None: every cable taut)."""
+        if taut is None:
+            return np.ones(self.n, dtype=bool)
+        taut = np.asarray(taut).reshape(-1)
+        if taut.shape != (self.n,):
+            raise ValueError(f"taut: expected {self.n} cable modes, got {taut.shape}")
+        return taut.astype(float) > 0.5
+
+    def unpack(self, x, taut=None):
+        """PlantState from a state vector (normalising rotations and cable directions).
+        ``taut`` (n, default all taut): slack cables' slots are read as r_i and r_i'."""
+        if taut is not None and not self._modes(taut).all():
+            return self._unpack_modes(x, self._modes(taut))
         n = self.n
         s = x[self["q"]].reshape(n, 3)
         norms = np.sqrt(np.sum(s * s, axis=1))
@@ -94,15 +109,35 @@ class StateLayout:
             st.Omega = x[self["Omega"]].reshape(n, 3)
         return st
 
-    def pack(self, st):
-        """State vector (float) from a PlantState; checks shapes and constraints."""
+    def _unpack_modes(self, x, taut):
+        """unpack with some cables slack: those keep r_i and r_i' as stored."""
+        st = self.unpack(x)
+        n = self.n
+        st.q = np.array(st.q)
+        st.omega = np.array(st.omega)
+        st.q[~taut] = x[self["q"]].reshape(n, 3)[~taut]
+        st.omega[~taut] = x[self["omega"]].reshape(n, 3)[~taut]
+        st.taut = taut
+        return st
+
+    def pack(self, st, taut=None):
+        """State vector (float) from a PlantState; checks shapes and constraints. ``taut``
+        (n, or st.taut, default all taut) marks the cables whose slots hold q_i, omega_i;
+        a slack cable's hold r_i (|r_i| <= 1) and r_i'."""
         n = self.n
         x = np.zeros(self.size)
         q = np.asarray(st.q, float).reshape(n, 3)
         omega = np.asarray(st.omega, float).reshape(n, 3)
-        if np.max(np.abs(np.linalg.norm(q, axis=1) - 1)) > 1e-9:
-            raise ValueError("PlantState.q: every cable direction must be a unit vector")
-        if np.max(np.abs(np.sum(q * omega, axis=1))) > 1e-9 * max(1.0, np.max(np.abs(omega))):
+        taut = self._modes(st.taut if taut is None else taut)
+        norms = np.linalg.norm(q, axis=1)
+        if np.max(np.abs(norms[taut] - 1), initial=0.0) > 1e-9:
+            raise ValueError("PlantState.q: every taut cable direction must be a unit vector")
+        if np.any(norms[~taut] > 1 + 1e-9):
+            i = int(np.flatnonzero(~taut & (norms > 1 + 1e-9))[0])
+            raise ValueError(f"PlantState.q[{i}]: a slack cable's r_i = (attachment - quad) / "
+                             f"length must have |r_i| <= 1, got {norms[i]:.6g}")
+        along = np.abs(np.sum(q * omega, axis=1))[taut]
+        if np.max(along, initial=0.0) > 1e-9 * max(1.0, np.max(np.abs(omega))):
             raise ValueError("PlantState.omega: each cable rate must be perpendicular to its q_i")
         x[self["x0"]] = st.x0
         x[self["quat0"]] = quaternion_from_rotation(st.R0)

@@ -25,7 +25,7 @@ Ports (the Vehicles contract, plus what the flight logs):
 import numpy as np
 from pydrake.systems.framework import BasicVector, LeafSystem
 
-from ..model import kernel
+from ..model import kernel, pid_kernel, stepper
 from ..model.plant import PayloadQuadsPlant
 from .mocap import MocapFrames, MocapSettings
 
@@ -35,10 +35,12 @@ class CompiledVehicles(LeafSystem):
 
     params: SystemParams; mocap: MocapSettings; compute_delay_s: when the command read at a
     frame reaches the drones, s after the frame (0 <= delay < frame period); step_s: the
-    largest RK4 step, s.
+    largest RK4 step, s; hybrid: cables may go slack and jerk taut (model.stepper), else
+    they stay taut; floor: a model.floor.FloorContact, or None for none.
     """
 
-    def __init__(self, params, mocap=None, compute_delay_s=0.002, step_s=0.001):
+    def __init__(self, params, mocap=None, compute_delay_s=0.002, step_s=0.001, hybrid=False,
+                 floor=None):
         super().__init__()
         self.params = params
         self.n = n = params.n
@@ -56,20 +58,24 @@ class CompiledVehicles(LeafSystem):
                              f"{step_s!r}")
         self.compute_delay_s, self.step_s = float(compute_delay_s), float(step_s)
         self._prm = kernel.pack_params(params.arrays())
-        self._pp = kernel.pack_pid_params(params.quads)
+        self._pp = pid_kernel.pack_pid_params(params.quads)
         self._k_stab = self._plant.stabilization_rate
         self._motors = np.ones(n)               # simulated drones fly armed throughout
-        self._step = kernel.compiled_step()     # compile or load now, never mid-flight
+        self.hybrid, self.floor = bool(hybrid), floor
+        self._env = floor.env() if floor is not None else np.zeros(kernel.ENV_SIZE)
+        self._step = stepper.compiled_step()     # compile or load now, never mid-flight
         size = self.layout.size
         self._commands = self.DeclareVectorInputPort("commands", 4 * n)
         groups = dict(true_state=size, pid_integrals=3 * n, applied_commands=4 * n,
                       frames=self.frames.size, measured_state=size, cable_tensions=n,
-                      cable_slack_s=n)
+                      cable_slack_s=n, cable_taut=n, cable_jerks=3 * n)
         self._group = {}
         for name, width in groups.items():
             self._group[name] = self.DeclareDiscreteState(BasicVector(np.zeros(width)))
+        # cable_taut: 1 per taut cable, 0 per slack one; cable_jerks: per cable [jerks so far,
+        # largest impulse (N s), time of the last (s)].
         for name in ("measured_state", "true_state", "cable_tensions", "cable_slack_s",
-                     "applied_commands"):
+                     "applied_commands", "cable_taut", "cable_jerks"):
             self.DeclareStateOutputPort(name, self._group[name])
         self.DeclarePeriodicDiscreteUpdateEvent(self.period, 0.0, self._advance)
 
@@ -79,11 +85,15 @@ class CompiledVehicles(LeafSystem):
         """PlantState at rest at hover with the payload's centre of mass at x0 (m)."""
         return self._plant.HoverState(x0)
 
-    def SetState(self, context, state, commands=None):
+    def SetState(self, context, state, commands=None, taut=None):
         """Start from PlantState ``state`` at the context's time: PID integrals zero, every
         mocap frame a measurement of it, the drones holding ``commands`` (4n; default
-        hover thrust, level)."""
-        x = self.layout.pack(state)
+        hover thrust, level); taut (n): the cable modes, all taut by default (a slack cable's
+        slots then hold r_i and r_i', kernel.eom_hybrid)."""
+        taut = np.ones(self.n) if taut is None else np.asarray(taut, float)
+        if not self.hybrid and taut.min() < 1.0:
+            raise ValueError("CompiledVehicles.SetState: slack cables need hybrid=True")
+        x = self.layout.pack(state, taut=taut)
         t = context.get_time()
         frames = self.frames.initial(t, x)
         if commands is None:
@@ -93,8 +103,8 @@ class CompiledVehicles(LeafSystem):
         values = dict(true_state=x, pid_integrals=np.zeros(3 * self.n),
                       applied_commands=np.asarray(commands, float), frames=frames,
                       measured_state=self.frames.estimate_into(frames, np.empty(len(x))),
-                      cable_tensions=self._tensions(x, commands),
-                      cable_slack_s=np.zeros(self.n))
+                      cable_taut=taut, cable_tensions=self._tensions(x, commands, taut),
+                      cable_slack_s=np.zeros(self.n), cable_jerks=np.zeros(3 * self.n))
         for name, value in values.items():
             context.SetDiscreteState(self._group[name], value)
 
@@ -103,21 +113,25 @@ class CompiledVehicles(LeafSystem):
         commands = np.asarray(commands, float)
         context.SetDiscreteState(self._group["applied_commands"], commands)
         x = context.get_discrete_state(self._group["true_state"]).get_value()
-        context.SetDiscreteState(self._group["cable_tensions"], self._tensions(x, commands))
+        taut = context.get_discrete_state(self._group["cable_taut"]).get_value()
+        context.SetDiscreteState(self._group["cable_tensions"],
+                                 self._tensions(x, commands, taut))
 
     def GetState(self, context):
         """The true state at the last frame time as a PlantState."""
-        return self.layout.unpack(context.get_discrete_state(self._group["true_state"])
-                                  .CopyToVector())
+        get = context.get_discrete_state
+        return self.layout.unpack(get(self._group["true_state"]).CopyToVector(),
+                                  taut=get(self._group["cable_taut"]).CopyToVector())
 
-    def _tensions(self, x, commands):
+    def _tensions(self, x, commands, taut):
         """Cable tensions (N) at state x with the PIDs (integrals zero) flying ``commands``."""
         xs, integ = np.array(x, float), np.zeros(3 * self.n)
-        tension, slack = np.empty(self.n), np.zeros(self.n)
+        tension, slack, jerks = np.empty(self.n), np.zeros(self.n), np.zeros(3 * self.n)
         cmd = np.asarray(commands, float)
         # A zero-length period runs no step and evaluates the tensions at the state only.
-        self._step(xs, integ, cmd, cmd, 0.0, 0.0, self.step_s, self._motors, self._prm,
-                   self._pp, self.n, self._k_stab, slack, tension)
+        self._step(xs, integ, cmd, cmd, 0.0, 0.0, self.step_s, self._motors,
+                   np.array(taut, float), self._env, self._prm, self._pp, self.n,
+                   self._k_stab, self.hybrid, slack, jerks, 0.0, tension)
         return tension
 
     # --- the frame --------------------------------------------------------------------------
@@ -128,16 +142,20 @@ class CompiledVehicles(LeafSystem):
         x = get(g["true_state"]).CopyToVector()
         integ = get(g["pid_integrals"]).CopyToVector()
         slack = get(g["cable_slack_s"]).CopyToVector()
+        taut = get(g["cable_taut"]).CopyToVector()
+        jerks = get(g["cable_jerks"]).CopyToVector()
         old = get(g["applied_commands"]).get_value()
         new = np.array(self._commands.Eval(context), float)
         tension = np.empty(self.n)
         self._step(x, integ, old, new, self.compute_delay_s, self.period, self.step_s,
-                   self._motors, self._prm, self._pp, self.n, self._k_stab, slack, tension)
+                   self._motors, taut, self._env, self._prm, self._pp, self.n, self._k_stab,
+                   self.hybrid, slack, jerks, context.get_time(), tension)
         row = self.frames.measure(context.get_time() + self.period, x)
         frames = self.frames.push(get(g["frames"]).get_value(), row)
         measured = self.frames.estimate_into(frames, np.empty(len(x)))
         for name, value in ((g["true_state"], x), (g["pid_integrals"], integ),
                             (g["applied_commands"], new), (g["frames"], frames),
                             (g["measured_state"], measured), (g["cable_tensions"], tension),
-                            (g["cable_slack_s"], slack)):
+                            (g["cable_slack_s"], slack), (g["cable_taut"], taut),
+                            (g["cable_jerks"], jerks)):
             discrete_state.get_mutable_vector(name).SetFromVector(value)

@@ -1,0 +1,83 @@
+"""One function source, two scalar types: the helpers behind every compiled kernel.
+
+The kernels (kernel.py, pid_kernel.py, stepper.py, poses.py, control/ground_kernel.py) are
+plain Python scalar loops. ``compiled`` hands them to numba for float64 arrays, with the
+helpers they call compiled alongside; ``python`` re-creates them as plain Python with the
+math functions taken from pydrake.math, so AutoDiffXd flows through the same code.
+
+numba's disk cache (``cache=True``: nothing compiles on a second start) is keyed on the
+file of the function compiled only. A kernel that compiles in code from other files (the
+stepper inlines eom and the PID) names those files as ``sources``; when any of them
+changes, its cache is dropped before it loads, so a stale copy of an edited equation can
+never run.
+"""
+
+import functools
+import hashlib
+import math
+import types
+from pathlib import Path
+
+
+def _rebind(functions, names, wrap):
+    """Each function re-created on the namespace ``names`` (so its callees are looked up
+    there, among each other), passed through ``wrap``; returns them in order."""
+    out = []
+    for f in functions:
+        g = wrap(types.FunctionType(f.__code__, names, f.__name__))
+        names[f.__name__] = g
+        out.append(g)
+    return out
+
+
+def compiled(entry, helpers=(), sources=(), signature=None):
+    """``entry`` compiled by numba (cache on disk, numpy's error model: 1/0 gives inf as it
+    does for AutoDiffXd), calling numba-compiled copies of ``helpers`` (functions, in any
+    order); ``sources``: other files whose code ends up in the compiled entry."""
+    import numba
+    names = dict(entry.__globals__)
+    for h in helpers:
+        names.update({k: v for k, v in h.__globals__.items() if k not in names})
+    jit = functools.partial(numba.njit, cache=True, error_model="numpy")
+    _rebind(helpers, names, jit)
+    dispatcher = jit(types.FunctionType(entry.__code__, names, entry.__name__))
+    if sources:
+        _drop_stale_cache(dispatcher, [entry.__code__.co_filename, *sources])
+    if signature is not None:
+        dispatcher.compile(signature)
+        dispatcher.disable_compile()    # no caller can trigger a second, silent compilation
+    return dispatcher
+
+
+def _drop_stale_cache(dispatcher, files):
+    """Flush the dispatcher's disk cache when the files it was compiled from changed."""
+    cache = getattr(dispatcher, "_cache", None)
+    if cache is None or not hasattr(cache, "flush"):
+        return
+    digest = hashlib.sha256(b"".join(Path(f).read_bytes() for f in files)).hexdigest()
+    stamp = Path(cache.cache_path) / f"{dispatcher.py_func.__name__}.sources"
+    try:
+        if stamp.exists() and stamp.read_text() == digest:
+            return
+        cache.flush()
+        stamp.parent.mkdir(parents=True, exist_ok=True)
+        stamp.write_text(digest)
+    except OSError:
+        cache.flush()       # a read-only install: recompile rather than trust the cache
+
+
+def python(entry, helpers=()):
+    """``entry`` (and the ``helpers`` it calls) as plain Python for AutoDiffXd object
+    arrays: sqrt, atan2, sin, cos, asin from pydrake.math, ceil taken on the value (a
+    constant shift, so gradients pass)."""
+    import pydrake.math as dm
+
+    def value_ceil(a):
+        return math.ceil(a.value() if hasattr(a, "value") else a)
+
+    names = {**entry.__globals__, "sqrt": dm.sqrt, "atan2": dm.atan2, "sin": dm.sin,
+             "cos": dm.cos, "asin": dm.asin, "ceil": value_ceil}
+    for h in helpers:
+        names.update({k: v for k, v in h.__globals__.items() if k not in names})
+    _rebind(helpers, names, lambda f: f)
+    return types.FunctionType(entry.__code__, names, entry.__name__ + "_python")
