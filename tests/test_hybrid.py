@@ -342,7 +342,7 @@ def test_compiled_stepper_switches_where_drakes_witnesses_do():
 
 
 @pytest.mark.parametrize("stiffness", [
-    (1e3, 1e4),
+    (1e3, 3e3),
     pytest.param((1e3, 1e4, 1e5), marks=pytest.mark.slow),   # ~1 min: Radau at 1e5 N/m
 ])
 def test_stiff_spring_cables_converge_to_the_hybrid_model(stiffness):
@@ -367,10 +367,11 @@ def test_stiff_spring_cables_converge_to_the_hybrid_model(stiffness):
                                  np.zeros((3, 3))), 0.6)
         got = np.vstack([y[:3], y[13:22].reshape(3, 3)])
         errors.append(np.max(np.linalg.norm(got - want, axis=1)))
-    rates = np.log(np.array(errors[:-1]) / errors[1:]) / np.log(10.0)
+    # Order: decades of error per decade of stiffness.
+    rates = np.log10(np.array(errors[:-1]) / errors[1:]) / np.diff(np.log10(stiffness))
     print("spring model: stiffness", stiffness, "max position error (m)", errors,
-          "order per decade", rates)
+          "order", rates)
     # First order in 1/k (measured: x10 per decade of stiffness, 1.2e-6 m at 1e5 N/m).
-    assert errors[0] > errors[1] > errors[2]
-    assert errors[-1] < 2e-5 if len(stiffness) == 2 else errors[-1] < 5e-6
+    assert np.all(np.diff(errors) < 0)
+    assert errors[-1] < (5e-5 if len(stiffness) == 2 else 5e-6)
     assert rates.min() > 0.8
