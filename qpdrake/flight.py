@@ -25,10 +25,14 @@ def make_vehicles(scenario, params):
     """The Vehicles block the scenario names: (system, hardware?)."""
     if scenario.vehicles == "hardware":
         return HardwareVehicles(params, scenario.hardware, scenario.link_rates()), True
-    if scenario.simulation.engine == "compiled":
-        return CompiledVehicles(params, scenario.mocap, scenario.compute_delay_s,
-                                scenario.simulation.step_s), False
-    return make_simulated_vehicles(params, scenario.mocap), False
+    sim = scenario.simulation
+    physics = dict(hybrid=sim.cables == "hybrid",
+                   floor=sim.floor_contact if sim.floor_contact.enabled else None,
+                   floor_z=sim.floor_z)
+    if sim.engine == "compiled":
+        return CompiledVehicles(params, scenario.mocap, scenario.compute_delay_s, sim.step_s,
+                                **physics), False
+    return make_simulated_vehicles(params, scenario.mocap, **physics), False
 
 
 def build_diagram(scenario, gains=None, human=None, extras=None):

@@ -20,6 +20,7 @@ from pydrake.common.yaml import yaml_dump_typed, yaml_load, yaml_load_typed
 from pydrake.systems.analysis import GetIntegrationSchemes, SimulatorConfig
 
 from .design.gains import FollowerGains, GainDesignSettings, LeaderModel
+from .model.floor import FloorContact
 from .model.hover import HoverInfeasibleError, hover_equilibrium
 from .pilot.human_input import Waypoint, waypoint_trajectory
 from .link.mavwire import LinkConfigError
@@ -94,6 +95,7 @@ class PilotInput:
 
 
 ENGINES = ("compiled", "drake")
+CABLE_MODELS = ("taut", "hybrid")
 
 
 @dataclass
@@ -115,6 +117,14 @@ class SimulationSettings:
     engine: str = "compiled"
     # Largest RK4 step of the compiled engine, s.
     step_s: float = 0.002
+    # Cable model: "taut" (the reduced model; a cable slack longer than max_slack_s is a
+    # crash) or "hybrid" (cables go slack and jerk taut, docs/dynamics.md).
+    cables: str = "taut"
+    # Contact with the floor at floor_z (model/floor.py); with it on, touching the floor is
+    # no crash, landing faster than max_touchdown_speed is.
+    floor_contact: FloorContact = field(default_factory=lambda: FloorContact(enabled=False))
+    # With floor contact on: the fastest a body may land, m/s.
+    max_touchdown_speed: float = 1.0
     # Sample period of the logs, s.
     log_period: float = 0.01
     # Height of the floor, m: a quad or the payload below it has crashed.
@@ -217,6 +227,16 @@ class Scenario:
         if self.mocap.latency_frames < 0:
             raise ScenarioError("mocap.latency_frames: must be >= 0, got "
                                 f"{self.mocap.latency_frames!r}")
+        if sim.cables not in CABLE_MODELS:
+            raise ScenarioError(f"simulation.cables: expected one of {', '.join(CABLE_MODELS)}, "
+                                f"got {sim.cables!r}")
+        try:
+            sim.floor_contact.validate("simulation.floor_contact")
+        except ValueError as e:
+            raise ScenarioError(str(e)) from None
+        if not sim.max_touchdown_speed > 0:
+            raise ScenarioError("simulation.max_touchdown_speed: must be positive, got "
+                                f"{sim.max_touchdown_speed!r}")
         if sim.engine not in ENGINES:
             raise ScenarioError(f"simulation.engine: expected one of {', '.join(ENGINES)}, got "
                                 f"{sim.engine!r}")

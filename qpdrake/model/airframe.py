@@ -8,11 +8,11 @@ from .attitude_pid import AttitudePid
 from .plant import PayloadQuadsPlant
 
 
-def add_plant_and_pids(builder, params):
+def add_plant_and_pids(builder, params, **physics):
     """Add the plant and the onboard attitude PIDs (reading their own IMU: the true state)
     to ``builder``, wired together; returns (plant, pid). The PID's ``commands`` input is
-    left open."""
-    plant = builder.AddNamedSystem("plant", PayloadQuadsPlant(params))
+    left open. ``physics``: PayloadQuadsPlant's hybrid, floor and floor_z."""
+    plant = builder.AddNamedSystem("plant", PayloadQuadsPlant(params, **physics))
     pid = builder.AddNamedSystem("attitude_pid", AttitudePid(params.quads))
     builder.Connect(pid.GetOutputPort("thrust_moment"), plant.get_input_port())
     builder.Connect(plant.GetOutputPort("state"), pid.GetInputPort("plant_state"))

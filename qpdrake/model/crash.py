@@ -20,7 +20,8 @@ class CrashRules:
     slack (0: not at all).
     """
 
-    def __init__(self, params, layout, floor_z=None, tilt_margin_deg=None, max_slack_s=0.0):
+    def __init__(self, params, layout, floor_z=None, tilt_margin_deg=None, max_slack_s=0.0,
+                 floor_depth=0.0):
         self._p = params.arrays()
         self.layout = layout
         self.n = params.n
@@ -29,6 +30,9 @@ class CrashRules:
         self._frame = np.empty(poses.frame_size(self.n))
         self._measure = poses.compiled()[0]
         self.floor_z = floor_z
+        # How far below floor_z a body may be (m): 0 without floor contact; with it, the
+        # depth a body sinks landing at the fastest allowed speed (FloorContact.crash_depth).
+        self.floor_depth = float(floor_depth)
         self._cos_max_tilt = None if tilt_margin_deg is None else np.cos(np.radians(
             [q.max_tilt_deg + tilt_margin_deg for q in params.quads]))
         self.max_slack_s = float(max_slack_s)
@@ -46,10 +50,12 @@ class CrashRules:
         body = self._frame.reshape(self.n + 1, poses.FRAME_PER_BODY)
         if self.floor_z is not None:
             z = body[:, 2]
-            if z[0] < self.floor_z:
-                return f"payload below the floor (z = {z[0]:.3f} m)"
-            for i in np.flatnonzero(z[1:] < self.floor_z):
-                return f"quad {i} below the floor (z = {z[i + 1]:.3f} m)"
+            limit = self.floor_z - self.floor_depth
+            what = "hit the floor too fast, sank to" if self.floor_depth > 0 else "below the floor,"
+            if z[0] < limit:
+                return f"payload {what} z = {z[0]:.4f} m"
+            for i in np.flatnonzero(z[1:] < limit):
+                return f"quad {i} {what} z = {z[i + 1]:.4f} m"
         if self._cos_max_tilt is not None:
             # The thrust axis' vertical component R_i[2, 2] from the quaternion.
             w, a, b, c = body[1:, 3], body[1:, 4], body[1:, 5], body[1:, 6]

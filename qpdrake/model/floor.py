@@ -6,6 +6,9 @@ the weight it carries, so every body sinks the same small ``sink_m`` at rest wha
 mass, critically damped at ``damping_ratio`` 1, with Coulomb friction smoothed below
 ``slip_speed``. Penetration is ``sink_m`` at rest and about v / sqrt(g / sink_m) while a
 body lands at v (3 mm at 1 m/s with the default 0.1 mm).
+
+A body that sinks deeper than ``crash_depth(max_speed)`` has hit the floor faster than
+max_speed: the crash rules judge touchdowns by depth, from positions alone.
 """
 
 from dataclasses import dataclass
@@ -17,12 +20,10 @@ from . import kernel
 
 @dataclass
 class FloorContact:
-    """A floor at height ``z``, and how it holds what rests on it."""
+    """How the floor holds what rests on it (its height is the simulation's floor_z)."""
 
-    # True: the floor holds bodies up; False: no floor (bodies fall through it).
+    # True: the floor holds bodies up; False: no contact (bodies pass through it).
     enabled: bool = True
-    # Height of the floor, m, world z.
-    z: float = 0.0
     # How far a body sinks into the floor at rest under its own weight, m.
     sink_m: float = 1e-4
     # Damping of the contact relative to critical (1: no bounce), no unit.
@@ -40,14 +41,18 @@ class FloorContact:
                                  f"{getattr(self, name)!r}")
         if not self.friction >= 0:
             raise ValueError(f"{prefix}.friction: must be >= 0, got {self.friction!r}")
-        if not np.isfinite(self.z):
-            raise ValueError(f"{prefix}.z: must be finite, got {self.z!r}")
         return self
 
-    def env(self):
-        """The kernel's env vector (kernel.ENV_SIZE layout)."""
+    def env(self, z):
+        """The kernel's env vector (kernel.ENV_SIZE layout) for a floor at height z (m)."""
         self.validate()
-        out = np.array([1.0 if self.enabled else 0.0, self.z, self.sink_m, self.damping_ratio,
-                        self.friction, self.slip_speed])
+        if not np.isfinite(z):
+            raise ValueError(f"floor_z: must be finite, got {z!r}")
+        out = np.array([1.0 if self.enabled else 0.0, float(z), self.sink_m,
+                        self.damping_ratio, self.friction, self.slip_speed])
         assert len(out) == kernel.ENV_SIZE
         return out
+
+    def crash_depth(self, max_speed, g=9.81):
+        """How deep (m) a body sinks when it lands at max_speed (m/s): v / sqrt(g / sink)."""
+        return float(max_speed) * np.sqrt(self.sink_m / g) + self.sink_m

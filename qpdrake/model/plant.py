@@ -35,7 +35,7 @@ def PayloadQuadsPlant_(T):
         """n quads + cables + rigid payload (see the module docstring for ports)."""
 
         def _construct(self, params, input_mode="thrust_moment", stabilization_rate=10.0,
-                       hybrid=False, floor=None, converter=None):
+                       hybrid=False, floor=None, floor_z=0.0, converter=None):
             LeafSystem_[T].__init__(self, converter)
             if input_mode not in INPUT_MODES:
                 raise ValueError(f"input_mode: expected one of {INPUT_MODES}, got {input_mode!r}")
@@ -58,15 +58,18 @@ def PayloadQuadsPlant_(T):
                 # Compile (or load numba's disk cache) now, while the plant is built, never
                 # in the first step of a realtime loop (hwsim would stall at take-off).
                 kernel.compiled()
+                if hybrid or floor is not None:
+                    kernel.compiled_hybrid()
             self._xdot = np.empty(self.layout.size)
             self._tension = np.empty(n)
             self._kernel_args = (self._prm, n, self._quad_attitudes, self.stabilization_rate,
                                  self._xdot, self._tension, np.empty(kernel.work_size(n)))
             self.DeclareContinuousState(self.layout.size)
             # hybrid: cables may go slack and jerk taut again (model/hybrid.py); floor: a
-            # FloorContact (model/floor.py) or None. Neither: today's taut model exactly.
-            self.hybrid, self.floor = bool(hybrid), floor
-            self._env = floor.env() if floor is not None else np.zeros(kernel.ENV_SIZE)
+            # FloorContact (model/floor.py) or None, at height floor_z (m). Neither:
+            # today's taut model exactly.
+            self.hybrid, self.floor, self.floor_z = bool(hybrid), floor, float(floor_z)
+            self._env = floor.env(floor_z) if floor is not None else np.zeros(kernel.ENV_SIZE)
             self._all_taut = np.ones(n)
             self._cables = HybridCables(self) if self.hybrid else None
             width = 4 if input_mode == "thrust_moment" else 3
@@ -96,7 +99,7 @@ def PayloadQuadsPlant_(T):
 
         def _construct_copy(self, other, converter=None):
             Impl._construct(self, other.params, other.input_mode, other.stabilization_rate,
-                            other.hybrid, other.floor, converter=converter)
+                            other.hybrid, other.floor, other.floor_z, converter=converter)
 
         # --- state access -------------------------------------------------
 
@@ -141,7 +144,7 @@ def PayloadQuadsPlant_(T):
 
         def _run_kernel(self, context):
             """(xdot, T_i in N) at the context's state and input, from kernel.eom."""
-            if self.hybrid or self.floor is not None:
+            if (self.hybrid or self.floor is not None) and not self._is_float:
                 x, u = self._x(context), self._u_port.Eval(context)
                 return self._hybrid_kernel(x, u, self.taut(context))
             if not self._is_float:
@@ -152,8 +155,14 @@ def PayloadQuadsPlant_(T):
             u = self.EvalVectorInput(context, self._u_index)
             if u is None:
                 self._u_port.Eval(context)  # raises Drake's "not connected" error
-            kernel.compiled()(context.get_continuous_state_vector().get_value(), u.get_value(),
-                              *self._kernel_args)
+            x = context.get_continuous_state_vector().get_value()
+            if self.hybrid or self.floor is not None:
+                # Same buffers as the taut path: no allocation per evaluation.
+                kernel.compiled_hybrid()(x, u.get_value(), self.taut(context), self._env,
+                                         self._prm, self.n, self._quad_attitudes,
+                                         self.stabilization_rate, *self._kernel_args[4:])
+            else:
+                kernel.compiled()(x, u.get_value(), *self._kernel_args)
             return self._xdot, self._tension
 
         def _hybrid_kernel(self, x, u, taut):
@@ -161,9 +170,9 @@ def PayloadQuadsPlant_(T):
             f = kernel.compiled_hybrid() if self._is_float else kernel.python_hybrid()
             dtype = float if self._is_float else object
             xdot, tension = np.empty(len(x), dtype=dtype), np.empty(self.n, dtype=dtype)
-            f(x, u, np.asarray(taut, float), self._env, self._prm, self.n,
-                            self._quad_attitudes, self.stabilization_rate, xdot, tension,
-                            np.empty(kernel.work_size(self.n), dtype=dtype))
+            f(x, u, np.asarray(taut, float), self._env, self._prm, self.n, self._quad_attitudes,
+              self.stabilization_rate, xdot, tension,
+              np.empty(kernel.work_size(self.n), dtype=dtype))
             return xdot, tension
 
         def DoGetWitnessFunctions(self, context):

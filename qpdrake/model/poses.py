@@ -42,7 +42,8 @@ def _rotation(f, k, R):
 
 def measure(x, rho, length, n, frame):
     """Fill ``frame`` with the true poses of state x (StateLayout with quad attitudes):
-    the payload's, and each quad's at x_i = x0 + R0 rho_i - l_i q_i (rho (3n), m; l (n), m)."""
+    the payload's, and each quad's at x_i = x0 + R0 rho_i - l_i q_i (rho (3n), m; l (n), m),
+    whichever mode each cable is in (a slack cable's slot holds r_i, |r_i| < 1)."""
     iquat0 = 3 + 3 * n
     R0 = np.empty(9)
     _rotation(x, iquat0, R0)
@@ -52,7 +53,9 @@ def measure(x, rho, length, n, frame):
         frame[3 + a] = x[iquat0 + a]
     for i in range(n):
         sx, sy, sz = x[3 + 3 * i], x[4 + 3 * i], x[5 + 3 * i]
-        inv = 1.0 / sqrt(sx * sx + sy * sy + sz * sz)
+        # A taut cable's q_i is unit (normalised here), a slack one's r_i shorter: either
+        # way the quad sits at attachment - l_i * (the slot scaled to at most unit length).
+        inv = 1.0 / max(sqrt(sx * sx + sy * sy + sz * sz), 1.0)
         b = FRAME_PER_BODY * (i + 1)
         for a in range(3):
             r = R0[3 * a] * rho[3 * i] + R0[3 * a + 1] * rho[3 * i + 1] + R0[3 * a + 2] * rho[

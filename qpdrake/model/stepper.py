@@ -105,10 +105,13 @@ def _fly(x, integ, cmd, span, h_max, motors, taut, env, prm, pp, n, k_stab, hybr
     t1 = np.empty(n)
     h_nom = span / int(ceil(span / h_max - 1e-9))
     t = 0.0
+    have_k1 = False     # a hybrid step's end rates are the next step's first stage
     while t < span - 1e-12:
         h = min(h_nom, span - t)
-        _rates(x, integ, cmd, motors, taut, env, prm, pp, n, k_stab, k1x, k1i, tm, tension,
-               work)
+        if not have_k1:
+            _rates(x, integ, cmd, motors, taut, env, prm, pp, n, k_stab, k1x, k1i, tm,
+                   tension, work)
+        have_k1 = False
         if not hybrid:
             for i in range(n):
                 slack[i] = slack[i] + h if tension[i] < 0.0 else 0.0
@@ -144,6 +147,12 @@ def _fly(x, integ, cmd, span, h_max, motors, taut, env, prm, pp, n, k_stab, hybr
             if fired.any():
                 _switch(x, cmd, motors, integ, taut, env, prm, pp, n, k_stab, fired,
                         t0 + t + h, jerks, nx, ni, tm, tension, work)
+            else:
+                for j in range(size):
+                    k1x[j] = nx[j]
+                for j in range(m):
+                    k1i[j] = ni[j]
+                have_k1 = True
         else:
             for j in range(size):
                 x[j] = x1[j]

@@ -36,11 +36,12 @@ class CompiledVehicles(LeafSystem):
     params: SystemParams; mocap: MocapSettings; compute_delay_s: when the command read at a
     frame reaches the drones, s after the frame (0 <= delay < frame period); step_s: the
     largest RK4 step, s; hybrid: cables may go slack and jerk taut (model.stepper), else
-    they stay taut; floor: a model.floor.FloorContact, or None for none.
+    they stay taut; floor: a model.floor.FloorContact, or None for none; floor_z: its
+    height, m.
     """
 
     def __init__(self, params, mocap=None, compute_delay_s=0.002, step_s=0.001, hybrid=False,
-                 floor=None):
+                 floor=None, floor_z=0.0):
         super().__init__()
         self.params = params
         self.n = n = params.n
@@ -62,7 +63,7 @@ class CompiledVehicles(LeafSystem):
         self._k_stab = self._plant.stabilization_rate
         self._motors = np.ones(n)               # simulated drones fly armed throughout
         self.hybrid, self.floor = bool(hybrid), floor
-        self._env = floor.env() if floor is not None else np.zeros(kernel.ENV_SIZE)
+        self._env = floor.env(floor_z) if floor is not None else np.zeros(kernel.ENV_SIZE)
         self._step = stepper.compiled_step()     # compile or load now, never mid-flight
         size = self.layout.size
         self._commands = self.DeclareVectorInputPort("commands", 4 * n)

@@ -10,8 +10,11 @@ from ..model import dynamics
 from ..design.controllability import collinear_spin_axis
 
 
-def performance(layout, params, states):
+def performance(layout, params, states, modes=None):
     """Psi_q (k, n), Psi_R0 (k,), quad positions (k, n, 3), tilt (k, n) in deg from true states.
+
+    modes (k, n; 1 taut, 0 slack) read slack cables' slots as r_i (their quads' positions
+    are then right; their Psi_q is that of the direction to the quad, 1 - |r_i| short).
 
     For a payload with an uncontrollable spin (a rod), Psi_R0 measures only the
     attitude the cables can correct: with a the rod's axis, Psi_R0 = 1 - a . R0 a
@@ -20,8 +23,8 @@ def performance(layout, params, states):
     p = params.arrays()
     axis = collinear_spin_axis(params.arrays()["rho"])
     psi_q, psi_R, xq, tilt = [], [], [], []
-    for x in states:
-        st = layout.unpack(x)
+    for k, x in enumerate(states):
+        st = layout.unpack(x, None if modes is None else modes[k])
         psi_q.append(1.0 + st.q[:, 2])
         if axis is None:
             psi_R.append(0.5 * (3.0 - np.trace(st.R0)))
@@ -35,7 +38,8 @@ def performance(layout, params, states):
 def flight_metrics(layout, params, logs, info):
     """metrics.json's content (names and units in docs/outputs.md)."""
     t, X = logs["true_state"]
-    psi_q, psi_R, xq, tilt = performance(layout, params, X)
+    modes = logs["cable_taut"][1] if "cable_taut" in logs else None
+    psi_q, psi_R, xq, tilt = performance(layout, params, X, modes)
     t_tension, tension = logs["tension"]
     last = t >= (t[-1] - 1.0)
     offsets = [(xq[:, i] - xq[:, 0]).mean(axis=0).tolist() for i in range(1, params.n)]
@@ -57,4 +61,20 @@ def flight_metrics(layout, params, logs, info):
         payload_error_note=None if axis is None else (
             f"the payload's spin about its axis {np.round(axis, 6).tolist()} is "
             "uncontrollable (collinear attachment points) and excluded: Psi_R0 = 1 - a . R0 a"),
+        **cable_metrics(t, modes, logs.get("cable_jerks")),
     )
+
+
+def cable_metrics(t, modes, jerks):
+    """Slack time and jerks per cable (hybrid cables; empty otherwise): slack_time_s (s,
+    sampled at the log rate), jerks (count), largest jerk impulse (N s), last jerk time (s)."""
+    if modes is None:
+        return {}
+    dt = np.diff(t, prepend=t[0])
+    out = dict(slack_time_s=[float(v) for v in ((modes < 0.5) * dt[:, None]).sum(axis=0)])
+    if jerks is not None:
+        last = jerks[1][-1].reshape(-1, 3)
+        out.update(jerks=[int(c) for c in last[:, 0]],
+                   max_jerk_impulse_Ns=[float(v) for v in last[:, 1]],
+                   last_jerk_time_s=[float(v) if c > 0 else None for c, v in last[:, [0, 2]]])
+    return out

@@ -19,9 +19,14 @@ class CrashMonitor:
 
     def __init__(self, flight, settings, progress=None):
         self.flight, self.settings, self.progress = flight, settings, progress
+        contact = settings.floor_contact
         self.rules = CrashRules(flight.params, flight.layout, floor_z=settings.floor_z,
                                 tilt_margin_deg=settings.tilt_margin_deg,
-                                max_slack_s=settings.max_slack_s)
+                                max_slack_s=settings.max_slack_s,
+                                floor_depth=contact.crash_depth(settings.max_touchdown_speed)
+                                if contact.enabled else 0.0)
+        # Hybrid cables model slack (take-off, landing): it is physics, not a crash.
+        self._judge_slack = settings.cables != "hybrid"
         self._last_check = -float("inf")
         self.reason, self.time = None, None
 
@@ -37,7 +42,9 @@ class CrashMonitor:
         vehicles = self.flight.vehicles
         vc = vehicles.GetMyContextFromRoot(root)
         why = self.rules.check_state(vehicles.GetOutputPort("true_state").Eval(vc))
-        if why is None and vehicles.HasOutputPort("cable_slack_s"):
+        if not self._judge_slack:
+            pass
+        elif why is None and vehicles.HasOutputPort("cable_slack_s"):
             # The compiled vehicles time each slack spell at every RK4 step themselves.
             why = self.rules.check_slack_durations(
                 vehicles.GetOutputPort("cable_slack_s").Eval(vc))

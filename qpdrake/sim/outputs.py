@@ -32,8 +32,9 @@ def _plots(folder, params, layout, logs):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     t, X = logs["true_state"]
-    psi_q, psi_R, xq, _ = performance(layout, params, X)
-    states = [layout.unpack(x) for x in X]
+    modes = logs["cable_taut"][1] if "cable_taut" in logs else None
+    psi_q, psi_R, xq, _ = performance(layout, params, X, modes)
+    states = [layout.unpack(x, None if modes is None else modes[k]) for k, x in enumerate(X)]
     n = params.n
     names = ["leader"] + [f"follower {i}" for i in range(1, n)]
     fig, ax = plt.subplots(3, 1, figsize=(9, 8), sharex=True, constrained_layout=True)
@@ -92,11 +93,13 @@ def write_outputs(folder, scenario_name, flight, logs, info, replay=True):
         if key in info:
             metrics[key] = info[key]
     t, X = logs["true_state"]
-    psi_q, psi_R, _, _ = performance(layout, flight.params, X)
+    modes = logs["cable_taut"][1] if "cable_taut" in logs else None
+    psi_q, psi_R, _, _ = performance(layout, flight.params, X, modes)
     arrays = dict(t=t, true_state=X, state_names=np.array(layout.names()), psi_q=psi_q,
                   psi_R0=psi_R)
-    for name in ("measured_state", "tension", "commands", "link_health"):
-        if name in logs:                 # link_health: on hardware only
+    for name in ("measured_state", "tension", "commands", "link_health", "cable_taut",
+                 "cable_jerks"):
+        if name in logs:                 # link_health: on hardware only; cable_*: hybrid
             arrays[f"{name}_t"], arrays[name] = logs[name]
     if "link_health" in logs:
         arrays["link_health_names"] = np.array(flight.vehicles.health_names())
@@ -104,7 +107,8 @@ def write_outputs(folder, scenario_name, flight, logs, info, replay=True):
     _plots(folder, flight.params, layout, logs)
     if replay:
         from .replay import write_replay_html
-        write_replay_html(os.path.join(folder, "replay.html"), flight.params, layout, t, X)
+        write_replay_html(os.path.join(folder, "replay.html"), flight.params, layout, t, X,
+                          modes=modes)
     message = write_diagram_picture(flight.diagram, folder)
     if message:
         metrics["diagram_note"] = message

@@ -69,8 +69,9 @@ def frame_camera(points):
     return target + distance * direction / np.linalg.norm(direction), target
 
 
-def write_replay_html(path, params, layout, times, states, frame_rate=30.0):
-    """Write the replay to ``path``; ``states`` is (len(times), layout.size). The camera
+def write_replay_html(path, params, layout, times, states, frame_rate=30.0, modes=None):
+    """Write the replay to ``path``; ``states`` is (len(times), layout.size), ``modes`` the
+    cable modes beside them (hybrid cables; None: all taut). The camera
     starts framed on the flight (frame_camera of every body's path); returns its
     (position, target), world m."""
     p = params.arrays()
@@ -79,8 +80,9 @@ def write_replay_html(path, params, layout, times, states, frame_rate=30.0):
         add_geometry(meshcat, params)
         stride = max(1, len(times) // 200)
         bodies = []
-        for x in states[::stride]:
-            st = layout.unpack(x)
+        unpack = (lambda k: layout.unpack(states[k], None if modes is None else modes[k]))
+        for k in range(0, len(states), stride):
+            st = unpack(k)
             bodies += [st.x0[None], dynamics.quad_positions(p, st)]
         camera = frame_camera(np.vstack(bodies))
         meshcat.SetCameraPose(*camera)
@@ -90,7 +92,7 @@ def write_replay_html(path, params, layout, times, states, frame_rate=30.0):
             k = min(int(np.searchsorted(times, t)), len(times) - 1)
             pose_bodies(lambda path, X: animation.SetTransform(frame, path, X),
                         lambda path, prop, v: animation.SetProperty(frame, path, prop, v),
-                        p, layout.unpack(states[k]))
+                        p, unpack(k))
         meshcat.SetAnimation(animation)
         with open(path, "w") as f:
             f.write(meshcat.StaticHtml())

@@ -81,6 +81,10 @@ def assemble_flight(scenario, params, gains, vehicles, hardware=False, human=Non
         commands=LogVectorOutput(vehicles.GetOutputPort("applied_commands") if compiled
                                  else (link or mux).get_output_port(), builder, period),
     )
+    # Cable modes and jerks, where the vehicles have them (hybrid cables).
+    for name in ("cable_taut", "cable_jerks"):
+        if vehicles.HasOutputPort(name):
+            loggers[name] = LogVectorOutput(vehicles.GetOutputPort(name), builder, period)
     if hardware:
         loggers["link_health"] = LogVectorOutput(vehicles.GetOutputPort("link_health"), builder,
                                                  period)
@@ -105,6 +109,8 @@ def run_simulation(flight, scenario, progress=True, initial_state=None, realtime
     sim_settings = scenario.simulation
     simulator = Simulator(flight.diagram)
     ApplySimulatorConfig(sim_settings.simulator_config, simulator)
+    # Witness functions (hybrid cables) isolate their instants to the context's accuracy.
+    simulator.get_mutable_context().SetAccuracy(sim_settings.simulator_config.accuracy)
     simulator.set_target_realtime_rate(realtime_rate)
     context = simulator.get_mutable_context()
     plant = flight.plant

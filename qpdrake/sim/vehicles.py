@@ -16,16 +16,22 @@ from ..model.airframe import add_plant_and_pids
 from .mocap import MocapEstimator, MocapSettings
 
 
-def make_simulated_vehicles(params, mocap=None):
-    """Build the simulated Vehicles Diagram (ports in the module docstring)."""
+def make_simulated_vehicles(params, mocap=None, hybrid=False, floor=None, floor_z=0.0):
+    """Build the simulated Vehicles Diagram (ports in the module docstring); hybrid, floor
+    and floor_z as PayloadQuadsPlant takes them. A hybrid plant adds the outputs
+    ``cable_taut`` and ``cable_jerks`` (model/hybrid.py)."""
     builder = DiagramBuilder()
-    plant, pid = add_plant_and_pids(builder, params)
+    plant, pid = add_plant_and_pids(builder, params, hybrid=hybrid, floor=floor,
+                                    floor_z=floor_z)
     estimator = builder.AddNamedSystem("mocap", MocapEstimator(params, mocap or MocapSettings()))
     builder.Connect(plant.GetOutputPort("state"), estimator.GetInputPort("true_state"))
     builder.ExportInput(pid.GetInputPort("commands"), "commands")
     builder.ExportOutput(estimator.GetOutputPort("measured_state"), "measured_state")
     builder.ExportOutput(plant.GetOutputPort("state"), "true_state")
     builder.ExportOutput(plant.GetOutputPort("cable_tensions"), "cable_tensions")
+    if hybrid:
+        for name in ("cable_taut", "cable_jerks"):
+            builder.ExportOutput(plant.GetOutputPort(name), name)
     diagram = builder.Build()
     diagram.set_name("vehicles")
     return diagram

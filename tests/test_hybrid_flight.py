@@ -1,0 +1,75 @@
+"""Hybrid cables and the floor in a scenario: the fields, both engines, logs, metrics and
+the crash rules with floor contact."""
+
+import numpy as np
+import pytest
+
+from qpdrake.design.analysis import resolve_gains
+from qpdrake.flight import fly
+from qpdrake.model.crash import CrashRules
+from qpdrake.model.floor import FloorContact
+from qpdrake.model.presets import paper_triangle_system
+from qpdrake.model.state import StateLayout
+from qpdrake.scenario import DEFAULT_SCENARIO_FILE, ScenarioError, load_scenario
+from qpdrake.sim.metrics import flight_metrics
+
+HYBRID = "cables: hybrid, floor_contact: {enabled: true}"
+
+
+@pytest.mark.parametrize("text, message", [
+    ("{simulation: {cables: loose}}", r"simulation\.cables: expected one of taut, hybrid"),
+    ("{simulation: {floor_contact: {sink_m: 0}}}",
+     r"simulation\.floor_contact\.sink_m: must be positive"),
+    ("{simulation: {floor_contact: {friction: -1}}}",
+     r"simulation\.floor_contact\.friction: must be >= 0"),
+    ("{simulation: {max_touchdown_speed: 0}}",
+     r"simulation\.max_touchdown_speed: must be positive"),
+])
+def test_bad_cable_and_floor_fields_are_named(text, message):
+    with pytest.raises(ScenarioError, match=message):
+        load_scenario(DEFAULT_SCENARIO_FILE, "two_quad_rod", text)
+
+
+def test_hybrid_flight_agrees_with_the_taut_one_when_nothing_goes_slack():
+    """The triangle's flight never slackens a cable nor touches the floor: with hybrid
+    cables and floor contact on it flies as with the taut model, on both engines, and its
+    metrics report the cables' slack time and jerks (none)."""
+    results = {}
+    for engine in ("compiled", "drake"):
+        for physics in ("", HYBRID):
+            scenario = load_scenario(
+                DEFAULT_SCENARIO_FILE, "three_quad_triangle",
+                f"{{simulation: {{duration: 6.0, engine: {engine}"
+                f"{', ' + physics if physics else ''}}}}}")
+            params = scenario.system.build()
+            gains, _ = resolve_gains(scenario, params)
+            flight, logs, info = fly(scenario, gains=gains, progress=False)
+            assert not info["crashed"], info["crash_reason"]
+            results[engine, bool(physics)] = (logs, flight_metrics(flight.layout, params,
+                                                                   logs, info))
+    for engine in ("compiled", "drake"):
+        (la, ma), (lb, mb) = results[engine, False], results[engine, True]
+        assert "cable_taut" in lb
+        assert "cable_taut" not in la or la["cable_taut"][1].min() == 1.0
+        assert mb["slack_time_s"] == [0.0, 0.0, 0.0] and mb["jerks"] == [0, 0, 0]
+        # Same flight: the floor is never reached and no cable switches.
+        np.testing.assert_allclose(lb["true_state"][1], la["true_state"][1], atol=1e-9)
+
+
+def test_floor_contact_makes_touching_no_crash_but_a_hard_landing_one():
+    params = paper_triangle_system()
+    layout = StateLayout(params.n, quad_attitudes=True)
+    contact = FloorContact()
+    depth = contact.crash_depth(1.0)
+    assert 2e-3 < depth < 5e-3                  # ~3 mm: a 1 m/s landing on a 0.1 mm sink
+    soft = CrashRules(params, layout, floor_z=0.0, floor_depth=depth)
+    hard = CrashRules(params, layout, floor_z=0.0)
+    from qpdrake.model.plant import PayloadQuadsPlant
+    st = PayloadQuadsPlant(params).HoverState(x0=[0.0, 0.0, 0.0])
+    low = min(params.arrays()["rho"][:, 2])
+    for sink, crashes_soft in ((0.5 * depth, False), (2.0 * depth, True)):
+        st.x0 = np.array([0.0, 0.0, -low - sink])
+        x = layout.pack(st)
+        assert (soft.check_state(x) is not None) == crashes_soft
+        assert hard.check_state(x) is not None           # without contact: below the floor
+    assert "too fast" in soft.check_state(layout.pack(st))
