@@ -39,10 +39,12 @@ class HybridCables:
         self._tension_witness, self._length_witness = [], []
         if not plant._is_float:
             return          # AutoDiffXd copies linearize one mode; they never switch
+        # The output port's cache: one kernel call serves every cable's tension witness.
+        tensions = plant.GetOutputPort("cable_tensions")
         for i in range(n):
             self._tension_witness.append(plant.MakeWitnessFunction(
                 f"cable {i} tension", WitnessFunctionDirection.kPositiveThenNonPositive,
-                lambda context, i=i: float(plant._run_kernel(context)[1][i]),
+                lambda context, i=i: float(tensions.Eval(context)[i]),
                 UnrestrictedUpdateEvent(lambda context, event, state, i=i:
                                         self._slacken(context, state, i))))
             self._length_witness.append(plant.MakeWitnessFunction(

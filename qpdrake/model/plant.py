@@ -71,7 +71,7 @@ def PayloadQuadsPlant_(T):
             self.hybrid, self.floor, self.floor_z = bool(hybrid), floor, float(floor_z)
             self._env = floor.env(floor_z) if floor is not None else np.zeros(kernel.ENV_SIZE)
             self._all_taut = np.ones(n)
-            self._cables = HybridCables(self) if self.hybrid else None
+            self._cables = None         # HybridCables, once the ports below exist
             width = 4 if input_mode == "thrust_moment" else 3
             # [f_i, M_i] per quad (N, N m body) or u_i per quad (N, world).
             self._u_port = self.DeclareVectorInputPort(input_mode, width * n)
@@ -96,6 +96,8 @@ def PayloadQuadsPlant_(T):
             # Total mechanical energy E (J), docs/dynamics.md.
             self.DeclareVectorOutputPort("energy", 1, self._calc_energy,
                                          prerequisites_of_calc=state_only)
+            if self.hybrid:
+                self._cables = HybridCables(self)
 
         def _construct_copy(self, other, converter=None):
             Impl._construct(self, other.params, other.input_mode, other.stabilization_rate,
