@@ -178,6 +178,21 @@ class Scenario:
         return LinkRates(command_rate_hz=self.command_rate_hz,
                          compute_delay_s=self.compute_delay_s, mocap_rate_hz=self.mocap.rate_hz)
 
+    def _check_start_above_floor(self, params):
+        """The flight starts hovering at the first waypoint (or the target): its payload's
+        lowest point and every quad must be above the floor."""
+        start = np.asarray(self.pilot.waypoints[0].position if self.pilot.waypoints
+                           else self.target, float)
+        a = params.arrays()
+        lowest = start[2] + a["rho"][:, 2].min()
+        where = "pilot.waypoints[0].position" if self.pilot.waypoints else "target"
+        floor = self.simulation.floor_z
+        if lowest < floor:
+            raise ScenarioError(
+                f"simulation.floor_z: the floor ({floor} m) is above the payload's start: the "
+                f"flight starts hovering at {where} = {start.tolist()}, its lowest point at "
+                f"z = {lowest:.3f} m")
+
     def validate(self):
         """Check the fields a run depends on; returns self."""
         if self.thrust_map not in ("small_angle", "exact"):
@@ -263,6 +278,7 @@ class Scenario:
         except (ParameterError, HoverInfeasibleError) as e:
             raise ScenarioError(f"system.custom.{e}" if self.system.preset == "custom"
                                 else f"system: {e}") from None
+        self._check_start_above_floor(params)
         try:
             self.hardware.check(params.n)
             self.hwsim.check()

@@ -24,6 +24,8 @@ HYBRID = "cables: hybrid, floor_contact: {enabled: true}"
      r"simulation\.floor_contact\.friction: must be >= 0"),
     ("{simulation: {max_touchdown_speed: 0}}",
      r"simulation\.max_touchdown_speed: must be positive"),
+    ("{simulation: {floor_z: 1.5}}", r"simulation\.floor_z: the floor \(1\.5 m\) is above "
+     r"the payload's start"),
 ])
 def test_bad_cable_and_floor_fields_are_named(text, message):
     with pytest.raises(ScenarioError, match=message):
