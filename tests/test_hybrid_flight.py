@@ -75,3 +75,22 @@ def test_floor_contact_makes_touching_no_crash_but_a_hard_landing_one():
         assert (soft.check_state(x) is not None) == crashes_soft
         assert hard.check_state(x) is not None           # without contact: below the floor
     assert "too fast" in soft.check_state(layout.pack(st))
+
+
+def test_tension_plot_shades_slack_and_marks_jerks(tmp_path):
+    """tensions.png from logs where cable 1 hangs slack from 1 s to 1.5 s and jerks taut."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from qpdrake.sim.outputs import _tension_plot
+    t = np.linspace(0, 3, 301)
+    slack = (t >= 1.0) & (t < 1.5)
+    tension = np.tile([0.08, 0.07, 0.08], (len(t), 1))
+    tension[slack, 1] = 0.0
+    modes = np.ones((len(t), 3))
+    modes[slack, 1] = 0.0
+    jerks = np.zeros((len(t), 9))
+    jerks[t >= 1.5, 3] = 1.0
+    logs = dict(tension=(t, tension), cable_taut=(t, modes), cable_jerks=(t, jerks))
+    _tension_plot(plt, tmp_path, 3, logs)
+    assert (tmp_path / "tensions.png").stat().st_size > 10_000

@@ -65,7 +65,8 @@ def test_two_quad_rod_flies_like_the_paper(rod):
     assert "uncontrollable" in m["payload_error_note"]
     _check_corners(rod)
     for name in ("metrics.json", "trajectory.npz", "positions.png", "errors.png",
-                 "attitudes.png", "path3d.png", "diagram.dot", "scenario.yaml"):
+                 "attitudes.png", "path3d.png", "tensions.png", "diagram.dot",
+                 "scenario.yaml"):
         assert (rod["folder"] / name).exists(), name
     # With Graphviz the picture is drawn; without it the run says so in the metrics.
     if shutil.which("dot"):

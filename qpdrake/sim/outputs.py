@@ -79,6 +79,33 @@ def _plots(folder, params, layout, logs):
     ax3.legend()
     fig.savefig(os.path.join(folder, "path3d.png"), dpi=100)
     plt.close(fig)
+    _tension_plot(plt, folder, n, logs)
+
+
+def _tension_plot(plt, folder, n, logs):
+    """tensions.png: each cable's tension over time; where cables go slack (hybrid cables),
+    the slack spans shaded and each jerk taut marked, so a lift-off reads at a glance."""
+    t_T, T = logs["tension"]
+    fig, ax = plt.subplots(1, 1, figsize=(9, 4), constrained_layout=True)
+    lines = ax.plot(t_T, T)
+    if "cable_taut" in logs:
+        t_m, modes = logs["cable_taut"]
+        for i, line in enumerate(lines):
+            slack = modes[:, i] < 0.5
+            if slack.any():
+                ax.fill_between(t_m, 0, 1, where=slack, color=line.get_color(), alpha=0.15,
+                                transform=ax.get_xaxis_transform(), step="post")
+        if "cable_jerks" in logs:
+            t_j, jerks = logs["cable_jerks"]
+            counts = jerks[:, 0::3]
+            for i, line in enumerate(lines):
+                at = t_j[1:][np.diff(counts[:, i]) > 0]
+                ax.plot(at, np.zeros_like(at), "v", color=line.get_color(), ms=6)
+    ax.set(xlabel="t [s]", ylabel="T [N]",
+           title="cable tensions (shaded: slack; triangles: jerks taut)")
+    ax.legend([f"cable {i}" for i in range(n)], ncol=min(n, 4))
+    fig.savefig(os.path.join(folder, "tensions.png"), dpi=100)
+    plt.close(fig)
 
 
 def write_outputs(folder, scenario_name, flight, logs, info, replay=True):
