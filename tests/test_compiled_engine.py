@@ -1,6 +1,6 @@
 """The compiled engine against the Drake engine and against physics.
 
-kernel.step_vehicles (fixed-step RK4 of the plant and the onboard PIDs in compiled code)
+stepper.step_vehicles (fixed-step RK4 of the plant and the onboard PIDs in compiled code)
 is checked against Drake's own integrator on the Diagram of PayloadQuadsPlant and
 AttitudePid at tight accuracy, across a command switch; against energy conservation with
 the motors off and gravity the only force; and whole flights of the paper's scenarios on

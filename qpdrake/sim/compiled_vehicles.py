@@ -3,7 +3,7 @@
 Same physics and same ports as sim.vehicles (plant + onboard attitude PIDs + motion
 capture), built for speed: one Drake event per mocap frame advances the plant and the
 PIDs, as one continuous system, through the frame period with fixed-step RK4 in compiled
-code (model.kernel.step_vehicles, the very eom and pid the Drake engine integrates), then
+code (model.stepper.step_vehicles, the very eom and pid the Drake engine integrates), then
 measures the new frame (mocap_kernel). The command link's zero-order hold lives inside:
 the command read at frame time t_k is applied from t_k + compute_delay_s, where the
 ground station's answer reaches the drones.
