@@ -94,3 +94,32 @@ def test_tension_plot_shades_slack_and_marks_jerks(tmp_path):
     logs = dict(tension=(t, tension), cable_taut=(t, modes), cable_jerks=(t, jerks))
     _tension_plot(plt, tmp_path, 3, logs)
     assert (tmp_path / "tensions.png").stat().st_size > 10_000
+
+
+@pytest.mark.parametrize("engine", ["compiled", "drake"])
+def test_vehicles_measure_each_cables_stretch_from_the_poses(engine):
+    """cable_stretch is |attachment - quad| / length from the mocap poses: 1 for a taut
+    cable, the slack fraction for a slack one (cable 1 started 10 % inside its length)."""
+    from qpdrake.flight import build_diagram
+    from qpdrake.model import switches
+    scenario = load_scenario(DEFAULT_SCENARIO_FILE, "three_quad_triangle",
+                             f"{{simulation: {{duration: 0.02, engine: {engine}, {HYBRID}}}}}")
+    flight = build_diagram(scenario)
+    vehicles = flight.vehicles
+    root = flight.diagram.CreateDefaultContext()
+    vc = vehicles.GetMyMutableContextFromRoot(root)
+    start = flight.plant.HoverState(x0=[0.0, 0.0, 1.0])
+    if engine == "compiled":
+        x = flight.layout.pack(start)
+        switches.slacken(x, 1, 3, True)
+        x[flight.layout["q"].start + 3:flight.layout["q"].start + 6] *= 0.9
+        taut = np.array([1.0, 0.0, 1.0])
+        vehicles.SetState(vc, flight.layout.unpack(x, taut), taut=taut)
+        got = vehicles.GetOutputPort("cable_stretch").Eval(vc)
+        np.testing.assert_allclose(got, [1.0, 0.9 * (1 - switches.INSIDE), 1.0], atol=1e-9)
+    else:
+        mocap = vehicles.GetSubsystemByName("mocap")
+        flight.plant.SetState(flight.plant.GetMyMutableContextFromRoot(root), start)
+        mocap.InitializeFrames(mocap.GetMyMutableContextFromRoot(root))
+        got = vehicles.GetOutputPort("cable_stretch").Eval(vc)
+        np.testing.assert_allclose(got, [1.0, 1.0, 1.0], atol=1e-12)

@@ -4,7 +4,8 @@ Same ports as ``vehicles.make_simulated_vehicles`` (the contract), plus one:
 
 - input  ``commands`` (4n): per quad [roll_d, pitch_d, yaw_d (rad), thrust_d (N)];
 - output ``measured_state`` (PayloadQuadsPlant layout): rebuilt from the latest
-  mocap poses by ``mocap.estimate_state``, exactly as the simulated path does;
+  mocap poses by ``mocap.estimate_vector``, exactly as the simulated path does (and each
+  cable's stretch, output ``cable_stretch``);
 - output ``true_state``: on hardware nothing knows more than the mocap, so the same;
 - output ``cable_tensions`` (n, N): a quasi-static estimate, T_i = -(f_i R_i e3 - m_i g e3) . q_i
   from the thrust last sent (no sensor measures tension);
@@ -28,7 +29,7 @@ import numpy as np
 from pydrake.systems.framework import LeafSystem
 
 from ..model.hover import hover_equilibrium
-from ..sim.mocap import estimate_state
+from ..sim.mocap import estimate_vector
 from ..model.state import StateLayout
 from . import messages as msgs
 from .mavwire import REJECTIONS, LinkCounters, MavEndpoint, load_key, parse_address
@@ -139,7 +140,9 @@ class HardwareVehicles(LeafSystem):
         self._reset_link()
         size = self.layout.size
         self._health_size = len(self.health_names())
-        self._state_index = self.DeclareDiscreteState(size + self._health_size)
+        # Discrete state: [measured state, cable stretch (n), link health].
+        self._stretch = slice(size, size + n)
+        self._state_index = self.DeclareDiscreteState(size + n + self._health_size)
         self.DeclareVectorInputPort("commands", 4 * n)
         self.DeclarePeriodicDiscreteUpdateEvent(self.period, 0.0, self._tick)
         self.DeclarePeriodicPublishEvent(self.period, rates.compute_delay_s, self._send)
@@ -151,6 +154,9 @@ class HardwareVehicles(LeafSystem):
         self.DeclareVectorOutputPort("cable_tensions", n, self._calc_tensions,
                                      prerequisites_of_calc=ticket)
         self.DeclareVectorOutputPort("link_health", self._health_size, self._calc_health,
+                                     prerequisites_of_calc=ticket)
+        # Each cable's |attachment - quad| / length from the poses (1 taut, < 1 slack).
+        self.DeclareVectorOutputPort("cable_stretch", n, self._calc_stretch,
                                      prerequisites_of_calc=ticket)
 
     def _reset_link(self):
@@ -256,21 +262,27 @@ class HardwareVehicles(LeafSystem):
 
     def estimate(self):
         """PlantState from the bodies' last two frames (None until every body has one)."""
+        x = self._estimate_vector()
+        return None if x is None else self.layout.unpack(x)
+
+    def _estimate_vector(self, stretch=None):
+        """The estimate as a state vector, stretch (n) filled (None until every body has a
+        frame)."""
         if any(b.t is None for b in self.bodies):
             return None
         B = self.bodies
-        return estimate_state(self._p, np.array([b.t_prev for b in B]),
-                              np.array([b.p_prev for b in B]), np.array([b.R_prev for b in B]),
-                              np.array([b.t for b in B]), np.array([b.p for b in B]),
-                              np.array([b.R for b in B]))
+        return estimate_vector(self._p, np.array([b.t_prev for b in B]),
+                               np.array([b.p_prev for b in B]), np.array([b.R_prev for b in B]),
+                               np.array([b.t for b in B]), np.array([b.p for b in B]),
+                               np.array([b.R for b in B]), stretch)
 
     def InitializeFromLink(self, context):
         """Put the latest estimate into the context (before the first tick)."""
-        st = self.estimate()
-        if st is None:
+        stretch = np.empty(self.n)
+        x = self._estimate_vector(stretch)
+        if x is None:
             raise LinkError("no pose yet from: " + ", ".join(self.missing()))
-        context.SetDiscreteState(np.concatenate([self.layout.pack(st),
-                                                 self._health(self.clock())]))
+        context.SetDiscreteState(np.concatenate([x, stretch, self._health(self.clock())]))
 
     def _health(self, now):
         vals = []
@@ -313,11 +325,13 @@ class HardwareVehicles(LeafSystem):
         self.pump()
         x = context.get_discrete_state_vector().CopyToVector()
         version = sum(b.frames for b in self.bodies)
-        st = None
+        estimate = None
+        stretch = np.empty(self.n)
         if version != self._estimated:          # only new frames can change the estimate
-            st = self.estimate()
-        if st is not None:
-            x[:self.layout.size] = self.layout.pack(st)
+            estimate = self._estimate_vector(stretch)
+        if estimate is not None:
+            x[:self.layout.size] = estimate
+            x[self._stretch] = stretch
             self._newest_used = max(b.arrival for b in self.bodies)
             self._estimated = version
         ages = [b.age(now) for b in self.bodies]
@@ -325,7 +339,7 @@ class HardwareVehicles(LeafSystem):
         fresh = max(ages) <= self.settings.pose_timeout_s
         height = x[self.layout["x0"].start + 2] if np.isfinite(self._newest_used) else math.inf
         self.supervisor.check_descent(height, fresh)
-        x[self.layout.size:] = self._health(now)
+        x[self._stretch.stop:] = self._health(now)
         discrete_state.get_mutable_vector().SetFromVector(x)
 
     def _send(self, context):
@@ -363,7 +377,11 @@ class HardwareVehicles(LeafSystem):
         output.SetFromVector(context.get_discrete_state_vector().CopyToVector()[:self.layout.size])
 
     def _calc_health(self, context, output):
-        output.SetFromVector(context.get_discrete_state_vector().CopyToVector()[self.layout.size:])
+        output.SetFromVector(
+            context.get_discrete_state_vector().CopyToVector()[self._stretch.stop:])
+
+    def _calc_stretch(self, context, output):
+        output.SetFromVector(context.get_discrete_state_vector().CopyToVector()[self._stretch])
 
     def _calc_tensions(self, context, output):
         st = self.layout.unpack(

@@ -65,8 +65,10 @@ def measure(x, rho, length, n, frame):
             frame[b + 3 + a] = x[iquat0 + 4 + 4 * i + a]
 
 
-def estimate(t1, t2, f1, f2, rho, n, x):
-    """Fill x (StateLayout with quad attitudes) from an older and a newer frame.
+def estimate(t1, t2, f1, f2, rho, length, n, x, stretch):
+    """Fill x (StateLayout with quad attitudes) from an older and a newer frame, and
+    stretch (n) with each cable's |attachment_i - x_i| / l_i in the newer frame (1 taut,
+    below 1 slack; length (n), m).
 
     t1, t2 (n + 1, s): each body's capture times (a real link loses frames body by body).
     Positions and attitudes are the newer frame's (quaternions with w >= 0);
@@ -119,9 +121,10 @@ def estimate(t1, t2, f1, f2, rho, n, x):
             for a in range(3):
                 d[a] = (frame[a] + R0[3 * a] * rho[3 * i] + R0[3 * a + 1] * rho[3 * i + 1]
                         + R0[3 * a + 2] * rho[3 * i + 2] - frame[k + a])
-            s = 1.0 / sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
+            dist = sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
+            stretch[i] = dist / length[i]
             for a in range(3):
-                out[a] = d[a] * s
+                out[a] = d[a] / dist
         ok = t2[0] - t1[0] > 0.0 and t2[i + 1] - t1[i + 1] > 0.0
         cable_inv = 2.0 / (t2[0] - t1[0] + t2[i + 1] - t1[i + 1]) if ok else 0.0
         rx = (qb[0] - qa[0]) * cable_inv

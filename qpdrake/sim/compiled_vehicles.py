@@ -19,7 +19,9 @@ Ports (the Vehicles contract, plus what the flight logs):
 - output ``true_state`` (plant layout): ground truth at the last frame time;
 - output ``cable_tensions`` (n, N): at the last frame time;
 - output ``cable_slack_s`` (n, s): how long each cable has been slack, judged every step;
-- output ``applied_commands`` (4n): the command the drones hold at the last frame time.
+- output ``applied_commands`` (4n): the command the drones hold at the last frame time;
+- output ``cable_stretch`` (n): |attachment - quad| / length from the mocap poses;
+- outputs ``cable_taut`` (n) and ``cable_jerks`` (3n): the cable modes and their jerks.
 """
 
 import numpy as np
@@ -69,14 +71,15 @@ class CompiledVehicles(LeafSystem):
         self._commands = self.DeclareVectorInputPort("commands", 4 * n)
         groups = dict(true_state=size, pid_integrals=3 * n, applied_commands=4 * n,
                       frames=self.frames.size, measured_state=size, cable_tensions=n,
-                      cable_slack_s=n, cable_taut=n, cable_jerks=3 * n)
+                      cable_slack_s=n, cable_taut=n, cable_jerks=3 * n, cable_stretch=n)
         self._group = {}
         for name, width in groups.items():
             self._group[name] = self.DeclareDiscreteState(BasicVector(np.zeros(width)))
         # cable_taut: 1 per taut cable, 0 per slack one; cable_jerks: per cable [jerks so far,
-        # largest impulse (N s), time of the last (s)].
+        # largest impulse (N s), time of the last (s)]; cable_stretch: |attachment - quad| /
+        # length from the mocap poses (what the ground can tell: 1 taut, < 1 slack).
         for name in ("measured_state", "true_state", "cable_tensions", "cable_slack_s",
-                     "applied_commands", "cable_taut", "cable_jerks"):
+                     "applied_commands", "cable_taut", "cable_jerks", "cable_stretch"):
             self.DeclareStateOutputPort(name, self._group[name])
         self.DeclarePeriodicDiscreteUpdateEvent(self.period, 0.0, self._advance)
 
@@ -101,9 +104,12 @@ class CompiledVehicles(LeafSystem):
             hover = np.zeros((self.n, 4))
             hover[:, 3] = self._plant.HoverInput().reshape(self.n, 4)[:, 0]
             commands = hover.ravel()
+        stretch = np.empty(self.n)
         values = dict(true_state=x, pid_integrals=np.zeros(3 * self.n),
                       applied_commands=np.asarray(commands, float), frames=frames,
-                      measured_state=self.frames.estimate_into(frames, np.empty(len(x))),
+                      measured_state=self.frames.estimate_into(frames, np.empty(len(x)),
+                                                               stretch),
+                      cable_stretch=stretch,
                       cable_taut=taut, cable_tensions=self._tensions(x, commands, taut),
                       cable_slack_s=np.zeros(self.n), cable_jerks=np.zeros(3 * self.n))
         for name, value in values.items():
@@ -153,10 +159,11 @@ class CompiledVehicles(LeafSystem):
                    self.hybrid, slack, jerks, context.get_time(), tension)
         row = self.frames.measure(context.get_time() + self.period, x)
         frames = self.frames.push(get(g["frames"]).get_value(), row)
-        measured = self.frames.estimate_into(frames, np.empty(len(x)))
+        stretch = np.empty(self.n)
+        measured = self.frames.estimate_into(frames, np.empty(len(x)), stretch)
         for name, value in ((g["true_state"], x), (g["pid_integrals"], integ),
                             (g["applied_commands"], new), (g["frames"], frames),
                             (g["measured_state"], measured), (g["cable_tensions"], tension),
                             (g["cable_slack_s"], slack), (g["cable_taut"], taut),
-                            (g["cable_jerks"], jerks)):
+                            (g["cable_jerks"], jerks), (g["cable_stretch"], stretch)):
             discrete_state.get_mutable_vector(name).SetFromVector(value)

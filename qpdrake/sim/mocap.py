@@ -33,7 +33,7 @@ class MocapSettings:
     seed: int = 0
 
 
-def estimate_vector(p, t1, p1, R1, t2, p2, R2):
+def estimate_vector(p, t1, p1, R1, t2, p2, R2, stretch=None):
     """The estimated state as a vector (StateLayout with quad attitudes) from two poses of
     every body (payload first, then the quads); the arithmetic is poses.estimate.
 
@@ -41,7 +41,8 @@ def estimate_vector(p, t1, p1, R1, t2, p2, R2):
     bodies or one per body (a real mocap link loses frames body by body); p1, p2 (n+1, 3)
     and R1, R2 (n+1, 3, 3) the older and newer poses. Measured rotations that noise has
     made slightly non-orthogonal are replaced by the nearest rotation (scipy's
-    ``Rotation.from_matrix``) on the way to quaternions.
+    ``Rotation.from_matrix``) on the way to quaternions. ``stretch`` (n), when given, is
+    filled with each cable's |attachment - quad| / length in the newer poses.
     """
     n = len(p1) - 1
     frames = [_frame(np.asarray(pos, float), np.asarray(R, float)) for pos, R in ((p1, R1),
@@ -49,8 +50,10 @@ def estimate_vector(p, t1, p1, R1, t2, p2, R2):
     times = [np.ascontiguousarray(np.broadcast_to(np.asarray(t, float), (n + 1,)))
              for t in (t1, t2)]
     x = np.empty(StateLayout(n, quad_attitudes=True).size)
+    out = np.empty(n) if stretch is None else stretch
     poses.compiled()[1](times[0], times[1], frames[0], frames[1],
-                               np.ascontiguousarray(p["rho"], float).ravel(), n, x)
+                        np.ascontiguousarray(p["rho"], float).ravel(),
+                        np.ascontiguousarray(p["l"], float), n, x, out)
     return x
 
 
@@ -93,6 +96,7 @@ class MocapFrames:
         self._rng = np.random.default_rng(settings.seed)
         self._measure, self._estimate = poses.compiled()
         self._times = np.empty((2, self.n + 1))
+        self._stretch = np.empty(self.n)
 
     def measure(self, t, x):
         """One kept-frame row: time t (s) and the poses of state x, noise added."""
@@ -121,14 +125,16 @@ class MocapFrames:
         """The kept rows with the oldest dropped and ``row`` appended."""
         return np.concatenate([frames[self.row:], row])
 
-    def estimate_into(self, frames, x):
+    def estimate_into(self, frames, x, stretch=None):
         """Fill x (plant layout) from the oldest two kept rows (latency_frames behind the
-        newest)."""
+        newest), and ``stretch`` (n, if given) with each cable's |attachment - quad| /
+        length in the newer of them."""
         r = self.row
         self._times[0] = frames[0]
         self._times[1] = frames[r]
         self._estimate(self._times[0], self._times[1], frames[1:r], frames[r + 1:2 * r],
-                       self._rho, self.n, x)
+                       self._rho, self._l, self.n, x,
+                       self._stretch if stretch is None else stretch)
         return x
 
     def frame_time(self, frames):
@@ -162,6 +168,9 @@ class MocapEstimator(LeafSystem):
                                      prerequisites_of_calc={self.xd_ticket()})
         self.DeclareVectorOutputPort("frame_time", 1, self._calc_time,
                                      prerequisites_of_calc={self.xd_ticket()})
+        # Each cable's |attachment - quad| / length from the poses (1 taut, < 1 slack).
+        self.DeclareVectorOutputPort("cable_stretch", self.n, self._calc_stretch,
+                                     prerequisites_of_calc={self.xd_ticket()})
 
     def _measure(self, context):
         return self.frames.measure(context.get_time(), self._in.Eval(context))
@@ -183,6 +192,12 @@ class MocapEstimator(LeafSystem):
         x = np.empty(self.layout.size)
         output.SetFromVector(self.frames.estimate_into(
             context.get_discrete_state_vector().get_value(), x))
+
+    def _calc_stretch(self, context, output):
+        stretch = np.empty(self.n)
+        self.frames.estimate_into(context.get_discrete_state_vector().get_value(),
+                                  np.empty(self.layout.size), stretch)
+        output.SetFromVector(stretch)
 
     def _calc_time(self, context, output):
         output.SetFromVector([self.frames.frame_time(context.get_discrete_state_vector()

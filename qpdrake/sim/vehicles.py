@@ -7,7 +7,9 @@ Its ports are the contract the hardware replacement (link.hardware_vehicles) kee
 - output ``measured_state`` (PayloadQuadsPlant layout): the ground station's estimate,
   rebuilt from mocap poses (mocap.py);
 - output ``true_state`` (same layout): ground truth, for logs and metrics only;
-- output ``cable_tensions`` (n, N): ground truth, for logs and metrics only.
+- output ``cable_tensions`` (n, N): ground truth, for logs and metrics only;
+- output ``cable_stretch`` (n): each cable's |attachment - quad| / length from the mocap
+  poses, what the ground station can tell of a cable being taut (1) or slack (< 1).
 """
 
 from pydrake.systems.framework import DiagramBuilder
@@ -29,6 +31,7 @@ def make_simulated_vehicles(params, mocap=None, hybrid=False, floor=None, floor_
     builder.ExportOutput(estimator.GetOutputPort("measured_state"), "measured_state")
     builder.ExportOutput(plant.GetOutputPort("state"), "true_state")
     builder.ExportOutput(plant.GetOutputPort("cable_tensions"), "cable_tensions")
+    builder.ExportOutput(estimator.GetOutputPort("cable_stretch"), "cable_stretch")
     if hybrid:
         for name in ("cable_taut", "cable_jerks"):
             builder.ExportOutput(plant.GetOutputPort(name), name)
