@@ -13,8 +13,10 @@ normalised on read and omega_i made normal to q_i, as StateLayout.unpack does.
 """
 
 import functools
-import types
 from math import asin, atan2, cos, sin, sqrt
+
+from ..model import jit, kernel
+from ..model.kernel import rotation
 
 # Below this squared norm a vector has no direction (N^2); the maps then fall back to level.
 TINY = 1e-24
@@ -61,19 +63,8 @@ def leader_thrust(x, n, target, rho, length, u_hover, kp, kd, leader_position, u
         for a in range(3):
             u[a] = u_hover[a] - kp[a] * (x[a] - target[a]) - kd[a] * x[iv0 + a]
         return
-    iq0 = 3 + 3 * n
-    qw, qx, qy, qz = x[iq0], x[iq0 + 1], x[iq0 + 2], x[iq0 + 3]
-    inv = 1.0 / (qw * qw + qx * qx + qy * qy + qz * qz)
     R = scratch
-    R[6] = 1.0 - 2.0 * (qy * qy + qz * qz) * inv
-    R[7] = 2.0 * (qx * qy - qw * qz) * inv
-    R[8] = 2.0 * (qx * qz + qw * qy) * inv
-    R[9] = 2.0 * (qx * qy + qw * qz) * inv
-    R[10] = 1.0 - 2.0 * (qx * qx + qz * qz) * inv
-    R[11] = 2.0 * (qy * qz - qw * qx) * inv
-    R[12] = 2.0 * (qx * qz - qw * qy) * inv
-    R[13] = 2.0 * (qy * qz + qw * qx) * inv
-    R[14] = 1.0 - 2.0 * (qx * qx + qy * qy) * inv
+    rotation(x, 3 + 3 * n, R[6:])               # R0 into scratch[6:15]
     _cable(x, n, 0, scratch)
     iW0 = iv0 + 3
     Wx, Wy, Wz = x[iW0], x[iW0 + 1], x[iW0 + 2]
@@ -164,36 +155,23 @@ def follower_commands(x, n, K, u_hover, hover_thrusts, yaw_d, cos_tilt, sin_tilt
                       small_angle, out)
 
 
-_FUNCTIONS = ("_cable", "follower_errors", "leader_thrust", "attitude_commands",
-              "follower_commands")
-
-
-def _rebound(names, wrap):
-    """Every function of this module re-created on ``names`` (its callees looked up there),
-    each passed through ``wrap``; returns {name: function}."""
-    out = {}
-    for name in _FUNCTIONS:
-        f = globals()[name]
-        out[name] = names[name] = wrap(types.FunctionType(f.__code__, names, name))
-    return out
+# The callees the laws share (compiled or rebound alongside each of them).
+_HELPERS = (rotation, _cable, follower_errors, attitude_commands)
+_LAWS = ("follower_errors", "leader_thrust", "attitude_commands", "follower_commands")
 
 
 @functools.cache
 def compiled():
-    """{name: numba-compiled function} for float64 arrays (first call: compile, or load
-    the disk cache)."""
-    import numba
-    return _rebound(dict(globals()), functools.partial(numba.njit, cache=True,
-                                                       error_model="numpy"))
+    """{name: numba-compiled law} for float64 arrays (first call: compile, or load the disk
+    cache; dropped when kernel.py, whose rotation it compiles in, changes)."""
+    return {name: jit.compiled(globals()[name], _HELPERS, sources=(kernel.__file__,))
+            for name in _LAWS}
 
 
 @functools.cache
 def python():
-    """{name: plain-Python function} for AutoDiffXd object arrays (pydrake.math's functions)."""
-    import pydrake.math as dm
-    names = {**globals(), "sqrt": dm.sqrt, "sin": dm.sin, "cos": dm.cos, "asin": dm.asin,
-             "atan2": dm.atan2}
-    return _rebound(names, lambda f: f)
+    """{name: plain-Python law} for AutoDiffXd object arrays (pydrake.math's functions)."""
+    return {name: jit.python(globals()[name], _HELPERS) for name in _LAWS}
 
 
 def functions(is_float):

@@ -46,6 +46,23 @@ def work_size(n):
     return _CABLES + _PER_CABLE * n + 9
 
 
+def rotation(v, k, R):
+    """R[0:9] = the rotation matrix (row-major) of the quaternion v[k:k+4] [w, x, y, z],
+    normalised on read, so R stays orthonormal however the stored quaternion drifts."""
+    qw, qx, qy, qz = v[k], v[k + 1], v[k + 2], v[k + 3]
+    inv = 1.0 / sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
+    qw, qx, qy, qz = qw * inv, qx * inv, qy * inv, qz * inv
+    R[0] = 1.0 - 2.0 * (qy * qy + qz * qz)
+    R[1] = 2.0 * (qx * qy - qw * qz)
+    R[2] = 2.0 * (qx * qz + qw * qy)
+    R[3] = 2.0 * (qx * qy + qw * qz)
+    R[4] = 1.0 - 2.0 * (qx * qx + qz * qz)
+    R[5] = 2.0 * (qy * qz - qw * qx)
+    R[6] = 2.0 * (qx * qz - qw * qy)
+    R[7] = 2.0 * (qy * qz + qw * qx)
+    R[8] = 1.0 - 2.0 * (qx * qx + qy * qy)
+
+
 def eom(x, u, prm, n, quad_attitudes, k_stab, xdot, tension, work):
     """Fill xdot (d/dt of x, per s) and tension (T_i, N) for state x, input u; k_stab in 1/s:
     every cable taut, no floor (the model the gains are designed on)."""
@@ -95,19 +112,7 @@ def eom_hybrid(x, u, taut, env, prm, n, quad_attitudes, k_stab, xdot, tension, w
     iv0, iW0, iom, iOm = npos, npos + 3, npos + 6, npos + 6 + 3 * n
     m0, g = prm[0], prm[1]
 
-    # Payload rotation from its quaternion normalised on read, so R0 stays orthonormal.
-    qw, qx, qy, qz = x[iquat0], x[iquat0 + 1], x[iquat0 + 2], x[iquat0 + 3]
-    inv = 1.0 / sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
-    qw, qx, qy, qz = qw * inv, qx * inv, qy * inv, qz * inv
-    w[0] = 1.0 - 2.0 * (qy * qy + qz * qz)
-    w[1] = 2.0 * (qx * qy - qw * qz)
-    w[2] = 2.0 * (qx * qz + qw * qy)
-    w[3] = 2.0 * (qx * qy + qw * qz)
-    w[4] = 1.0 - 2.0 * (qx * qx + qz * qz)
-    w[5] = 2.0 * (qy * qz - qw * qx)
-    w[6] = 2.0 * (qx * qz - qw * qy)
-    w[7] = 2.0 * (qy * qz + qw * qx)
-    w[8] = 1.0 - 2.0 * (qx * qx + qy * qy)
+    rotation(x, iquat0, w)          # R0 into w[0:9]
     Wx, Wy, Wz = x[iW0], x[iW0 + 1], x[iW0 + 2]
 
     # Reduced mass matrix diag(m0 I, J0) + sum m_i g_i g_i^T and right-hand side.
@@ -330,7 +335,7 @@ def compiled():
 
 
 # What eom calls.
-HELPERS = (_floor_force, eom_hybrid)
+HELPERS = (rotation, _floor_force, eom_hybrid)
 
 
 @functools.cache

@@ -11,10 +11,12 @@ because that is what a mocap system streams and what the state stores.
 """
 
 import functools
-import types
 from math import sqrt
 
 import numpy as np
+
+from . import jit, kernel
+from .kernel import rotation
 
 FRAME_PER_BODY = 7
 
@@ -24,29 +26,13 @@ def frame_size(n):
     return FRAME_PER_BODY * (n + 1)
 
 
-def _rotation(f, k, R):
-    """R (9, row-major) of the normalised quaternion at f[k:k+4]."""
-    qw, qx, qy, qz = f[k], f[k + 1], f[k + 2], f[k + 3]
-    inv = 1.0 / sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
-    qw, qx, qy, qz = qw * inv, qx * inv, qy * inv, qz * inv
-    R[0] = 1.0 - 2.0 * (qy * qy + qz * qz)
-    R[1] = 2.0 * (qx * qy - qw * qz)
-    R[2] = 2.0 * (qx * qz + qw * qy)
-    R[3] = 2.0 * (qx * qy + qw * qz)
-    R[4] = 1.0 - 2.0 * (qx * qx + qz * qz)
-    R[5] = 2.0 * (qy * qz - qw * qx)
-    R[6] = 2.0 * (qx * qz - qw * qy)
-    R[7] = 2.0 * (qy * qz + qw * qx)
-    R[8] = 1.0 - 2.0 * (qx * qx + qy * qy)
-
-
 def measure(x, rho, length, n, frame):
     """Fill ``frame`` with the true poses of state x (StateLayout with quad attitudes):
     the payload's, and each quad's at x_i = x0 + R0 rho_i - l_i q_i (rho (3n), m; l (n), m),
     whichever mode each cable is in (a slack cable's slot holds r_i, |r_i| < 1)."""
     iquat0 = 3 + 3 * n
     R0 = np.empty(9)
-    _rotation(x, iquat0, R0)
+    rotation(x, iquat0, R0)
     for a in range(3):
         frame[a] = x[a]
     for a in range(4):
@@ -88,15 +74,15 @@ def estimate(t1, t2, f1, f2, rho, length, n, x, stretch):
     R2 = np.empty(9)
     R0a = np.empty(9)
     R0b = np.empty(9)
-    _rotation(f1, 3, R0a)
-    _rotation(f2, 3, R0b)
+    rotation(f1, 3, R0a)
+    rotation(f2, 3, R0b)
     for a in range(3):
         x[a] = f2[a]
         x[iv0 + a] = (f2[a] - f1[a]) * inv[0]
     for b in range(n + 1):
         k = FRAME_PER_BODY * b
-        _rotation(f1, k + 3, R1)
-        _rotation(f2, k + 3, R2)
+        rotation(f1, k + 3, R1)
+        rotation(f2, k + 3, R2)
         sign = 1.0 if f2[k + 3] >= 0.0 else -1.0
         norm = sqrt(f2[k + 3] ** 2 + f2[k + 4] ** 2 + f2[k + 5] ** 2 + f2[k + 6] ** 2)
         iq = iquat0 + 4 * b
@@ -143,9 +129,5 @@ def estimate(t1, t2, f1, f2, rho, length, n, x, stretch):
 def compiled():
     """(measure, estimate) compiled by numba for float64 arrays (first call: compile, or
     load the disk cache)."""
-    import numba
-    jit = functools.partial(numba.njit, cache=True, error_model="numpy")
-    names = dict(globals())
-    names["_rotation"] = jit(_rotation)
-    return tuple(jit(types.FunctionType(f.__code__, names, f.__name__)) for f in (measure,
-                                                                                   estimate))
+    return tuple(jit.compiled(f, (rotation,), sources=(kernel.__file__,))
+                 for f in (measure, estimate))

@@ -11,7 +11,7 @@ from math import sqrt
 import numpy as np
 
 from . import jit, kernel
-from .kernel import _HEAD, _PER_QUAD, eom_hybrid
+from .kernel import _HEAD, _PER_QUAD, eom_hybrid, rotation
 
 # Projected Gauss-Seidel passes of the jerk's complementarity problem (n <= 16 cables with
 # a well-conditioned Delassus matrix converge to ~1e-15 in far fewer).
@@ -66,13 +66,8 @@ def retension(x, taut, prm, n, quad_attitudes, i, sweeps):
     iW0 = iv0 + 3
     iq0 = 3 + 3 * n
     m0 = prm[0]
-    qw, qx, qy, qz = x[iq0], x[iq0 + 1], x[iq0 + 2], x[iq0 + 3]
-    inv = 1.0 / sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
-    qw, qx, qy, qz = qw * inv, qx * inv, qy * inv, qz * inv
     R = np.empty(9)
-    R[0], R[1], R[2] = 1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy - qw * qz), 2 * (qx * qz + qw * qy)
-    R[3], R[4], R[5] = 2 * (qx * qy + qw * qz), 1 - 2 * (qx * qx + qz * qz), 2 * (qy * qz - qw * qx)
-    R[6], R[7], R[8] = 2 * (qx * qz - qw * qy), 2 * (qy * qz + qw * qx), 1 - 2 * (qx * qx + qy * qy)
+    rotation(x, iq0, R)
     # J0^-1 by cofactors (J0 symmetric positive definite).
     J = prm[2:11]
     Ji = np.empty(9)
