@@ -46,12 +46,12 @@ class HybridCables:
                 f"cable {i} tension", WitnessFunctionDirection.kPositiveThenNonPositive,
                 lambda context, i=i: float(tensions.Eval(context)[i]),
                 UnrestrictedUpdateEvent(lambda context, event, state, i=i:
-                                        self._slacken(context, state, i))))
+                                        self._switch(context, state, i))))
             self._length_witness.append(plant.MakeWitnessFunction(
                 f"cable {i} length", WitnessFunctionDirection.kNegativeThenNonNegative,
                 lambda context, i=i: self._stretch(context, i),
                 UnrestrictedUpdateEvent(lambda context, event, state, i=i:
-                                        self._retension(context, state, i))))
+                                        self._switch(context, state, i))))
 
     def taut(self, context):
         """The cable modes (n; 1.0 taut, 0.0 slack)."""
@@ -71,38 +71,20 @@ class HybridCables:
         r = x[self._q + 3 * i:self._q + 3 * i + 3]
         return float(r @ r - 1.0)
 
-    def _settle(self, x, u, taut):
-        """switches.settle on this plant: the modes of the cables at their length."""
+    def _switch(self, context, state, i):
+        """Cable i's witness fired: switches.switch, as the compiled engine does."""
         p = self.plant
         n = self.n
-        switches.compiled()["settle"](x, np.asarray(u, float), taut, p._env, p._prm, n,
-                                      p.layout.quad_attitudes, p.stabilization_rate,
+        x = context.get_continuous_state_vector().CopyToVector()
+        taut = self.taut(context).copy()
+        jerks = context.get_discrete_state(self._jerks).CopyToVector()
+        fired = np.zeros(n, dtype=bool)
+        fired[i] = True
+        switches.compiled()["switch"](x, np.asarray(p._u_port.Eval(context), float), taut,
+                                      p._env, p._prm, n, p.layout.quad_attitudes,
+                                      p.stabilization_rate, fired, context.get_time(), jerks,
                                       np.empty(len(x)), np.empty(n),
                                       np.empty(kernel.work_size(n)))
-
-    def _slacken(self, context, state, i):
-        x = context.get_continuous_state_vector().CopyToVector()
-        taut = self.taut(context).copy()
-        switches.slacken(x, i, self.n, self.plant.layout.quad_attitudes)
-        taut[i] = 0.0
-        self._settle(x, self.plant._u_port.Eval(context), taut)
-        state.get_mutable_continuous_state().SetFromVector(x)
-        state.get_mutable_discrete_state(self._taut).SetFromVector(taut)
-
-    def _retension(self, context, state, i):
-        plant = self.plant
-        x = context.get_continuous_state_vector().CopyToVector()
-        u = plant._u_port.Eval(context)
-        taut = self.taut(context).copy()
-        n = self.n
-        impulse = switches.compiled()["retension"](x, taut, plant._prm, n,
-                                                   plant.layout.quad_attitudes, i,
-                                                   switches.SWEEPS)
-        self._settle(x, u, taut)
-        jerks = context.get_discrete_state(self._jerks).CopyToVector()
-        jerks[3 * i] += 1.0
-        jerks[3 * i + 1] = max(jerks[3 * i + 1], impulse)
-        jerks[3 * i + 2] = context.get_time()
         state.get_mutable_continuous_state().SetFromVector(x)
         state.get_mutable_discrete_state(self._taut).SetFromVector(taut)
         state.get_mutable_discrete_state(self._jerks).SetFromVector(jerks)

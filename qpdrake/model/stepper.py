@@ -6,7 +6,7 @@ With ``hybrid`` set, cables go slack and jerk taut exactly as on the Drake engin
 (model/hybrid.py), but the switching instants are found here: a step across which a
 witness changes sign (a taut cable's tension reaching zero, a slack cable's |r_i| reaching
 1) is bisected to within BISECT_S, the physics advanced to just past it, the switch made
-(switches.slacken, switches.retension), and the step's remainder flown on.
+(switches.switch), and the step's remainder flown on.
 """
 
 import functools
@@ -15,7 +15,6 @@ from math import ceil
 import numpy as np
 
 from . import jit, kernel, pid_kernel, switches
-from .switches import SWEEPS
 
 # The bisection stops when the switching instant is known to this, s.
 BISECT_S = 1e-9
@@ -71,23 +70,11 @@ def _fired(x, tension, taut, n):
 
 def _switch(x, cmd, motors, integ, taut, env, prm, pp, n, k_stab, fired, t, jerks, dx,
             dinteg, tm, tension, work):
-    """Make the switches ``fired`` asks for at state x, time t (s), then let
-    switches.settle pick the modes of the cables at their length."""
-    for i in range(n):
-        if not fired[i]:
-            continue
-        if taut[i] > 0.5:
-            slacken(x, i, n, True)
-            taut[i] = 0.0
-            continue
-        impulse = retension(x, taut, prm, n, True, i, SWEEPS)
-        jerks[3 * i] += 1.0
-        jerks[3 * i + 1] = max(jerks[3 * i + 1], impulse)
-        jerks[3 * i + 2] = t
-    # The thrusts and moments now, for the tensions settle weighs.
+    """switches.switch under the thrusts and moments the PIDs give at x (a switch moves no
+    quad attitude or rate, so they hold across it)."""
     _rates(x, integ, cmd, motors, taut, env, prm, pp, n, k_stab, dx, dinteg, tm, tension,
            work)
-    settle(x, tm, taut, env, prm, n, True, k_stab, dx, tension, work)
+    switch(x, tm, taut, env, prm, n, True, k_stab, fired, t, jerks, dx, tension, work)
 
 
 def _fly(x, integ, cmd, span, h_max, motors, taut, env, prm, pp, n, k_stab, hybrid, slack,
@@ -191,7 +178,7 @@ def compiled_step():
     PID compiled into it; its disk cache is dropped whenever kernel.py, pid_kernel.py or
     this file changes (model/jit.py)."""
     helpers = (*kernel.HELPERS, switches._slots, switches.slacken, switches.retension,
-               switches.settle,
+               switches.settle, switches.switch,
                pid_kernel.pid, _rates,
                _rk4, _fired, _switch, _fly, kernel.work_size)
     return jit.compiled(step_vehicles, helpers,

@@ -197,10 +197,10 @@ def retension(x, taut, prm, n, quad_attitudes, i, sweeps):
 
 @functools.cache
 def compiled():
-    """{"slacken", "retension"}: numba-compiled, for float64 arrays."""
-    helpers = (*kernel.HELPERS, _slots, slacken)
+    """{"slacken", "retension", "settle", "switch"}: numba-compiled, for float64 arrays."""
+    helpers = (*kernel.HELPERS, _slots, slacken, retension, settle)
     return {f.__name__: jit.compiled(f, helpers, sources=(kernel.__file__,))
-            for f in (slacken, retension, settle)}
+            for f in (slacken, retension, settle, switch)}
 
 
 def settle(x, u, taut, env, prm, n, quad_attitudes, k_stab, xdot, tension, work):
@@ -252,3 +252,23 @@ def settle(x, u, taut, env, prm, n, quad_attitudes, k_stab, xdot, tension, work)
         # omega = e x r' (r' is (attachment' - x')/l; its part along e is ~0 here).
         x[k], x[k + 1], x[k + 2] = ey * vz - ez * vy, ez * vx - ex * vz, ex * vy - ey * vx
         taut[take] = 1.0
+
+
+def switch(x, u, taut, env, prm, n, quad_attitudes, k_stab, fired, t, jerks, xdot, tension,
+           work):
+    """Make the switches ``fired`` asks for at state x, time t (s), in place, under input u
+    (the plant's): a taut cable goes slack, a slack one jerks taut (recorded in jerks (3n):
+    count, largest impulse N s, time s); then ``settle`` picks the modes of the cables at
+    their length. Both engines switch through here."""
+    for i in range(n):
+        if not fired[i]:
+            continue
+        if taut[i] > 0.5:
+            slacken(x, i, n, quad_attitudes)
+            taut[i] = 0.0
+            continue
+        impulse = retension(x, taut, prm, n, quad_attitudes, i, SWEEPS)
+        jerks[3 * i] += 1.0
+        jerks[3 * i + 1] = max(jerks[3 * i + 1], impulse)
+        jerks[3 * i + 2] = t
+    settle(x, u, taut, env, prm, n, quad_attitudes, k_stab, xdot, tension, work)
