@@ -54,12 +54,9 @@ def test_flies_two_quad_rod_like_the_simulation(tmp_path, pure):
     link = f.metrics["link"]
     assert link["rejected"] == dict.fromkeys(link["rejected"], 0)
     assert link["deadline_misses"] == 0
-    # hwsim stamps each frame when it takes it; starved of CPU (late by over half a frame
-    # period) it leaves a hole in the 100 Hz grid, which the ground counts as lost, as it
-    # would a frame a real mocap dropped. On a machine that keeps up, nothing is lost.
-    starved = f.hwsim["max_lateness_s"] > 0.005
-    assert max(link["frames_lost"]) <= (0.01 * min(link["frames"]) if starved else 0), \
-        (link, f.hwsim["max_lateness_s"])
+    # hwsim captures each frame on the 100 Hz grid (its physics follows the tick schedule),
+    # so even starved of CPU it delivers frames late, never off the grid: none is lost.
+    assert max(link["frames_lost"]) == 0, (link, f.hwsim["max_lateness_s"])
     assert min(link["frames"]) > 100 * PLAN_S * 0.95, link
     assert len(link["frames_lost_before_flight"]) == 3       # reported on its own
     for i, body in enumerate(("payload", "quad 0", "quad 1")):

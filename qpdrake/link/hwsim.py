@@ -234,11 +234,12 @@ class Hwsim:
             if deadline > now:
                 time.sleep(deadline - now)
             now = self.clock()
-            # The frames taken this tick show the plant at ``now`` (physics is integrated
-            # to it), so they are stamped with ``now`` on the unix clock, not with the
-            # moment they are sent, milliseconds of integration later.
-            now_unix = time.time()
+            # The frames taken this tick show the plant at ``deadline`` (physics follows the
+            # tick grid, as a mocap's cameras do whatever the host is doing), so they are
+            # stamped with it on the unix clock: a late tick delivers its frame late, it
+            # does not move it off the 100 Hz grid (which the ground would count as lost).
             late = now - deadline
+            now_unix = time.time() - late
             self.max_lateness = max(self.max_lateness, late)
             if late > dt:
                 self.misses += 1
@@ -248,10 +249,10 @@ class Hwsim:
             # Commands take effect when they arrive (within 1/physics_rate_hz), frames show
             # the state when taken; in between the plant runs on its own and nobody looks.
             if frame_due or (took and now - last_step >= physics_dt):
-                self.physics.step(now, True, self.firmware)
+                self.physics.step(now, True, self.firmware, deadline)
                 last_step, took = now, False
             else:
-                self.physics.step(now, False, self.firmware)
+                self.physics.step(now, False, self.firmware, deadline)
             if frame_due:
                 if self.released_at is not None:
                     self.physics.check(self.flight_t)

@@ -71,23 +71,29 @@ class HwsimPhysics:
         vz = dynamics.quad_velocities(self.p, st)[i][2]
         return rpy.roll_angle(), rpy.pitch_angle(), rpy.yaw_angle(), float(vz)
 
-    def step(self, now, needed, firmware):
-        """Advance to ``now`` if ``needed`` (new commands to apply, or a frame to measure):
-        between those moments nothing outside the plant can change or see it."""
+    def step(self, now, needed, firmware, grid=None):
+        """Advance to ``grid`` if ``needed`` (new commands to apply, or a frame to measure):
+        between those moments nothing outside the plant can change or see it.
+
+        ``now``: the wall clock (s), for the firmware's timers; ``grid``: the tick's scheduled
+        time (s, same clock, default ``now``), which the plant's time follows, so a loop
+        starved of CPU delivers frames late instead of capturing them off the mocap's grid."""
+        grid = now if grid is None else grid
         if self.touchdown or self.crash:
             return
         if self.released_at is None:
             if all(f.ready() for f in firmware):
-                self.released_at = now
+                self.released_at = grid
                 for f in firmware:
                     f.event(0.0, "released (hand launch)")
             else:
                 return
-        self.flight_t = now - self.released_at
+        self.flight_t = max(self.flight_t, grid - self.released_at)
         if not needed:
             return
-        # Up to now under the commands in force; what arrived since acts from now on
-        # (late by at most one physics step, never early).
+        # Up to the tick's time under the commands in force; what arrived since acts from
+        # then on (late by at most one physics step; early, by the loop's lateness, only
+        # when the loop was starved and the datagram may have waited that long anyway).
         t0 = time.perf_counter()
         span = self.flight_t - self.t
         if span > 0:
