@@ -19,6 +19,7 @@ import numpy as np
 from pydrake.common.yaml import yaml_dump_typed, yaml_load, yaml_load_typed
 from pydrake.systems.analysis import GetIntegrationSchemes, SimulatorConfig
 
+from .control.phases import PhaseSettings
 from .design.gains import FollowerGains, GainDesignSettings, LeaderModel
 from .model.floor import FloorContact
 from .model.hover import HoverInfeasibleError, hover_equilibrium
@@ -172,6 +173,9 @@ class Scenario:
     hwsim: HwsimSettings = field(default_factory=HwsimSettings)
     # Length, integrator and crash rules of a simulated flight (and of hwsim's physics).
     simulation: SimulationSettings = field(default_factory=SimulationSettings)
+    # Take-off from and landing on the floor (control.phases); off: a flight starts and
+    # ends hovering.
+    phases: PhaseSettings = field(default_factory=PhaseSettings)
 
     def link_rates(self):
         """The ground station's timing (LinkRates) for the vehicles block."""
@@ -192,6 +196,30 @@ class Scenario:
                 f"simulation.floor_z: the floor ({floor} m) is above the payload's start: the "
                 f"flight starts hovering at {where} = {start.tolist()}, its lowest point at "
                 f"z = {lowest:.3f} m")
+
+    def _check_phases(self, params):
+        """Take-off and landing need the physics of slack cables and a floor to stand on,
+        and a start geometry the cables reach."""
+        ph = self.phases
+        if not ph.enabled:
+            return
+        try:
+            ph.check([c.length for c in params.cables])
+        except ValueError as e:
+            raise ScenarioError(str(e)) from None
+        if self.vehicles == "hardware":
+            raise ScenarioError(
+                "phases.enabled: take-off and landing are not yet flown on hardware (hwsim's "
+                "physics and the safety layer's descent have no floor yet, "
+                "docs/flight_phases.md); set phases: {enabled: false}, or fly "
+                "two_quad_rod_airborne")
+        sim = self.simulation
+        if self.vehicles == "sim" and (sim.cables != "hybrid" or not sim.floor_contact.enabled):
+            raise ScenarioError(
+                "phases.enabled: take-off and landing need simulation.cables: hybrid and "
+                "simulation.floor_contact.enabled: true (the quads rest on the floor with "
+                f"slack cables); got cables: {sim.cables}, floor_contact.enabled: "
+                f"{sim.floor_contact.enabled}")
 
     def validate(self):
         """Check the fields a run depends on; returns self."""
@@ -279,6 +307,7 @@ class Scenario:
             raise ScenarioError(f"system.custom.{e}" if self.system.preset == "custom"
                                 else f"system: {e}") from None
         self._check_start_above_floor(params)
+        self._check_phases(params)
         try:
             self.hardware.check(params.n)
             self.hwsim.check()

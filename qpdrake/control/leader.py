@@ -65,23 +65,30 @@ def LeaderPd_(T):
             Impl._construct(self, other.params, other.leader, other.thrust_map,
                             converter=converter)
 
-        def _u(self, context):
-            x = self.get_input_port(0).Eval(context)
-            target = self.get_input_port(1).Eval(context)
+        def thrust_at(self, x, target):
+            """The law's thrust vector (3, N, world) at measured state x toward ``target``."""
             dt = np.result_type(x.dtype, target.dtype)
             u = np.empty(3, dtype=dt)
             self._thrust(x, self.params.n, target, self._rho, self._length, self._u_hover,
                          self._kp, self._kd, self._by_leader, u, np.empty(15, dtype=dt))
             return u
 
-        def _calc_thrust(self, context, output):
-            output.SetFromVector(self._u(context))
-
-        def _calc_commands(self, context, output):
-            u = self._u(context)
+        def commands_at(self, x, target):
+            """The law's attitude command (4) at measured state x toward ``target`` (m):
+            what the ``commands`` port gives; the landing phase flies the leader with it."""
+            u = self.thrust_at(x, target)
             out = np.empty(4, dtype=u.dtype)
             self._attitude(u, 1, *self._map.map_args, out)
-            output.SetFromVector(out)
+            return out
+
+        def _inputs(self, context):
+            return self.get_input_port(0).Eval(context), self.get_input_port(1).Eval(context)
+
+        def _calc_thrust(self, context, output):
+            output.SetFromVector(self.thrust_at(*self._inputs(context)))
+
+        def _calc_commands(self, context, output):
+            output.SetFromVector(self.commands_at(*self._inputs(context)))
 
     return Impl
 

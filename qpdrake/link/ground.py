@@ -98,7 +98,7 @@ def fly_hardware(flight, scenario, progress=True, confirm=None, keyboard=None, m
     def commands_now():
         hv.pump()
         hv.InitializeFromLink(hv_context)
-        return flight.mux.get_output_port().Eval(mux_context).reshape(hv.n, 4)
+        return flight.mux.get_output_port(0).Eval(mux_context).reshape(hv.n, 4)
 
     handlers = {}
 

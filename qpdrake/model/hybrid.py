@@ -57,6 +57,10 @@ class HybridCables:
         """The cable modes (n; 1.0 taut, 0.0 slack)."""
         return context.get_discrete_state(self._taut).get_value()
 
+    def set_taut(self, context, modes):
+        """Set the cable modes (n; 1.0 taut, 0.0 slack), as a flight's start does."""
+        context.SetDiscreteState(self._taut, np.asarray(modes, float))
+
     def witnesses(self, context):
         """The witness functions that can fire from this context's modes."""
         if not self._tension_witness:

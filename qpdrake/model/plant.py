@@ -105,12 +105,20 @@ def PayloadQuadsPlant_(T):
 
         # --- state access -------------------------------------------------
 
-        def SetState(self, context, state):
-            """Write a PlantState into the context's continuous state."""
+        def SetState(self, context, state, taut=None):
+            """Write a PlantState into the context's continuous state, and its cable modes
+            (``taut`` (n) or state.taut; default all taut) into the hybrid plant's."""
             if state.R is not None and not self.layout.quad_attitudes:
                 raise ValueError("PlantState.R: this plant (thrust_vector mode) has no "
                                  "quad attitudes")
-            context.SetContinuousState(self.layout.pack(state))
+            modes = state.taut if taut is None else taut
+            context.SetContinuousState(self.layout.pack(state, taut=modes))
+            if modes is not None:
+                modes = np.asarray(modes, float)
+                if self._cables is None and modes.min() < 0.5:
+                    raise ValueError("PayloadQuadsPlant.SetState: slack cables need hybrid=True")
+                if self._cables is not None:
+                    self._cables.set_taut(context, modes)
 
         def GetState(self, context):
             """Read the context's continuous state as a PlantState."""

@@ -12,7 +12,7 @@ import csv
 from dataclasses import dataclass, field
 
 import numpy as np
-from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.framework import DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import PassThrough, TrajectorySource
 from pydrake.trajectories import PiecewisePolynomial
 
@@ -114,12 +114,42 @@ def recorded_trajectory(path):
     return PiecewisePolynomial.ZeroOrderHold(times, commands.T)
 
 
+class ClockedTarget(LeafSystem):
+    """The pilot model's waypoint target (3, m) on the flight's pilot clock rather than the
+    simulation's time: with take-off (control.phases) the waypoints count from the moment
+    PAC/CAC engage, however long the take-off took.
+
+    Input ``pilot_clock`` (1, s); output ``target`` (3, m, world)."""
+
+    def __init__(self, trajectory):
+        super().__init__()
+        self.trajectory = trajectory
+        self._clock = self.DeclareVectorInputPort("pilot_clock", 1)
+        self.DeclareVectorOutputPort("target", 3, self._calc,
+                                     prerequisites_of_calc={self._clock.ticket()})
+
+    def _calc(self, context, output):
+        t = max(0.0, float(self._clock.Eval(context)[0]))
+        output.SetFromVector(self.trajectory.value(t).ravel())
+
+
+def pilot_land_time(scenario):
+    """Pilot-clock time (s) the timeline lands at: ``phases.land_after_s`` after the pilot
+    model's last waypoint; None for a recorded pilot (its own sticks decide)."""
+    if scenario.pilot.kind != "pilot_model":
+        return None
+    last = scenario.pilot.waypoints[-1].time if scenario.pilot.waypoints else 0.0
+    return last + scenario.phases.land_after_s
+
+
 def make_human_input(scenario, params):
     """The person on the leader as one Diagram, whatever the source.
 
     Ports (the same for every source, so a gamepad or keyboard source slots in):
     input ``measured_state`` (plant layout; the pilot model looks at it, a recording
     does not), output ``commands`` (4): [roll_d, pitch_d, yaw_d (rad), thrust_d (N)].
+    With take-off and landing (``phases.enabled``) the pilot model also has the input
+    ``pilot_clock`` (1, s since PAC/CAC engaged) its waypoints follow.
     """
     builder = DiagramBuilder()
     size = StateLayout(params.n, quad_attitudes=True).size
@@ -131,8 +161,12 @@ def make_human_input(scenario, params):
         builder.ExportInput(sink.get_input_port(), "measured_state")
         builder.ExportOutput(sticks.get_output_port(), "commands")
     else:
-        target = builder.AddNamedSystem("waypoints", TrajectorySource(
-            waypoint_trajectory(scenario.pilot.waypoints, scenario.target)))
+        path = waypoint_trajectory(scenario.pilot.waypoints, scenario.target)
+        if scenario.phases.enabled:
+            target = builder.AddNamedSystem("waypoints", ClockedTarget(path))
+            builder.ExportInput(target.get_input_port(), "pilot_clock")
+        else:
+            target = builder.AddNamedSystem("waypoints", TrajectorySource(path))
         pilot = builder.AddNamedSystem("pilot_model", make_leader_pilot(
             params, scenario.leader, scenario.thrust_map))
         builder.Connect(target.get_output_port(), pilot.GetInputPort("target"))

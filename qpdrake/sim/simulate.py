@@ -17,7 +17,8 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import LogVectorOutput, Multiplexer, ZeroOrderHold
 
 from ..control.loop import connect_followers
-from ..pilot.human_input import make_human_input
+from ..control.phases import FlightPhases, floor_start_state
+from ..pilot.human_input import make_human_input, pilot_land_time
 from .monitors import CrashMonitor
 from .progress import Progress
 
@@ -31,12 +32,15 @@ class FlightDiagram:
     plant: object     # the simulated plant, or the CompiledVehicles that hold its state
                       # (None on hardware)
     link: object      # the command link (ZeroOrderHold; None on hardware, which samples
-    mux: object       # itself) and the multiplexer feeding it
+    mux: object       # itself) and what feeds it: the multiplexer of every quad's command,
+                      # or FlightPhases (take-off and landing) after it
     params: object
     gains: object
     loggers: dict
     layout: object    # the state layout of measured_state and true_state
     hardware: bool = False
+    phases: object = None   # the FlightPhases system (take-off and landing), or None
+    floor_z: float = 0.0    # the floor's height, m (touchdowns are judged against it)
 
 
 def assemble_flight(scenario, params, gains, vehicles, hardware=False, human=None, extras=None):
@@ -56,6 +60,24 @@ def assemble_flight(scenario, params, gains, vehicles, hardware=False, human=Non
     builder.Connect(human.GetOutputPort("commands"), mux.get_input_port(0))
     connect_followers(builder, params, gains, vehicles.GetOutputPort("measured_state"), mux,
                       scenario.thrust_map, scenario.pac_cac)
+    commands = mux
+    phases = None
+    if scenario.phases.enabled:
+        # Take-off and landing: FlightPhases decides, frame by frame, whether the loop's
+        # commands or its own (position holds, the lowering) reach the vehicles.
+        phases = builder.AddNamedSystem("flight_phases", FlightPhases(
+            params, scenario.phases, scenario.leader, scenario.thrust_map,
+            1.0 / scenario.mocap.rate_hz, scenario.simulation.floor_z,
+            land_at_s=pilot_land_time(scenario)))
+        builder.Connect(vehicles.GetOutputPort("measured_state"),
+                        phases.GetInputPort("measured_state"))
+        builder.Connect(vehicles.GetOutputPort("cable_stretch"), phases.GetInputPort("cable_stretch"))
+        builder.Connect(mux.get_output_port(), phases.GetInputPort("flight_commands"))
+        if human.HasInputPort("pilot_clock"):
+            builder.Connect(phases.GetOutputPort("pilot_clock"), human.GetInputPort("pilot_clock"))
+        if human.HasOutputPort("phase_request"):          # a person's buttons or keys
+            builder.Connect(human.GetOutputPort("phase_request"), phases.GetInputPort("request"))
+        commands = phases
     # The ground station sends commands at a fixed rate and each drone holds the last
     # one (as a radio link does); it also means the controllers run at that rate only.
     # It samples `compute_delay_s` after each mocap frame: Drake updates simultaneous
@@ -67,20 +89,23 @@ def assemble_flight(scenario, params, gains, vehicles, hardware=False, human=Non
     if not hardware and not compiled:
         link = builder.AddNamedSystem("command_link", ZeroOrderHold(
             1.0 / scenario.command_rate_hz, 4 * n, offset_sec=scenario.compute_delay_s))
-        builder.Connect(mux.get_output_port(), link.get_input_port())
+        builder.Connect(commands.get_output_port(0), link.get_input_port())
         builder.Connect(link.get_output_port(), vehicles.GetInputPort("commands"))
     else:
         # HardwareVehicles samples its input on the link's schedule; CompiledVehicles holds
         # the command of each frame from compute_delay_s after it (its own link).
-        builder.Connect(mux.get_output_port(), vehicles.GetInputPort("commands"))
+        builder.Connect(commands.get_output_port(0), vehicles.GetInputPort("commands"))
     period = scenario.simulation.log_period
     loggers = dict(
         true_state=LogVectorOutput(vehicles.GetOutputPort("true_state"), builder, period),
         measured_state=LogVectorOutput(vehicles.GetOutputPort("measured_state"), builder, period),
         tension=LogVectorOutput(vehicles.GetOutputPort("cable_tensions"), builder, period),
         commands=LogVectorOutput(vehicles.GetOutputPort("applied_commands") if compiled
-                                 else (link or mux).get_output_port(), builder, period),
+                                 else link.get_output_port() if link
+                                 else commands.get_output_port(0), builder, period),
     )
+    if phases is not None:
+        loggers["phase"] = LogVectorOutput(phases.GetOutputPort("phase"), builder, period)
     # Cable modes and jerks, where the vehicles have them (hybrid cables).
     for name in ("cable_taut", "cable_jerks"):
         if vehicles.HasOutputPort(name):
@@ -94,8 +119,9 @@ def assemble_flight(scenario, params, gains, vehicles, hardware=False, human=Non
     diagram.set_name("qpdrake_flight")
     # The compiled vehicles hold the plant's state themselves and serve its set-up calls.
     plant = None if hardware else vehicles if compiled else vehicles.GetSubsystemByName("plant")
-    return FlightDiagram(diagram=diagram, vehicles=vehicles, plant=plant, link=link, mux=mux,
-                         params=params, gains=gains, loggers=loggers,
+    return FlightDiagram(diagram=diagram, vehicles=vehicles, plant=plant, link=link,
+                         mux=commands, params=params, gains=gains, loggers=loggers, phases=phases,
+                         floor_z=scenario.simulation.floor_z,
                          layout=vehicles.layout if hardware else plant.layout, hardware=hardware)
 
 
@@ -114,9 +140,17 @@ def run_simulation(flight, scenario, progress=True, initial_state=None, realtime
     simulator.set_target_realtime_rate(realtime_rate)
     context = simulator.get_mutable_context()
     plant = flight.plant
-    start = initial_state or plant.HoverState(x0=scenario.target if not scenario.pilot.waypoints
-                                              else scenario.pilot.waypoints[0].position)
-    plant.SetState(plant.GetMyMutableContextFromRoot(context), start)
+    where = scenario.target if not scenario.pilot.waypoints else \
+        scenario.pilot.waypoints[0].position
+    if scenario.phases.enabled:
+        # On the floor, motors off, cables slack: the take-off is part of the flight.
+        contact = sim_settings.floor_contact
+        start = initial_state or floor_start_state(flight.params, scenario.phases,
+                                                   sim_settings.floor_z, where[:2],
+                                                   contact.sink_m)
+    else:
+        start = initial_state or plant.HoverState(x0=where)
+    plant.SetState(plant.GetMyMutableContextFromRoot(context), start, taut=start.taut)
     bar = Progress(sim_settings.duration) if progress else None
     monitor = CrashMonitor(flight, sim_settings, bar)
 
@@ -133,12 +167,12 @@ def run_simulation(flight, scenario, progress=True, initial_state=None, realtime
     # take-off, and do it before Initialize so the t = 0 log rows are right too.
     mux_context = flight.mux.GetMyContextFromRoot(context)
     if flight.link is None:          # CompiledVehicles: SetState measured the first frame
-        initial = flight.mux.get_output_port().Eval(mux_context)
+        initial = flight.mux.get_output_port(0).Eval(mux_context)
         flight.vehicles.SetCommands(flight.vehicles.GetMyMutableContextFromRoot(context), initial)
     else:
         mocap = flight.vehicles.GetSubsystemByName("mocap")
         mocap.InitializeFrames(mocap.GetMyMutableContextFromRoot(context))
-        initial = flight.mux.get_output_port().Eval(mux_context)
+        initial = flight.mux.get_output_port(0).Eval(mux_context)
         flight.link.GetMyMutableContextFromRoot(context).SetDiscreteState(initial)
     wall = time.perf_counter()
     simulator.Initialize()
@@ -153,4 +187,7 @@ def run_simulation(flight, scenario, progress=True, initial_state=None, realtime
     info = dict(duration_s=float(context.get_time()), wall_s=wall,
                 crashed=monitor.reason is not None, crash_reason=monitor.reason,
                 crash_time_s=monitor.time)
+    if flight.phases is not None:
+        info["phase_events"] = [dict(t=t, phase=name, why=why)
+                                for t, name, why in flight.phases.events]
     return flight, logs, info
