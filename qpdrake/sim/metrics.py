@@ -6,8 +6,13 @@ zero when cable i hangs straight and the payload is level, 2 and 2 at worst.
 
 import numpy as np
 
+from ..control.phases import FLIGHT, PHASE_NAMES
 from ..model import dynamics
 from ..design.controllability import collinear_spin_axis
+
+# A body this close above the floor (m) is on it; one higher than CLEAR_M has left it.
+CONTACT_M = 0.002
+CLEAR_M = 0.02
 
 
 def performance(layout, params, states, modes=None):
@@ -35,13 +40,24 @@ def performance(layout, params, states, modes=None):
     return np.array(psi_q), np.array(psi_R), np.array(xq), np.array(tilt)
 
 
-def flight_metrics(layout, params, logs, info):
-    """metrics.json's content (names and units in docs/outputs.md)."""
+def flight_metrics(layout, params, logs, info, floor_z=0.0):
+    """metrics.json's content (names and units in docs/outputs.md); floor_z (m) for the
+    touchdowns of a flight with take-off and landing."""
     t, X = logs["true_state"]
     modes = logs["cable_taut"][1] if "cable_taut" in logs else None
     psi_q, psi_R, xq, tilt = performance(layout, params, X, modes)
     t_tension, tension = logs["tension"]
     last = t >= (t[-1] - 1.0)
+    ground = {}
+    if "phase" in logs:
+        # PAC/CAC are judged where they fly the payload (phase flight); on the floor the
+        # cables are slack by design and the errors mean nothing.
+        ground = ground_metrics(layout, params, logs, floor_z)
+        flying = logs["phase"][1][:, 0].round() == FLIGHT
+        if flying.any():
+            psi_q, psi_R, tilt, tension = psi_q[flying], psi_R[flying], tilt[flying], \
+                tension[flying]
+            last = t[flying] >= t[flying][-1] - 1.0
     offsets = [(xq[:, i] - xq[:, 0]).mean(axis=0).tolist() for i in range(1, params.n)]
     axis = collinear_spin_axis(params.arrays()["rho"])
     return dict(
@@ -62,6 +78,7 @@ def flight_metrics(layout, params, logs, info):
             f"the payload's spin about its axis {np.round(axis, 6).tolist()} is "
             "uncontrollable (collinear attachment points) and excluded: Psi_R0 = 1 - a . R0 a"),
         **cable_metrics(t, modes, logs.get("cable_jerks")),
+        **ground,
     )
 
 
@@ -78,3 +95,42 @@ def cable_metrics(t, modes, jerks):
                    max_jerk_impulse_Ns=[float(v) for v in last[:, 1]],
                    last_jerk_time_s=[float(v) if c > 0 else None for c, v in last[:, [0, 2]]])
     return out
+
+
+def ground_metrics(layout, params, logs, floor_z):
+    """Take-off and landing (control.phases): when each phase began (phase_times_s), when
+    the payload left the floor (liftoff_time_s), and every touchdown of the payload or a
+    quad onto the floor: body, time (s) and sink speed (m/s) just before it, sampled at
+    the log rate (touchdowns, max_touchdown_speed_mps)."""
+    t, X = logs["true_state"]
+    modes = logs["cable_taut"][1] if "cable_taut" in logs else None
+    phase = logs["phase"][1][:, 0].round().astype(int)
+    times = {}
+    for k in np.flatnonzero(np.diff(phase, prepend=-1)):
+        times.setdefault(PHASE_NAMES[phase[k]], float(t[k]))
+    p = params.arrays()
+    heights, sinks = [], []
+    for k, x in enumerate(X):
+        st = layout.unpack(x, None if modes is None else modes[k])
+        attach = st.x0 + p["rho"] @ st.R0.T
+        heights.append(np.concatenate([[attach[:, 2].min()],
+                                       dynamics.quad_positions(p, st)[:, 2]]) - floor_z)
+        sinks.append(-np.concatenate([[st.v0[2]], dynamics.quad_velocities(p, st)[:, 2]]))
+    heights, sinks = np.array(heights), np.array(sinks)
+    bodies = ["payload"] + [f"quad {i}" for i in range(params.n)]
+    touchdowns = []
+    for b, name in enumerate(bodies):
+        airborne = False
+        for k in range(len(t)):
+            if heights[k, b] > CLEAR_M:
+                airborne = True
+            elif airborne and heights[k, b] <= CONTACT_M:
+                # the speed it came down at: the sample before contact stopped it
+                touchdowns.append(dict(body=name, time_s=float(t[k]),
+                                       speed_mps=float(max(sinks[max(k - 1, 0), b], 0.0))))
+                airborne = False
+    lifted = np.flatnonzero(heights[:, 0] > CLEAR_M)
+    return dict(phase_times_s=times,
+                liftoff_time_s=float(t[lifted[0]]) if len(lifted) else None,
+                touchdowns=touchdowns,
+                max_touchdown_speed_mps=max((d["speed_mps"] for d in touchdowns), default=None))

@@ -101,8 +101,17 @@ def _tension_plot(plt, folder, n, logs):
             for i, line in enumerate(lines):
                 at = t_j[1:][np.diff(counts[:, i]) > 0]
                 ax.plot(at, np.zeros_like(at), "v", color=line.get_color(), ms=6)
+    if "phase" in logs:
+        # Where each phase of take-off and landing begins (control.phases).
+        from ..control.phases import PHASE_NAMES
+        t_p, phase = logs["phase"]
+        code = phase[:, 0].round().astype(int)
+        for k in np.flatnonzero(np.diff(code)) + 1:
+            ax.axvline(t_p[k], color="0.6", lw=0.8, ls=":")
+            ax.text(t_p[k], 1.0, " " + PHASE_NAMES[code[k]], rotation=90, va="top", fontsize=7,
+                    color="0.4", transform=ax.get_xaxis_transform())
     ax.set(xlabel="t [s]", ylabel="T [N]",
-           title="cable tensions (shaded: slack; triangles: jerks taut)")
+           title="cable tensions (shaded: slack; triangles: jerks taut; dotted: phases)")
     ax.legend([f"cable {i}" for i in range(n)], ncol=min(n, 4))
     fig.savefig(os.path.join(folder, "tensions.png"), dpi=100)
     plt.close(fig)
@@ -114,9 +123,10 @@ def write_outputs(folder, scenario_name, flight, logs, info, replay=True):
     scenario itself is written one layer up (flight.write_outputs)."""
     os.makedirs(folder, exist_ok=True)
     layout = flight.layout
-    metrics = flight_metrics(layout, flight.params, logs, info)
+    metrics = flight_metrics(layout, flight.params, logs, info, flight.floor_z)
     metrics["scenario"] = scenario_name
-    for key in ("preflight_wall_s", "link", "safety_events", "safety_log"):  # hardware only
+    # phase_events: take-off and landing; the rest: hardware only
+    for key in ("phase_events", "preflight_wall_s", "link", "safety_events", "safety_log"):
         if key in info:
             metrics[key] = info[key]
     t, X = logs["true_state"]
@@ -125,8 +135,9 @@ def write_outputs(folder, scenario_name, flight, logs, info, replay=True):
     arrays = dict(t=t, true_state=X, state_names=np.array(layout.names()), psi_q=psi_q,
                   psi_R0=psi_R)
     for name in ("measured_state", "tension", "commands", "link_health", "cable_taut",
-                 "cable_jerks"):
-        if name in logs:                 # link_health: on hardware only; cable_*: hybrid
+                 "cable_jerks", "phase"):
+        # link_health: on hardware only; cable_*: hybrid cables; phase: take-off and landing
+        if name in logs:
             arrays[f"{name}_t"], arrays[name] = logs[name]
     if "link_health" in logs:
         arrays["link_health_names"] = np.array(flight.vehicles.health_names())
