@@ -13,3 +13,5 @@ max_thrust_ratio: 1.3        # full throttle up, x the leader's hover thrust
 min_thrust_ratio: 0.7        # full throttle down
 deadman_button: 5            # hold to fly (right shoulder on an Xbox-style pad)
 release_sink_mps: 0.2        # sink rate when released or the pad is lost, m/s
+takeoff_button: 0             # ask for the take-off (A on an Xbox-style pad)
+land_button: 1                # ask for the landing (B)

@@ -264,7 +264,8 @@ def _fly(args):
         profile = load_stick_profile(args.profile) if args.profile else None
         if kind == "keyboard":
             print("qpdrake fly: keys w/s forward/back, a/d left/right, r/f up/down (0.1 m/s a "
-                  "press), c stop, q quit" + ("; x or space: EMERGENCY STOP"
+                  "press), c stop, q quit" + ("; t take off, l land" if scenario.phases.enabled
+                                                     else "") + ("; x or space: EMERGENCY STOP"
                                                if scenario.vehicles == "hardware" else ""),
                   file=sys.stderr)
         metrics, info, _ = fly_live(scenario, kind, args.output_dir,

@@ -53,9 +53,11 @@ class Gamepad:
             if i >= axes:
                 raise GamepadError(f"profile {field}.index = {i}, but {self.name!r} has "
                                    f"{axes} axes (0..{axes - 1})")
-        if profile.deadman_button >= buttons:
-            raise GamepadError(f"profile deadman_button = {profile.deadman_button}, but "
-                               f"{self.name!r} has {buttons} buttons")
+        for field in ("deadman_button", "takeoff_button", "land_button"):
+            b = getattr(profile, field)
+            if b >= buttons:
+                raise GamepadError(f"profile {field} = {b}, but {self.name!r} has {buttons} "
+                                   "buttons")
         self.lost = False
         self._event = s.SDL_Event()
 
@@ -75,10 +77,14 @@ class Gamepad:
         if self.lost or not s.SDL_JoystickGetAttached(self.joystick):
             self.lost = True
             return Sticks(connected=False)
-        deadman = self.profile.deadman_button < 0 or bool(
-            s.SDL_JoystickGetButton(self.joystick, self.profile.deadman_button))
+        deadman = self.profile.deadman_button < 0 or self._button(self.profile.deadman_button)
         return Sticks(roll=self._axis("roll"), pitch=self._axis("pitch"), yaw=self._axis("yaw"),
-                      throttle=self._axis("throttle"), deadman=deadman)
+                      throttle=self._axis("throttle"), deadman=deadman,
+                      takeoff=self._button(self.profile.takeoff_button),
+                      land=self._button(self.profile.land_button))
+
+    def _button(self, index):
+        return index >= 0 and bool(self.sdl.SDL_JoystickGetButton(self.joystick, index))
 
     def close(self):
         if self.joystick and not self.lost:

@@ -47,12 +47,20 @@ class LiveSticks(LeafSystem):
         self.DeclareVectorInputPort("measured_state", layout.size)
         # [roll, pitch, yaw, thrust] held between samples; starts at hover, level.
         self._state = self.DeclareDiscreteState(np.array([0.0, 0.0, start_yaw, self.hover]))
+        # +1 while the take-off button is held, -1 the landing's, 0 neither (control.phases).
+        self._request = self.DeclareDiscreteState(1)
         self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._update)
         self.DeclareStateOutputPort("commands", self._state)
+        self.DeclareStateOutputPort("phase_request", self._request)
 
     def _update(self, context, discrete_state):
-        roll, pitch, yaw, thrust = context.get_discrete_state_vector().CopyToVector()
+        roll, pitch, yaw, thrust = context.get_discrete_state(self._state).CopyToVector()
         s = self.source.read(context.get_time())
+        request = 1.0 if s.connected and s.takeoff else -1.0 if s.connected and s.land else 0.0
+        if request != context.get_discrete_state(self._request).GetAtIndex(0) and request:
+            self.events.append((context.get_time(), "take-off button" if request > 0
+                                else "landing button"))
+        discrete_state.get_mutable_vector(self._request).SetFromVector([request])
         released = not s.connected or not s.deadman
         if released != self._released:
             why = ("device lost" if not s.connected else "deadman released") if released \
@@ -65,27 +73,42 @@ class LiveSticks(LeafSystem):
             cmd = (0.0, 0.0, yaw, self.hover * min(max(factor, 0.85), 1.1))
         else:
             cmd = sticks_to_command(s, self.profile, yaw, self.period, self.hover)
-        discrete_state.get_mutable_vector().SetFromVector(np.array(cmd, dtype=float))
+        discrete_state.get_mutable_vector(self._state).SetFromVector(np.array(cmd, dtype=float))
 
 
 class KeyboardTarget(LeafSystem):
-    """Keys -> the leader's target position (module docstring). ``keyboard.keys(reader)``."""
+    """Keys -> the leader's target position (module docstring). ``keyboard.keys(reader)``.
+
+    With take-off and landing, t asks for the take-off and l for the landing (output
+    ``phase_request``: +1 / -1 for REQUEST_HOLD_S after the key, else 0)."""
+
+    REQUEST_HOLD_S = 0.2
 
     def __init__(self, keyboard, start, period):
         super().__init__()
         self.keyboard, self.period = keyboard, period
         self.events = []
-        # [target position (3, m), target velocity (3, m/s)]
+        # [target position (3, m), target velocity (3, m/s), request (+1, -1, 0),
+        #  time the request was made (s)]
         self._state = self.DeclareDiscreteState(np.concatenate([np.asarray(start, float),
-                                                                np.zeros(3)]))
+                                                                np.zeros(3), [0.0, -1.0]]))
         self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._update)
         self.DeclareVectorOutputPort("target", 3, self._calc,
+                                     prerequisites_of_calc={self.xd_ticket()})
+        self.DeclareVectorOutputPort("phase_request", 1, self._calc_request,
                                      prerequisites_of_calc={self.xd_ticket()})
 
     def _update(self, context, discrete_state):
         x = context.get_discrete_state_vector().CopyToVector()
-        p, v = x[:3], x[3:]
+        p, v = x[:3], x[3:6]
+        t = context.get_time()
+        if t - x[7] > self.REQUEST_HOLD_S:
+            x[6] = 0.0
         for key in self.keyboard.keys("flight"):
+            if key in "tl":
+                x[6], x[7] = (1.0 if key == "t" else -1.0), t
+                self.events.append((t, f"key {key!r}: " + ("take off" if key == "t" else "land")))
+                continue
             if key in _KEY_AXES:
                 axis, sign = _KEY_AXES[key]
                 v[axis] = float(np.clip(v[axis] + sign * KEY_STEP_MPS, -KEY_MAX_MPS, KEY_MAX_MPS))
@@ -98,10 +121,13 @@ class KeyboardTarget(LeafSystem):
                                 f"{np.round(v, 2).tolist()} m/s"))
         p = p + v * self.period
         p[2] = max(p[2], 0.3)         # never ask the payload into the floor
-        discrete_state.get_mutable_vector().SetFromVector(np.concatenate([p, v]))
+        discrete_state.get_mutable_vector().SetFromVector(np.concatenate([p, v, x[6:]]))
 
     def _calc(self, context, output):
         output.SetFromVector(context.get_discrete_state_vector().CopyToVector()[:3])
+
+    def _calc_request(self, context, output):
+        output.SetFromVector([context.get_discrete_state_vector().GetAtIndex(6)])
 
 
 class InputRecorder(LeafSystem):
@@ -138,6 +164,7 @@ def make_live_input(kind, scenario, params, source, profile=None):
         builder.Connect(split.get_output_port(), live.get_input_port(0))
         builder.ExportInput(split.get_input_port(), "measured_state")
         builder.ExportOutput(live.get_output_port(0), "commands")
+        builder.ExportOutput(live.GetOutputPort("phase_request"), "phase_request")
     elif kind == "keyboard":
         start = scenario.target if not scenario.pilot.waypoints else \
             scenario.pilot.waypoints[0].position
@@ -147,6 +174,7 @@ def make_live_input(kind, scenario, params, source, profile=None):
         builder.Connect(live.get_output_port(0), pilot.GetInputPort("target"))
         builder.ExportInput(pilot.GetInputPort("measured_state"), "measured_state")
         builder.ExportOutput(pilot.GetOutputPort("commands"), "commands")
+        builder.ExportOutput(live.GetOutputPort("phase_request"), "phase_request")
     else:
         raise ValueError(f"--input: expected gamepad, keyboard or replay, got {kind!r}")
     diagram = builder.Build()

@@ -56,6 +56,10 @@ class StickProfile:
     deadman_button: int = 5
     # Sink rate while the deadman is released or the device is lost, m/s.
     release_sink_mps: float = 0.2
+    # Button that asks for the take-off (control.phases; SDL button index, -1: none).
+    takeoff_button: int = 0
+    # Button that asks for the landing (SDL button index, -1: none).
+    land_button: int = 1
 
     def check(self, where="profile"):
         for name in ("roll", "pitch", "yaw", "throttle"):
@@ -75,6 +79,15 @@ class StickProfile:
         if not 0 < self.min_thrust_ratio < 1 < self.max_thrust_ratio <= 2:
             raise StickProfileError(f"{where}: need 0 < min_thrust_ratio < 1 < max_thrust_ratio "
                                     f"<= 2, got {self.min_thrust_ratio}, {self.max_thrust_ratio}")
+        buttons = {"deadman_button": self.deadman_button, "takeoff_button": self.takeoff_button,
+                   "land_button": self.land_button}
+        for name, b in buttons.items():
+            if b < -1:
+                raise StickProfileError(f"{where}.{name}: must be a button index >= 0, or -1 "
+                                        f"for none, got {b}")
+            if b >= 0 and list(buttons.values()).count(b) > 1:
+                raise StickProfileError(f"{where}.{name}: button {b} is given to more than one "
+                                        "of deadman_button, takeoff_button, land_button")
         if not 0 < self.release_sink_mps <= 1:
             raise StickProfileError(f"{where}.release_sink_mps: must be in (0, 1] m/s")
         return self
@@ -96,7 +109,8 @@ def shape_axis(raw, axis):
 
 @dataclass
 class Sticks:
-    """One shaped reading: each in [-1, 1]; ``deadman`` held; ``connected`` device present."""
+    """One shaped reading: each in [-1, 1]; ``deadman`` held; ``connected`` device present;
+    ``takeoff`` and ``land`` buttons held."""
 
     roll: float = 0.0
     pitch: float = 0.0
@@ -104,6 +118,8 @@ class Sticks:
     throttle: float = 0.0
     deadman: bool = False
     connected: bool = True
+    takeoff: bool = False       # the take-off button held
+    land: bool = False          # the landing button held
 
 
 def sticks_to_command(s, profile, yaw_now, dt, hover_thrust):
