@@ -16,6 +16,32 @@ two_quad_rod:
   thrust_map: small_angle
   pilot:
     kind: pilot_model
+    # From the floor: the take-off (phases) ends when PAC/CAC engage, and the waypoints
+    # count from there: lift to 1 m in 4 s, hover 2 s, the paper's 2 m x 2 m square at
+    # about 0.33 m/s (four 6 s sides), hover 2 s, then the landing.
+    waypoints:
+      - {time: 0.0, position: [0.0, 0.0, 0.0]}
+      - {time: 4.0, position: [0.0, 0.0, 1.0]}
+      - {time: 6.0, position: [0.0, 0.0, 1.0]}
+      - {time: 12.0, position: [2.0, 0.0, 1.0]}
+      - {time: 18.0, position: [2.0, 2.0, 1.0]}
+      - {time: 24.0, position: [0.0, 2.0, 1.0]}
+      - {time: 30.0, position: [0.0, 0.0, 1.0]}
+  # Ground to ground: the quads rest 0.3 m beyond the strip's ends, climb to their cables,
+  # lift, fly, set the strip down and land beside it.
+  phases: {enabled: true, land_after_s: 2.0}
+  simulation: {duration: 50.0, cables: hybrid, floor_contact: {enabled: true}}
+
+two_quad_rod_uncontrolled:
+  description: >-
+    The paper's failing case: as two_quad_rod, but the follower only holds
+    hover thrust and level attitude (PAC and CAC off).
+  system: {preset: paper_rod, cable_length: 0.5}
+  leader: {feedback: leader_position, natural_frequency: [1.0, 1.0, 1.5], damping: [0.9, 0.9, 0.9]}
+  target: [0.0, 0.0, 1.0]
+  pac_cac: false
+  pilot:
+    kind: pilot_model
     # The paper's 2 m x 2 m square at about 0.33 m/s: hover 2 s, then four 6 s sides.
     waypoints:
       - {time: 0.0, position: [0.0, 0.0, 1.0]}
@@ -26,14 +52,17 @@ two_quad_rod:
       - {time: 26.0, position: [0.0, 0.0, 1.0]}
   simulation: {duration: 32.0}
 
-two_quad_rod_uncontrolled:
+two_quad_rod_airborne:
   description: >-
-    The paper's failing case: as two_quad_rod, but the follower only holds
-    hover thrust and level attitude (PAC and CAC off).
+    The paper's experiment as it was flown before take-off and landing existed: two_quad_rod
+    starting and ending in hover at 1 m, cables always taut (the reduced model exactly), the
+    square from t = 0.
   system: {preset: paper_rod, cable_length: 0.5}
   leader: {feedback: leader_position, natural_frequency: [1.0, 1.0, 1.5], damping: [0.9, 0.9, 0.9]}
   target: [0.0, 0.0, 1.0]
-  pac_cac: false
+  gain_design: {method: structured_lqr, cable_angle: 0.02, payload_attitude: 0.05, thrust: 0.05}
+  pac_cac: true
+  thrust_map: small_angle
   pilot:
     kind: pilot_model
     # The paper's 2 m x 2 m square at about 0.33 m/s: hover 2 s, then four 6 s sides.
@@ -58,7 +87,31 @@ three_quad_triangle:
   thrust_map: small_angle
   pilot:
     kind: pilot_model
-    # The paper's simulation: from O(0, 0, 0) up to A, then around the square A B C D.
+    # The paper's simulation: from O(0, 0, 0) on the floor up to A, then around the
+    # square A B C D; the waypoints count from the end of the take-off (phases).
+    waypoints:
+      - {time: 0.0, position: [0.0, 0.0, 0.0]}
+      - {time: 5.0, position: [0.0, 0.0, 1.2]}
+      - {time: 11.0, position: [2.0, 0.0, 1.2]}
+      - {time: 17.0, position: [2.0, 2.0, 1.2]}
+      - {time: 23.0, position: [0.0, 2.0, 1.2]}
+      - {time: 29.0, position: [0.0, 0.0, 1.2]}
+  # Starts on the floor at O as the paper does, and lands there 4 s after the square.
+  phases: {enabled: true, land_after_s: 4.0}
+  simulation: {duration: 52.0, cables: hybrid, floor_contact: {enabled: true}}
+
+three_quad_triangle_airborne:
+  description: >-
+    The paper's triangle as it was flown before take-off and landing existed: from hover at
+    0.6 m above O up to A, then around the square A B C D, cables always taut.
+  system: {preset: paper_triangle, cable_length: 0.5}
+  leader: {feedback: leader_position, natural_frequency: [1.0, 1.0, 1.5], damping: [0.9, 0.9, 0.9]}
+  target: [0.0, 0.0, 1.0]
+  gain_design: {method: structured_lqr, cable_angle: 0.02, payload_attitude: 0.05, thrust: 0.05}
+  pac_cac: true
+  thrust_map: small_angle
+  pilot:
+    kind: pilot_model
     waypoints:
       - {time: 0.0, position: [0.0, 0.0, 0.6]}
       - {time: 4.0, position: [0.0, 0.0, 1.2]}
@@ -88,3 +141,4 @@ six_quad_hexagon:
       - {time: 20.0, position: [0.0, 2.0, 1.0]}
       - {time: 26.0, position: [0.0, 0.0, 1.0]}
   simulation: {duration: 32.0}
+
