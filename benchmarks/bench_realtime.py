@@ -1,5 +1,6 @@
 """Realtime factor of the closed loop: the full flight Diagram (plant, onboard PIDs,
-100 Hz mocap, pilot model, PAC/CAC) of three_quad_triangle, six_quad_hexagon and a
+100 Hz mocap, pilot model, PAC/CAC) of three_quad_triangle (hover to hover, and from the
+floor), six_quad_hexagon and a
 16-quad polygon, against the targets, and against MultibodyPlant flying the same
 mechanism open loop (hover thrust, same integrator) in the same run.
 
@@ -39,7 +40,11 @@ from qpdrake.scenario import DEFAULT_SCENARIO_FILE, load_scenario  # noqa: E402
 # flies 1 m legs in 15 s instead.
 GENTLE = ("pilot: {waypoints: [{time: 0, position: [0, 0, 1]}, {time: 2, position: [0, 0, 1]}, "
           "{time: 17, position: [1, 0, 1]}, {time: 32, position: [1, 1, 1]}]}")
-CASES = [("three_quad_triangle", "", 100.0), ("six_quad_hexagon", "", 50.0),
+# The triangle twice: hover to hover with taut cables (the #9 target, like for like), and
+# as shipped, from the floor with take-off (slack cables, floor contact, FlightPhases): the
+# hybrid physics may cost at most 1.5x (docs/flight_phases.md), so 100 / 1.5.
+CASES = [("three_quad_triangle_airborne", "", 100.0), ("three_quad_triangle", "", 67.0),
+         ("six_quad_hexagon", "", 50.0),
          ("six_quad_hexagon", "system: {polygon_sides: 16, polygon_side: 0.117}, " + GENTLE,
           10.0)]
 

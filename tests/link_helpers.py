@@ -180,7 +180,7 @@ def _fly_once(folder, scenario_name, text, hwsim_args, during, stdin, timeout, b
 
 
 
-def pure_flight(plan_s, scenario_name="two_quad_rod"):
+def pure_flight(plan_s, scenario_name="two_quad_rod_airborne"):
     """The scenario simulated without any link: (plan s, times, true states, layout, params)."""
     from qpdrake.scenario import DEFAULT_SCENARIO_FILE, load_scenario
     from qpdrake.flight import fly as simulate

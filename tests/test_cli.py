@@ -35,7 +35,8 @@ def test_scenarios_lists_every_scenario_with_its_description():
     lines = r.stdout.splitlines()
     assert DEFAULT_SCENARIO_FILE in lines[0]
     listed = {line.split()[0]: line for line in lines[1:]}
-    assert list(listed) == ["two_quad_rod", "two_quad_rod_uncontrolled", "three_quad_triangle",
+    assert list(listed) == ["two_quad_rod", "two_quad_rod_uncontrolled", "two_quad_rod_airborne",
+                            "three_quad_triangle", "three_quad_triangle_airborne",
                             "six_quad_hexagon"]
     assert "The paper's experiment" in listed["two_quad_rod"]
     assert all(len(line.split(None, 1)) == 2 for line in lines[1:])

@@ -127,7 +127,7 @@ def test_motors_off_conserve_energy_under_gravity_alone():
     assert np.max(np.abs(x[layout["v0"]])) > 1.0      # it did fall for 0.5 s
 
 
-@pytest.mark.parametrize("name", ["two_quad_rod", "three_quad_triangle"])
+@pytest.mark.parametrize("name", ["two_quad_rod_airborne", "three_quad_triangle_airborne"])
 def test_paper_scenarios_fly_alike_on_both_engines(name):
     """Same scenario, both engines: the metrics agree within what the engines' one modelled
     difference allows. The compiled engine samples the pilot model at the frame; the
@@ -220,8 +220,8 @@ def test_leader_law_is_the_plants_own_kinematics():
 ])
 def test_engine_fields_are_checked(text, message):
     with pytest.raises(ScenarioError, match=message):
-        load_scenario(DEFAULT_SCENARIO_FILE, "two_quad_rod", text)
+        load_scenario(DEFAULT_SCENARIO_FILE, "two_quad_rod_airborne", text)
     # The Drake engine takes a command rate of its own.
     if "command_rate" in text:
-        load_scenario(DEFAULT_SCENARIO_FILE, "two_quad_rod",
+        load_scenario(DEFAULT_SCENARIO_FILE, "two_quad_rod_airborne",
                       "{command_rate_hz: 50, simulation: {engine: drake}}")

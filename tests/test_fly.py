@@ -78,12 +78,16 @@ class VirtualPad:
         self.handle = s.SDL_JoystickOpen(self.index)
         self.pad = Gamepad(StickProfile(), index=self.index)
 
-    def set(self, axes=(), deadman=True):
+    def set(self, axes=(), deadman=True, buttons=()):
+        """Axes (index, raw value) deflected, the rest centred; the deadman and the
+        ``buttons`` (indexes) held, the rest released."""
         for i in range(6):
             self.sdl.SDL_JoystickSetVirtualAxis(self.handle, i, 0)
         for i, v in axes:
             self.sdl.SDL_JoystickSetVirtualAxis(self.handle, i, int(v))
-        self.sdl.SDL_JoystickSetVirtualButton(self.handle, DEADMAN, 1 if deadman else 0)
+        for b in range(12):
+            held = (b == DEADMAN and deadman) or b in buttons
+            self.sdl.SDL_JoystickSetVirtualButton(self.handle, b, 1 if held else 0)
 
     def detach(self):
         self.sdl.SDL_JoystickDetachVirtual(self.index)
@@ -109,11 +113,11 @@ class Script:
         self.vpad, self.plan = vpad, plan
 
     def read(self, t):
-        axes, deadman, detach = self.plan(t)
+        axes, deadman, detach, *buttons = self.plan(t)
         if detach and self.vpad.sdl.SDL_JoystickGetAttached(self.vpad.handle):
             self.vpad.detach()
         elif not detach:
-            self.vpad.set(axes, deadman)
+            self.vpad.set(axes, deadman, buttons[0] if buttons else ())
         return self.vpad.pad.read(t)
 
 
@@ -150,7 +154,7 @@ def _square(t, push=11000):
 def test_virtual_joystick_flies_the_square_in_realtime_and_replays_exactly(vpad, tmp_path):
     """20 s in realtime through SDL -> profile -> leader; then `qpdrake simulate`'s replay of
     the recorded sticks gives the same trajectory to 1e-9 m (the same diagram, same inputs)."""
-    scenario = load_scenario(DEFAULT_SCENARIO_FILE, "two_quad_rod")
+    scenario = load_scenario(DEFAULT_SCENARIO_FILE, "two_quad_rod_airborne")
     out = str(tmp_path / "fly")
     metrics, info, events = fly_live(scenario, "gamepad", out, duration=20.0, meshcat=False,
                                      source=Script(vpad, _square), readout=None)
@@ -160,7 +164,7 @@ def test_virtual_joystick_flies_the_square_in_realtime_and_replays_exactly(vpad,
     x0 = log["true_state"][:, :3]
     assert x0[:, 0].max() > 1.2 and x0[:, 1].max() > 1.5          # it went round a square
     assert abs(x0[-1, 0]) < 0.6 and abs(x0[-1, 2] - 1.0) < 0.15     # and came back, level
-    replay = load_scenario(DEFAULT_SCENARIO_FILE, "two_quad_rod",
+    replay = load_scenario(DEFAULT_SCENARIO_FILE, "two_quad_rod_airborne",
                            "{pilot: {kind: recorded, recorded_file: '%s/sticks.csv'}, "
                            "simulation: {duration: 20}}" % out)
     _, logs, rinfo = fly(replay, progress=False)
@@ -183,7 +187,7 @@ def _release_plan(detach_at=None):
 
 @pytest.mark.parametrize("lost", [False, True])
 def test_deadman_release_and_device_loss_descend_gently(vpad, tmp_path, lost):
-    scenario = load_scenario(DEFAULT_SCENARIO_FILE, "two_quad_rod")
+    scenario = load_scenario(DEFAULT_SCENARIO_FILE, "two_quad_rod_airborne")
     out = str(tmp_path / "fly")
     metrics, info, events = fly_live(
         scenario, "gamepad", out, duration=6.5, meshcat=False, readout=None, realtime_rate=0.0,
@@ -211,6 +215,72 @@ def test_deadman_release_and_device_loss_descend_gently(vpad, tmp_path, lost):
         assert np.all(cmd[after, 0] > 0.01)
 
 
+def _takeoff_plan(t):
+    """A person from the floor: the take-off button (0) at 0.5 s; once PAC/CAC engage (near
+    4.6 s) throttle up 1 s to lift the strip, down 1 s to stop it; right and back on the
+    right stick; the landing button (1) at 16 s."""
+    axes = [(1, -10000)] if 6.0 <= t < 7.0 else [(1, 10000)] if 8.0 <= t < 9.0 else \
+        [(3, 9000)] if 10.0 <= t < 11.0 else [(3, -9000)] if 12.0 <= t < 13.0 else []
+    buttons = (0,) if 0.5 <= t < 0.8 else (1,) if 16.0 <= t < 16.3 else ()
+    return axes, True, False, buttons
+
+
+def test_a_person_takes_off_flies_and_lands_with_the_gamepad(vpad, tmp_path):
+    scenario = load_scenario(DEFAULT_SCENARIO_FILE, "two_quad_rod")
+    out = str(tmp_path / "fly")
+    metrics, info, events = fly_live(scenario, "gamepad", out, duration=32.0, meshcat=False,
+                                     readout=None, realtime_rate=0.0,
+                                     source=Script(vpad, _takeoff_plan))
+    assert not metrics["crashed"], metrics["crash_reason"]
+    whats = [w for _, w in events]
+    assert whats.count("take-off button") == 1 and whats.count("landing button") == 1
+    phases = [(round(e["t"], 1), e["phase"], e["why"]) for e in metrics["phase_events"]]
+    assert [p for _, p, _ in phases] == ["climb", "pull", "flight", "lower", "release",
+                                         "landed"], phases
+    assert phases[0][0] == 0.5 and phases[0][2] == "take-off requested"
+    assert phases[3][0] == 16.0 and phases[3][2] == "landing requested"
+    log = np.load(os.path.join(out, "trajectory.npz"))
+    x0 = log["true_state"][:, :3]
+    assert x0[:, 2].max() > 0.3                       # the person's throttle lifted it
+    assert abs(x0[-1, 2]) < 1e-3 and np.all(log["commands"][-1] == 0.0)   # down, disarmed
+    assert metrics["max_touchdown_speed_mps"] < scenario.simulation.max_touchdown_speed
+
+
+class _ScriptedKeys:
+    """A terminal.Keyboard stand-in: ``schedule`` maps the n-th read of the flight's keys
+    (one per command period) to the keys typed then."""
+
+    def __init__(self, schedule):
+        self.schedule, self.reads = schedule, {}
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        pass
+
+    def keys(self, reader="default"):
+        n = self.reads.get(reader, 0)
+        self.reads[reader] = n + 1
+        return self.schedule.get(n, "") if reader == "flight" else ""
+
+
+def test_keyboard_takes_off_and_lands_on_t_and_l(tmp_path):
+    scenario = load_scenario(DEFAULT_SCENARIO_FILE, "two_quad_rod")
+    out = str(tmp_path / "kb")
+    keys = _ScriptedKeys({50: "t", 700: "w", 1000: "c", 1400: "l"})    # at 0.5, 7, 10, 14 s
+    metrics, info, events = fly_live(scenario, "keyboard", out, duration=30.0, meshcat=False,
+                                     readout=None, realtime_rate=0.0, keyboard=keys)
+    assert not metrics["crashed"], metrics["crash_reason"]
+    phases = [(round(e["t"], 2), e["phase"]) for e in metrics["phase_events"]]
+    assert [p for _, p in phases] == ["climb", "pull", "flight", "lower", "release", "landed"]
+    # a key read at a frame acts at the next one (simultaneous events see the old state)
+    assert phases[0][0] == pytest.approx(0.51) and phases[3][0] == pytest.approx(14.01)
+    log = np.load(os.path.join(out, "trajectory.npz"))
+    assert log["true_state"][:, 0].max() > 0.2        # flew forward on w (0.1 m/s for 3 s)
+    assert abs(log["true_state"][-1, 2]) < 1e-3
+
+
 # --- the keyboard, through a pseudo-terminal ------------------------------------------
 
 
@@ -219,7 +289,7 @@ def test_keyboard_flight_through_a_pty(tmp_path):
     master, slave = pty.openpty()
     env = dict(os.environ, OPENBLAS_NUM_THREADS="1")
     proc = subprocess.Popen([sys.executable, "-u", "-m", "qpdrake.cli", "fly", "--scenario_name",
-                             "two_quad_rod", "--input", "keyboard", "--no_meshcat", "--duration",
+                             "two_quad_rod_airborne", "--input", "keyboard", "--no_meshcat", "--duration",
                              "40", "--output_dir", out], stdin=slave, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, env=env)
     os.close(slave)

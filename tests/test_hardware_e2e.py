@@ -47,7 +47,7 @@ def _arm_after_a_wait(ground):
 def test_flies_two_quad_rod_like_the_simulation(tmp_path, pure):
     # Armed at the prompt after a wait, while hwsim streams poses nobody reads: none of
     # that counts against the flight's link health or its realtime factor.
-    f = fly(str(tmp_path), "two_quad_rod", link_text(str(tmp_path), PLAN_S, arming="prompt"),
+    f = fly(str(tmp_path), "two_quad_rod_airborne", link_text(str(tmp_path), PLAN_S, arming="prompt"),
             stdin=subprocess.PIPE, during=_arm_after_a_wait)
     assert not f.metrics["crashed"] and not f.hwsim["crashed"]
     _assert_like_pure(f, pure)
@@ -75,7 +75,7 @@ def test_twenty_percent_loss_and_50ms_jitter(tmp_path):
     on top of the jitter does it), the landing is controlled."""
     text = link_text(str(tmp_path), PLAN_S, hwsim="loss: 0.2, jitter_s: 0.05",
                      top="gain_design: {design_delay_s: 0.09}")
-    f = fly(str(tmp_path), "two_quad_rod", text)
+    f = fly(str(tmp_path), "two_quad_rod_airborne", text)
     assert not f.metrics["crashed"] and not f.hwsim["crashed"], f.hwsim["crash_reason"]
     assert f.hwsim["faults"]["dropped_out"] > 0.15 * f.metrics["link"]["datagrams_received"]
     for body in ("payload", "quad 0", "quad 1"):
@@ -92,7 +92,7 @@ def test_a_silent_drone_lands_everyone(tmp_path):
     """Drone 1's telemetry stops at 4 s of flight: 0.3 s (the link limit) after the last frame
     heard, which came up to one 20 ms telemetry period before the cut, checked on the ground's
     10 ms tick, every drone descends; then they land and disarm."""
-    f = fly(str(tmp_path), "two_quad_rod", link_text(str(tmp_path), PLAN_S),
+    f = fly(str(tmp_path), "two_quad_rod_airborne", link_text(str(tmp_path), PLAN_S),
             hwsim_args=["--cut_link", "1@4:telemetry"])
     cut = f.hwsim["faults"]["cuts_started_unix_s"]["1@4.0"]
     descent = f.events("controlled descent")[0]
@@ -105,7 +105,7 @@ def test_a_silent_drone_lands_everyone(tmp_path):
 
 
 def test_attacks_are_rejected_counted_and_change_nothing(tmp_path, pure):
-    f = fly(str(tmp_path), "two_quad_rod", link_text(str(tmp_path), PLAN_S),
+    f = fly(str(tmp_path), "two_quad_rod_airborne", link_text(str(tmp_path), PLAN_S),
             hwsim_args=["--attacks_hz", "40"])
     sent, rejected = f.hwsim["attacks_sent"], f.metrics["link"]["rejected"]
     assert min(sent.values()) >= 50, sent
@@ -133,7 +133,7 @@ def test_emergency_stop_disarms_every_drone_at_once(tmp_path, how):
         press.at = time.time()
 
     try:
-        f = fly(str(tmp_path), "two_quad_rod", link_text(str(tmp_path), 30.0), during=press,
+        f = fly(str(tmp_path), "two_quad_rod_airborne", link_text(str(tmp_path), 30.0), during=press,
                 stdin=slave)
     finally:
         for fd in (master, slave):
@@ -156,7 +156,7 @@ def test_q_on_the_keyboard_lands_real_drones_before_ending(tmp_path):
     import sys
     from link_helpers import ENV
     text = link_text(str(tmp_path), 60.0)
-    scenario = ["--scenario_name", "two_quad_rod", "--scenario_text", text]
+    scenario = ["--scenario_name", "two_quad_rod_airborne", "--scenario_text", text]
     sim = subprocess.Popen([sys.executable, "-u", "-m", "qpdrake.cli", "hwsim", *scenario,
                             "--duration", "120", "--output_dir", str(tmp_path / "sim")],
                            stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, env=ENV)

@@ -20,7 +20,7 @@ from qpdrake.sim.vehicles import make_simulated_vehicles
 
 @pytest.fixture
 def scenario(tmp_path):
-    return load_scenario(DEFAULT_SCENARIO_FILE, "two_quad_rod", link_text(str(tmp_path), 5.0))
+    return load_scenario(DEFAULT_SCENARIO_FILE, "two_quad_rod_airborne", link_text(str(tmp_path), 5.0))
 
 
 def _ports(system):
@@ -95,7 +95,7 @@ def test_scenario_errors_name_the_field(tmp_path):
                         ("{hwsim: {loss: 1.5}}", "hwsim.loss"),
                         ("{vehicles: real}", "vehicles: expected 'sim' or 'hardware'")]:
         with pytest.raises(ScenarioError, match=where):
-            load_scenario(DEFAULT_SCENARIO_FILE, "two_quad_rod", text)
+            load_scenario(DEFAULT_SCENARIO_FILE, "two_quad_rod_airborne", text)
 
 
 def test_a_stop_signal_before_take_off_aborts_the_wait_at_once(scenario):

@@ -29,7 +29,7 @@ HYBRID = "cables: hybrid, floor_contact: {enabled: true}"
 ])
 def test_bad_cable_and_floor_fields_are_named(text, message):
     with pytest.raises(ScenarioError, match=message):
-        load_scenario(DEFAULT_SCENARIO_FILE, "two_quad_rod", text)
+        load_scenario(DEFAULT_SCENARIO_FILE, "two_quad_rod_airborne", text)
 
 
 def test_hybrid_flight_agrees_with_the_taut_one_when_nothing_goes_slack():
@@ -40,7 +40,7 @@ def test_hybrid_flight_agrees_with_the_taut_one_when_nothing_goes_slack():
     for engine in ("compiled", "drake"):
         for physics in ("", HYBRID):
             scenario = load_scenario(
-                DEFAULT_SCENARIO_FILE, "three_quad_triangle",
+                DEFAULT_SCENARIO_FILE, "three_quad_triangle_airborne",
                 f"{{simulation: {{duration: 6.0, engine: {engine}"
                 f"{', ' + physics if physics else ''}}}}}")
             params = scenario.system.build()
@@ -102,7 +102,7 @@ def test_vehicles_measure_each_cables_stretch_from_the_poses(engine):
     cable, the slack fraction for a slack one (cable 1 started 10 % inside its length)."""
     from qpdrake.flight import build_diagram
     from qpdrake.model import switches
-    scenario = load_scenario(DEFAULT_SCENARIO_FILE, "three_quad_triangle",
+    scenario = load_scenario(DEFAULT_SCENARIO_FILE, "three_quad_triangle_airborne",
                              f"{{simulation: {{duration: 0.02, engine: {engine}, {HYBRID}}}}}")
     flight = build_diagram(scenario)
     vehicles = flight.vehicles

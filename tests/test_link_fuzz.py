@@ -39,7 +39,7 @@ def link(tmp_path_factory):
     text = ("{vehicles: hardware, hardware: {key_file: '%s', ground_address: '127.0.0.1:24550', "
             "mocap_address: '127.0.0.1:24570', drones: [{address: '127.0.0.1:24561', "
             "system_id: 1}, {address: '127.0.0.1:24562', system_id: 2}]}}" % key)
-    scenario = load_scenario(DEFAULT_SCENARIO_FILE, "two_quad_rod", text)
+    scenario = load_scenario(DEFAULT_SCENARIO_FILE, "two_quad_rod_airborne", text)
     params = scenario.system.build()
     hv = HardwareVehicles(params, scenario.hardware, scenario.link_rates())
     hv.open()

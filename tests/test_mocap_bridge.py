@@ -22,7 +22,7 @@ HERE = os.path.dirname(__file__)
 
 
 def _scenario(folder):
-    return load_scenario(DEFAULT_SCENARIO_FILE, "two_quad_rod", link_text(folder, 1.0))
+    return load_scenario(DEFAULT_SCENARIO_FILE, "two_quad_rod_airborne", link_text(folder, 1.0))
 
 
 class Ground:
@@ -179,7 +179,7 @@ def test_unreachable_server_times_out_naming_backend_and_address(tmp_path):
                       "connect_timeout_s: 1.0}\nrigid_bodies: {payload: rod, quads: [a, b]}\n")
     t0 = time.monotonic()
     r = subprocess.run([sys.executable, "-m", "qpdrake.cli", "mocap-bridge", "--scenario_name",
-                        "two_quad_rod", "--scenario_text", text, "--config", str(config)],
+                        "two_quad_rod_airborne", "--scenario_text", text, "--config", str(config)],
                        capture_output=True, text=True, timeout=30, env=ENV)
     assert r.returncode == 2, r.stderr
     assert time.monotonic() - t0 < 15

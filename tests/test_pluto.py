@@ -28,7 +28,7 @@ from qpdrake.scenario import DEFAULT_SCENARIO_FILE, load_scenario
 
 HERE = os.path.dirname(__file__)
 PROFILE_FILE = os.path.join(HERE, "..", "hardware", "profiles", "plutox.yaml")
-QUAD = load_scenario(DEFAULT_SCENARIO_FILE, "two_quad_rod").system.build().quads[0]
+QUAD = load_scenario(DEFAULT_SCENARIO_FILE, "two_quad_rod_airborne").system.build().quads[0]
 
 
 class Clock:
@@ -420,7 +420,7 @@ def test_bridge_configuration_errors_name_the_field(tmp_path):
     from link_helpers import link_text
     from qpdrake.link.pluto_bridge import make_bridges
     text = link_text(str(tmp_path), 1.0, pluto=True)
-    sc = load_scenario(DEFAULT_SCENARIO_FILE, "two_quad_rod", text)
+    sc = load_scenario(DEFAULT_SCENARIO_FILE, "two_quad_rod_airborne", text)
     sc.hardware.drones[1].pluto_address = sc.hardware.drones[0].pluto_address
     with pytest.raises(PlutoProfileError, match="needs its own pluto_address"):
         make_bridges(sc)
@@ -430,11 +430,11 @@ def test_bridge_configuration_errors_name_the_field(tmp_path):
     sc.hardware.drones[1].profile = str(tmp_path / "missing.yaml")
     with pytest.raises(PlutoProfileError, match="missing.yaml"):
         make_bridges(sc)
-    sc = load_scenario(DEFAULT_SCENARIO_FILE, "two_quad_rod", link_text(str(tmp_path), 1.0))
+    sc = load_scenario(DEFAULT_SCENARIO_FILE, "two_quad_rod_airborne", link_text(str(tmp_path), 1.0))
     sc.hardware.drones = []
     with pytest.raises(PlutoProfileError, match="one entry per quad"):
         make_bridges(sc)
-    sc = load_scenario(DEFAULT_SCENARIO_FILE, "two_quad_rod", text)
+    sc = load_scenario(DEFAULT_SCENARIO_FILE, "two_quad_rod_airborne", text)
     with pytest.raises(ValueError, match="--drone 5"):
         make_bridges(sc, [5])
 
@@ -443,13 +443,13 @@ def test_hwsim_pluto_mode_refuses_mismatched_cuts(tmp_path):
     from link_helpers import link_text
     from qpdrake.link.hwsim import Hwsim, LinkCut
     from qpdrake.link.mavwire import LinkConfigError
-    sc = load_scenario(DEFAULT_SCENARIO_FILE, "two_quad_rod",
+    sc = load_scenario(DEFAULT_SCENARIO_FILE, "two_quad_rod_airborne",
                        link_text(str(tmp_path), 1.0, pluto=True))
     with pytest.raises(LinkConfigError, match="a PlutoX's link is TCP"):
         Hwsim(sc, cuts=[LinkCut(1, 4.0)])
     with pytest.raises(LinkConfigError, match="needs hwsim.mocap_output: mavlink"):
         Hwsim(sc, attacks_hz=10)
-    sc = load_scenario(DEFAULT_SCENARIO_FILE, "two_quad_rod", link_text(str(tmp_path), 1.0))
+    sc = load_scenario(DEFAULT_SCENARIO_FILE, "two_quad_rod_airborne", link_text(str(tmp_path), 1.0))
     with pytest.raises(LinkConfigError, match="':tcp' needs hwsim.firmware: pluto"):
         Hwsim(sc, cuts=[LinkCut(1, 4.0, "tcp")])
 

@@ -32,7 +32,7 @@ def _assert_bridged_landing(f):
 
 
 def test_flies_two_quad_rod_through_the_bridges(tmp_path, pure):
-    f = fly(str(tmp_path), "two_quad_rod", link_text(str(tmp_path), PLAN_S, pluto=True),
+    f = fly(str(tmp_path), "two_quad_rod_airborne", link_text(str(tmp_path), PLAN_S, pluto=True),
             bridges=True)
     assert not f.metrics["crashed"]
     rms, angle, angle_pure = assert_like_pure(f, pure)
@@ -61,7 +61,7 @@ def test_tcp_drop_is_reconnected_within_the_failsafe_delay(tmp_path, pure):
     """hwsim closes drone 1's TCP connection at 4 s of flight (a WiFi drop): the bridge
     reconnects well inside the firmware's 0.5 s receiver-loss delay, says so to the ground,
     and the flight goes on as if nothing happened."""
-    f = fly(str(tmp_path), "two_quad_rod", link_text(str(tmp_path), PLAN_S, pluto=True),
+    f = fly(str(tmp_path), "two_quad_rod_airborne", link_text(str(tmp_path), PLAN_S, pluto=True),
             hwsim_args=["--cut_link", "1@4:tcp"], bridges=True)
     assert not f.metrics["crashed"]
     assert_like_pure(f, pure)
@@ -84,7 +84,7 @@ def test_stale_mocap_lands_everyone(tmp_path):
     bridge logs the stale stream and sends nothing; the ground's 100 ms pose watchdog starts
     the controlled descent, blind (3 % below hover), and disarms after its 8 s limit; the
     bridges never land on their own, because the ground kept sending setpoints."""
-    f = fly(str(tmp_path), "two_quad_rod", link_text(str(tmp_path), PLAN_S, pluto=True),
+    f = fly(str(tmp_path), "two_quad_rod_airborne", link_text(str(tmp_path), PLAN_S, pluto=True),
             hwsim_args=["--cut_link", "mocap@4"], bridges=True)
     cut = f.hwsim["faults"]["cuts_started_unix_s"]["-1@4.0"]
     m = f.mocap

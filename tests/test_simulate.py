@@ -32,12 +32,12 @@ def _flown(name, tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def rod(tmp_path_factory):
-    return _flown("two_quad_rod", tmp_path_factory)
+    return _flown("two_quad_rod_airborne", tmp_path_factory)
 
 
 @pytest.fixture(scope="module")
 def triangle(tmp_path_factory):
-    return _flown("three_quad_triangle", tmp_path_factory)
+    return _flown("three_quad_triangle_airborne", tmp_path_factory)
 
 
 def _check_corners(run, fraction=0.1, peak_window=3.0, settle=4.0):
@@ -105,7 +105,7 @@ def test_malformed_scenario_writes_nothing(tmp_path):
                          "system.custom.payload.mass"),
                         ("{simulation: {duration: fast}}", "simulation.duration")]:
         result = subprocess.run([sys.executable, "-m", "qpdrake.cli", "simulate",
-                                 "--scenario_name", "two_quad_rod", "--scenario_text", text,
+                                 "--scenario_name", "two_quad_rod_airborne", "--scenario_text", text,
                                  "--output_dir", str(out)], capture_output=True, text=True)
         assert result.returncode == 2 and field in result.stderr, result.stderr
         assert not out.exists()
@@ -115,7 +115,7 @@ def test_recorded_flight_replays_exactly(tmp_path):
     """Record the leader's commands of a pilot-model flight, replay them: same flight."""
     from qpdrake.pilot.human_input import read_recorded_input, write_recorded_input
     short = "{simulation: {duration: 6.0}}"
-    scenario = load_scenario(DEFAULT_SCENARIO_FILE, "two_quad_rod", short)
+    scenario = load_scenario(DEFAULT_SCENARIO_FILE, "two_quad_rod_airborne", short)
     _, logs, _ = fly(scenario, progress=False)
     t_cmd, commands = logs["commands"]
     # The ground samples its inputs at tau_j = j T + offset (T = 10 ms) and the drones hold
@@ -136,7 +136,7 @@ def test_recorded_flight_replays_exactly(tmp_path):
     write_recorded_input(path, sent_times, sent)
     times, back = read_recorded_input(path)
     np.testing.assert_array_equal(back, sent)
-    replay = load_scenario(DEFAULT_SCENARIO_FILE, "two_quad_rod",
+    replay = load_scenario(DEFAULT_SCENARIO_FILE, "two_quad_rod_airborne",
                            "{simulation: {duration: 6.0}, pilot: {kind: recorded, "
                            f"recorded_file: '{path}'}}}}")
     _, logs2, _ = fly(replay, progress=False)
@@ -167,7 +167,7 @@ def test_triangle_tolerates_mocap_latency():
     Gains refined without the delay model (gain_design.design_delay_s: 0) crash here
     with a single frame of latency; see docs/linearization.md.
     """
-    scenario = load_scenario(DEFAULT_SCENARIO_FILE, "three_quad_triangle",
+    scenario = load_scenario(DEFAULT_SCENARIO_FILE, "three_quad_triangle_airborne",
                              "{mocap: {latency_frames: 2}, simulation: {duration: 16.0}}")
     flight, logs, info = fly(scenario, progress=False)
     assert not info["crashed"], info["crash_reason"]
