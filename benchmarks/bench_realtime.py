@@ -89,7 +89,7 @@ def main():
     parser.add_argument("--skip16", action="store_true", help="leave out the 16-quad case")
     args = parser.parse_args()
     rows = []
-    for name, extra, target in CASES[:2] if args.skip16 else CASES:
+    for name, extra, target in CASES[:-1] if args.skip16 else CASES:
         text = f"{{simulation: {{duration: {args.duration}}}{', ' + extra if extra else ''}}}"
         scenario = load_scenario(DEFAULT_SCENARIO_FILE, name, text)
         params = scenario.system.build()
@@ -113,8 +113,10 @@ def main():
             pstats.Stats(profiler, stream=out).sort_stats("tottime").print_stats(12)
             print(out.getvalue())
     n1, c1 = rows[0]
-    for n, c in rows[1:]:
+    for n, c in rows[2:]:         # rows[1] is the same triangle from the floor
         print(f"cost per quad, n={n} vs n={n1}: x{c / c1:.2f} (<= 1 means no worse than linear)")
+    print(f"take-off and landing physics and phases: x{rows[1][1] / c1:.2f} the hover-to-hover "
+          "triangle's cost (target <= 1.5)")
 
 
 if __name__ == "__main__":
