@@ -207,12 +207,6 @@ class Scenario:
             ph.check([c.length for c in params.cables])
         except ValueError as e:
             raise ScenarioError(str(e)) from None
-        if self.vehicles == "hardware":
-            raise ScenarioError(
-                "phases.enabled: take-off and landing are not yet flown on hardware (hwsim's "
-                "physics and the safety layer's descent have no floor yet, "
-                "docs/flight_phases.md); set phases: {enabled: false}, or fly "
-                "two_quad_rod_airborne")
         sim = self.simulation
         if self.vehicles == "sim" and (sim.cables != "hybrid" or not sim.floor_contact.enabled):
             raise ScenarioError(

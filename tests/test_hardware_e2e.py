@@ -25,9 +25,15 @@ def pure():
 
 
 def _assert_landed_gently(flight):
+    """The payload set down, then every drone down on the floor beside it and disarmed
+    there (hwsim's physics has the floor): each touchdown slower than 0.5 m/s."""
     td = flight.hwsim["touchdown"]
     assert not flight.hwsim["crashed"], flight.hwsim["crash_reason"]
     assert td is not None and td["sink_speed_mps"] < 0.5, td
+    down = {d["body"]: d for d in flight.hwsim["touchdowns"]}
+    assert set(down) == {"payload", "quad 0", "quad 1"}, flight.hwsim["touchdowns"]
+    assert flight.hwsim["max_touchdown_speed_mps"] < 0.8, flight.hwsim["touchdowns"]
+    assert down["payload"]["time_s"] < min(down["quad 0"]["time_s"], down["quad 1"]["time_s"])
     assert flight.events("disarm"), flight.metrics["safety_events"]
     for d in flight.hwsim["drones"]:
         assert not d["armed"] and any(e[2] == "disarmed by command" for e in d["events"])
@@ -63,10 +69,36 @@ def test_flies_two_quad_rod_like_the_simulation(tmp_path, pure):
         assert f.health(f"{body}.frames_lost").max() <= link["frames_lost"][i], body
     assert f.metrics["preflight_wall_s"] > 1.0
     assert 0.85 < f.metrics["realtime_factor"] < 1.05, f.metrics["realtime_factor"]
-    # After the plan: the controlled descent, touchdown and disarm, in that order.
-    assert [e["action"] for e in f.metrics["safety_log"]][-2:] == ["controlled descent", "disarm"]
+    # After the plan: the controlled descent; the payload down, the drones on their own
+    # weight; each disarmed at its own touchdown.
+    actions = [e["action"] for e in f.metrics["safety_log"]]
+    assert actions[-4:] == ["controlled descent", "descend on own weight", "disarm", "disarm"], \
+        f.metrics["safety_log"]
     assert "end of the flight plan" in f.events("controlled descent")[0]["reason"]
     _assert_landed_gently(f)
+
+
+def test_takes_off_from_the_floor_and_lands_on_it(tmp_path):
+    """two_quad_rod as shipped (take-off and landing): hwsim starts the drones on its floor
+    with the cables slack; the ground's FlightPhases climbs, pulls, engages PAC/CAC, lifts the
+    strip to 0.5 m, lowers it, lands the drones beside it and disarms them there."""
+    top = ("pilot: {waypoints: [{time: 0, position: [0, 0, 0]}, "
+           "{time: 3, position: [0, 0, 0.5]}]}, phases: {land_after_s: 1.0}")
+    f = fly(str(tmp_path), "two_quad_rod", link_text(str(tmp_path), 40.0, top=top))
+    assert not f.metrics["crashed"], f.metrics["crash_reason"]
+    assert f.hwsim["started_on_floor"] and not f.hwsim["crashed"], f.hwsim["crash_reason"]
+    assert [e["phase"] for e in f.metrics["phase_events"]] == [
+        "climb", "pull", "flight", "lower", "release", "landed"], f.metrics["phase_events"]
+    # The ground's phases landed them, not the safety layer's descent.
+    assert not f.events("controlled descent"), f.metrics["safety_log"]
+    assert "every quad down" in f.events("disarm")[-1]["reason"]
+    # hwsim saw the strip lift off its floor and come back, then each drone land.
+    down = [d["body"] for d in f.hwsim["touchdowns"]]
+    assert down.count("payload") == 1 and {"quad 0", "quad 1"} <= set(down), down
+    assert f.hwsim["max_touchdown_speed_mps"] < 0.8, f.hwsim["touchdowns"]
+    for d in f.hwsim["drones"]:
+        assert not d["armed"] and any(e[2] == "disarmed by command" for e in d["events"])
+    assert f.metrics["duration_s"] < 35.0             # ended at the landing, not the plan
 
 
 def test_twenty_percent_loss_and_50ms_jitter(tmp_path):

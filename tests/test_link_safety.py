@@ -83,6 +83,56 @@ def test_descent_thrust_follows_the_sink_rate_and_is_level():
     assert sup.shape(0, [0, 0, 0, 0.6], 0.0, True) is None
 
 
+WEIGHT = np.array([0.48, 0.49])      # each drone's own weight, N (below its hover thrust)
+
+
+def test_descent_ends_with_each_drone_on_the_floor():
+    """Stage 1 on the payload's sink rate and the hover share; once the payload rests, stage
+    2 on each drone's own sink rate and weight; each disarmed at its own touchdown."""
+    clock = Clock()
+    sup = SafetySupervisor(HardwareSettings(), HOVER, MAX, [20.0, 20.0], clock, weight=WEIGHT)
+    assert sup.request_arm() and sup.confirm_arm()
+    sup.drone_reports(0, True)
+    sup.drone_reports(1, True)
+    sup.start_descent("test")
+    cmd = [0.1, 0.1, 0.4, 0.7]
+    # stage 1: the payload on target (-0.3 m/s) gives hover share whatever the drone does
+    assert sup.shape(0, cmd, -0.3, True, own_rate=0.0)[3] == pytest.approx(HOVER[0] / MAX[0])
+    sup.check_descent(0.2, True, [0.7, 0.7])
+    assert not sup.payload_down and sup.modes == [Mode.DESCENDING] * 2
+    sup.check_descent(0.04, True, [0.55, 0.56])          # the payload rests
+    assert sup.payload_down and sup.modes == [Mode.DESCENDING] * 2
+    assert sup.events[-1].action == "descend on own weight"
+    # stage 2: the drone's own weight on its own sink rate; the payload's no longer counts
+    on_target = sup.shape(0, cmd, 0.0, True, own_rate=-0.3)
+    hovering = sup.shape(0, cmd, 0.0, True, own_rate=0.0)
+    assert on_target[:2] == (0.0, 0.0)
+    assert on_target[3] == pytest.approx(WEIGHT[0] / MAX[0])
+    assert hovering[3] < on_target[3]                   # not sinking yet: less thrust
+    sup.check_descent(0.04, True, [0.015, 0.3])           # drone 0 down, drone 1 not
+    assert sup.modes == [Mode.LANDED, Mode.DESCENDING]
+    assert sup.shape(0, cmd, 0.0, True, own_rate=0.0) is None
+    assert "touched down (z = 0.015 m)" in sup.events[-1].reason
+    sup.check_descent(0.04, True, [0.01, 0.019])
+    assert sup.all_down()
+
+
+def test_blind_descent_comes_down_on_the_drones_weight_after_half_the_limit():
+    clock = Clock()
+    sup = SafetySupervisor(HardwareSettings(max_descent_s=6.0), HOVER, MAX, [20.0, 20.0], clock,
+                           weight=WEIGHT)
+    assert sup.request_arm() and sup.confirm_arm()
+    sup.drone_reports(0, True)
+    sup.drone_reports(1, True)
+    sup.start_descent("test")
+    cmd = [0.0, 0.0, 0.0, 0.7]
+    early = sup.shape(1, cmd, math.nan, False)
+    clock.t += 3.1
+    late = sup.shape(1, cmd, math.nan, False)
+    assert early[3] == pytest.approx(HOVER[1] * 0.97 / MAX[1])
+    assert late[3] == pytest.approx(WEIGHT[1] * 0.97 / MAX[1])
+
+
 def test_descent_time_limit_without_poses():
     sup, clock = _flying(max_descent_s=3.0)
     sup.start_descent("test")

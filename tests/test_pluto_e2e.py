@@ -26,6 +26,9 @@ def _assert_bridged_landing(f):
     assert not f.hwsim["crashed"], f.hwsim["crash_reason"]
     td = f.hwsim["touchdown"]
     assert td is not None and td["sink_speed_mps"] < 0.5, td
+    # every drone down on hwsim's floor too, none faster than a gentle landing
+    assert {d["body"] for d in f.hwsim["touchdowns"]} == {"payload", "quad 0", "quad 1"}
+    assert f.hwsim["max_touchdown_speed_mps"] < 1.0, f.hwsim["touchdowns"]
     for d in f.hwsim["drones"]:
         assert not d["armed"] and any(e[2] == "disarmed (AUX4)" for e in d["events"]), d
         assert d["bad_checksum"] == 0 and d["rc_invalid"] == 0
@@ -40,8 +43,11 @@ def test_flies_two_quad_rod_through_the_bridges(tmp_path, pure):
           f"{angle:.2f} deg (pure {angle_pure:.2f})")
     link = f.metrics["link"]
     assert link["rejected"] == dict.fromkeys(link["rejected"], 0)
-    assert [e["action"] for e in f.metrics["safety_log"]][-2:] == ["controlled descent",
-                                                                  "disarm"]
+    # After the plan: the controlled descent, the drones on their own weight once the payload
+    # is down, each disarmed at its touchdown (what the drones say in between left out).
+    actions = [e["action"] for e in f.metrics["safety_log"] if e["action"] != "drone says"]
+    assert actions[-4:] == ["controlled descent", "descend on own weight", "disarm", "disarm"], \
+        f.metrics["safety_log"]
     _assert_bridged_landing(f)
     for d in f.bridge["drones"]:
         # Sticks at the profile's 50 Hz (>= 45), none refused, one TCP connection for the
@@ -82,7 +88,7 @@ def test_tcp_drop_is_reconnected_within_the_failsafe_delay(tmp_path, pure):
 def test_stale_mocap_lands_everyone(tmp_path):
     """The poses stop at 4 s of flight (hwsim's feed to the mocap bridge is cut): the mocap
     bridge logs the stale stream and sends nothing; the ground's 100 ms pose watchdog starts
-    the controlled descent, blind (3 % below hover), and disarms after its 8 s limit; the
+    the controlled descent, blind (3 % below hover; below the drones' own weight after half its limit), and disarms after its 12 s limit; the
     bridges never land on their own, because the ground kept sending setpoints."""
     f = fly(str(tmp_path), "two_quad_rod_airborne", link_text(str(tmp_path), PLAN_S, pluto=True),
             hwsim_args=["--cut_link", "mocap@4"], bridges=True)

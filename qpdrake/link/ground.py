@@ -18,6 +18,7 @@ import numpy as np
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import EventStatus
 
+from ..control.phases import LANDED
 from ..pilot.keyboard import Keyboard
 from ..sim.monitors import CrashMonitor
 from ..sim.progress import Progress
@@ -89,6 +90,7 @@ def fly_hardware(flight, scenario, progress=True, confirm=None, keyboard=None, m
     """Fly ``flight`` (built with vehicles: hardware); returns (flight, logs, info) as fly()."""
     hv = flight.vehicles
     sup = hv.supervisor
+    phases = flight.phases
     simulator = Simulator(flight.diagram)
     simulator.set_target_realtime_rate(1.0)
     context = simulator.get_mutable_context()
@@ -141,6 +143,11 @@ def fly_hardware(flight, scenario, progress=True, confirm=None, keyboard=None, m
                 sup.emergency_stop(f"key {keys!r} pressed")
             if sup.estop:
                 return EventStatus.ReachedTermination(flight.diagram, "emergency stop")
+            if phases is not None and not sup.all_down() and \
+                    round(phases.GetOutputPort("phase").Eval(
+                        phases.GetMyContextFromRoot(root))[0]) == LANDED:
+                # Take-off and landing put every quad on the floor: disarm them there.
+                sup.land_now("landed: every quad down (take-off and landing phases)")
             if sup.all_down():
                 return EventStatus.ReachedTermination(flight.diagram, "all drones disarmed")
             status = crash(root)
@@ -210,4 +217,6 @@ def fly_hardware(flight, scenario, progress=True, confirm=None, keyboard=None, m
             frames_lost_before_flight=[b.lost_before_flight for b in hv.bodies],
             datagrams_received=hv.counters.received, frames_accepted=hv.counters.accepted,
             rejected=dict(hv.counters.rejected)))
+    if phases is not None:
+        info["phase_events"] = [dict(t=t, phase=name, why=why) for t, name, why in phases.events]
     return flight, logs, info

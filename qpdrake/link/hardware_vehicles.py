@@ -131,9 +131,10 @@ class HardwareVehicles(LeafSystem):
         self.ground = parse_address(hw.ground_address, "hardware.ground_address")
         self.mocap = parse_address(hw.mocap_address, "hardware.mocap_address")
         hover = hover_equilibrium(params, check_thrust_limits=False)
+        a = params.arrays()
         self.supervisor = SafetySupervisor(
             hw, hover.thrusts, [q.max_thrust for q in params.quads],
-            [q.max_tilt_deg for q in params.quads], clock)
+            [q.max_tilt_deg for q in params.quads], clock, weight=a["m"] * a["g"])
         self.body_names = ["payload"] + [f"quad {i}" for i in range(n)]
         self.endpoint = None
         self.counters = LinkCounters()
@@ -338,7 +339,8 @@ class HardwareVehicles(LeafSystem):
         self.supervisor.watchdog(ages, now - self.heard, self.body_names)
         fresh = max(ages) <= self.settings.pose_timeout_s
         height = x[self.layout["x0"].start + 2] if np.isfinite(self._newest_used) else math.inf
-        self.supervisor.check_descent(height, fresh)
+        # Heights above the floor: the lab's mocap frame has the floor at z = 0.
+        self.supervisor.check_descent(height, fresh, [self._drone_z(i) for i in range(self.n)])
         x[self._stretch.stop:] = self._health(now)
         discrete_state.get_mutable_vector().SetFromVector(x)
 
@@ -355,11 +357,23 @@ class HardwareVehicles(LeafSystem):
             self._newest_sent = self._newest_used
         self.heartbeat(now)
 
+    def _drone_z(self, i):
+        """Quad i's height from its newest mocap frame, m (inf before any)."""
+        b = self.bodies[1 + i]
+        return math.inf if b.p is None else float(b.p[2])
+
+    def _drone_rate(self, i):
+        """Quad i's vertical speed over its last two mocap frames, m/s (nan before two)."""
+        b = self.bodies[1 + i]
+        if b.p is None or b.p_prev is None or not b.t > b.t_prev:
+            return math.nan
+        return float((b.p[2] - b.p_prev[2]) / (b.t - b.t_prev))
+
     def send_commands(self, commands, sink_rate, poses_fresh):
         """Each drone's command through the safety layer: a setpoint, or a disarm."""
         sup = self.supervisor
         for i, (addr, sid) in enumerate(self.links):
-            shaped = sup.shape(i, commands[i], sink_rate, poses_fresh)
+            shaped = sup.shape(i, commands[i], sink_rate, poses_fresh, self._drone_rate(i))
             if shaped is None:
                 self.sent_thrust[i] = 0.0
                 if self.reported_armed[i] or sup.modes[i] == Mode.STOPPED:

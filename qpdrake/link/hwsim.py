@@ -13,9 +13,11 @@ MAVLink), so the ground station cannot tell it from hardware:
 - faults on every datagram both ways: loss, latency, jitter (``hwsim`` fields),
   scheduled link cuts, and optional attack traffic for security tests.
 
-Physics is held at the scenario's hover start until every drone is armed and has a
-setpoint (a hand launch), then runs in realtime; the payload reaching the floor
-ends it (touchdown, with its sink speed). The loop paces itself to absolute
+Physics (hwsim_physics) has slack cables and the floor. It starts on the floor when the
+scenario takes off (``phases.enabled``), else it is held at the scenario's hover start
+until every drone is armed and has a setpoint (a hand launch); then it runs in realtime.
+The flight ends when every drone that flew is disarmed again; every touchdown on the floor
+(each body, its sink speed) is in the summary. The loop paces itself to absolute
 deadlines at ``io_rate_hz`` and counts the ones it misses.
 
 This module is the wire and the loop; the pieces it drives live beside it:
@@ -225,7 +227,7 @@ class Hwsim:
         if ready:
             ready()
         physics_dt = 1.0 / self.s.physics_rate_hz
-        start, k, attacks, ended_at = self.clock(), 0, 0, None
+        start, k, attacks, ended_at, flown = self.clock(), 0, 0, None, False
         last_step, took = -math.inf, False
         while not self._stop:
             k += 1
@@ -267,9 +269,12 @@ class Hwsim:
             if self.released_at is not None and k % log_every == 0:
                 self.log_t.append(self.flight_t)
                 self.log_x.append(self.layout.pack(self.state()))
+            armed = any(f.armed for f in self.firmware)
+            flown = flown or armed
+            # The flight ends when every drone that flew is disarmed again (on the floor,
+            # by a descent, a stop or its failsafe), at a crash, or at the duration.
             done = self.flight_t >= duration_s or self.crash or (
-                self.released_at is not None and not any(f.armed for f in self.firmware)) or \
-                self.touchdown
+                self.released_at is not None and flown and not armed)
             if done and ended_at is None:
                 ended_at = now
             if ended_at is not None and now - ended_at > 1.0:
@@ -283,6 +288,10 @@ class Hwsim:
             crash_reason=self.crash[1] if self.crash else None,
             crash_time_s=self.crash[0] if self.crash else None,
             touchdown=self.touchdown,
+            touchdowns=self.physics.touchdowns,
+            max_touchdown_speed_mps=max((d["speed_mps"] for d in self.physics.touchdowns),
+                                        default=None),
+            started_on_floor=self.physics.on_floor,
             firmware=self.s.firmware,
             drones=[dict(system_id=sid, **f.summary())
                     for f, (_, sid) in zip(self.firmware, self.links)],

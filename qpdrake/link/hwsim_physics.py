@@ -1,10 +1,18 @@
 """hwsim's physics: the plant and each drone's onboard PID, integrated in realtime steps.
 
 ``HwsimPhysics`` holds the state of the plant and the PIDs and advances it with the
-compiled stepper (model.stepper.step_vehicles), motors gated by each drone's arming. It
-waits at the scenario's hover start until every firmware is ready (a hand launch), then advances to the wall clock when asked, applies the firmwares' outputs, and
-judges each frame: the payload down on the floor is a touchdown, anything the crash rules
-(``model.crash.CrashRules``) refuse is a crash.
+compiled stepper (model.stepper.step_vehicles), motors gated by each drone's arming,
+always with slack cables and the floor (the scenario's ``simulation.floor_contact``
+parameters, on whatever its ``enabled`` says: a lab has a floor). It starts
+
+- on the floor, cables slack, when the scenario takes off (``phases.enabled``): the
+  physics runs from the first tick, the drones resting until their motors lift them;
+- else by a hand launch: held at the scenario's hover start until every firmware is
+  ready, then let go.
+
+It advances to the wall clock when asked, applies the firmwares' outputs, and judges each
+frame: every body coming down onto the floor is a touchdown (time and sink speed), anything
+the crash rules (``model.crash.CrashRules``, the floor's included) refuse is a crash.
 """
 
 import time
@@ -12,9 +20,17 @@ import time
 import numpy as np
 from pydrake.math import RollPitchYaw, RotationMatrix
 
+import dataclasses
+
+from ..control.phases import floor_start_state
 from ..model import dynamics, kernel, pid_kernel, stepper
 from ..model.crash import CrashRules
 from ..model.plant import PayloadQuadsPlant
+
+# A body this close above the floor (m) is on it; one higher than CLEAR_M has left it
+# (the same thresholds as sim.metrics' touchdowns).
+CONTACT_M = 0.002
+CLEAR_M = 0.02
 
 
 class HwsimPhysics:
@@ -33,36 +49,49 @@ class HwsimPhysics:
         self.p = params.arrays()
         start = scenario.target if not scenario.pilot.waypoints else \
             scenario.pilot.waypoints[0].position
-        self.start_state = plant.HoverState(x0=start)
-        self.x = self.layout.pack(self.start_state)
+        sim = scenario.simulation
+        self.floor = dataclasses.replace(sim.floor_contact, enabled=True)
+        self.floor_z = sim.floor_z
+        self.on_floor = scenario.phases.enabled      # else a hand launch
+        if self.on_floor:
+            self.start_state = floor_start_state(params, scenario.phases, self.floor_z,
+                                                 start[:2], self.floor.sink_m)
+        else:
+            self.start_state = plant.HoverState(x0=start)
+        self.taut = np.asarray(self.start_state.taut if self.start_state.taut is not None
+                               else np.ones(self.n), float)   # cable modes, 1 taut
+        self.x = self.layout.pack(self.start_state, taut=self.taut)
         self.integ = np.zeros(3 * self.n)
         self.commands = np.zeros(4 * self.n)
         self.motors = np.zeros(self.n)          # 1 where a drone is armed
         self.slack = np.zeros(self.n)           # s each cable has been slack
         self.tension = np.zeros(self.n)
-        self.taut = np.ones(self.n)             # cable modes (stay taut: no floor here yet)
         self.jerks = np.zeros(3 * self.n)
-        self._env = np.zeros(kernel.ENV_SIZE)
+        self._env = self.floor.env(self.floor_z)
         self._args = (kernel.pack_params(self.p), pid_kernel.pack_pid_params(params.quads),
                       self.n,
                       plant.stabilization_rate)
         self._step_s = scenario.simulation.step_s
         self._step = stepper.compiled_step()
         self.t = 0.0                            # flight time the state is at, s
-        # The floor is a landing here, not a crash: touchdown is judged in check().
-        self.rules = CrashRules(params, self.layout, floor_z=None,
-                                tilt_margin_deg=scenario.simulation.tilt_margin_deg,
-                                max_slack_s=scenario.simulation.max_slack_s)
+        # Resting on the floor is no crash; hitting it too fast is (as in simulation), and
+        # a slack cable is physics here, not a crash.
+        self.rules = CrashRules(params, self.layout, floor_z=self.floor_z,
+                                tilt_margin_deg=sim.tilt_margin_deg,
+                                floor_depth=self.floor.crash_depth(sim.max_touchdown_speed))
         self.released_at = None         # wall time the physics started
         self.flight_t = 0.0
-        self.touchdown = None
+        self.touchdown = None           # the payload's first touchdown: time_s, sink_speed_mps
+        self.touchdowns = []            # every body's: body, time_s, speed_mps
+        self._airborne = np.zeros(self.n + 1, bool)     # payload, quads: left the floor
+        self._last_sinks = np.zeros(self.n + 1)         # their sink speeds a frame ago, m/s
         self.crash = None
         self.physics_s = 0.0            # wall time spent integrating, s
         self.physics_max_s = 0.0        # the longest single integration, s
 
     def state(self):
-        """The plant's state now, as a PlantState."""
-        return self.layout.unpack(self.x)
+        """The plant's state now, as a PlantState (cable modes included)."""
+        return self.layout.unpack(self.x, taut=self.taut)
 
     def sense(self, i):
         """Drone i's (roll, pitch, yaw, vertical speed) as its own sensors see them."""
@@ -79,10 +108,12 @@ class HwsimPhysics:
         time (s, same clock, default ``now``), which the plant's time follows, so a loop
         starved of CPU delivers frames late instead of capturing them off the mocap's grid."""
         grid = now if grid is None else grid
-        if self.touchdown or self.crash:
+        if self.crash:
             return
         if self.released_at is None:
-            if all(f.ready() for f in firmware):
+            if self.on_floor:
+                self.released_at = grid          # resting on the floor from the first tick
+            elif all(f.ready() for f in firmware):
                 self.released_at = grid
                 for f in firmware:
                     f.event(0.0, "released (hand launch)")
@@ -99,7 +130,7 @@ class HwsimPhysics:
         if span > 0:
             self._step(self.x, self.integ, self.commands, self.commands, 0.0, span,
                        self._step_s, self.motors, self.taut, self._env, *self._args,
-                       False, self.slack, self.jerks, self.t, self.tension)
+                       True, self.slack, self.jerks, self.t, self.tension)
             self.t = self.flight_t
         spent = time.perf_counter() - t0
         self.physics_s += spent
@@ -108,16 +139,24 @@ class HwsimPhysics:
         self.motors = np.array([float(f.armed) for f in firmware])
 
     def check(self, t):
-        """Judge the state at flight time ``t``: sets ``touchdown`` or ``crash``."""
+        """Judge the state at flight time ``t``: records touchdowns, sets ``crash``."""
         x = self.x
         if np.all(np.isfinite(x)):
-            # On the floor: the payload's centre of mass as low as it sits when resting there
-            # (the ground station uses the same height to decide it has touched down).
-            st = self.layout.unpack(x)
-            floor = self.scenario.simulation.floor_z + self.scenario.hardware.touchdown_height_m
-            if st.x0[2] <= floor:
-                self.touchdown = dict(time_s=t, sink_speed_mps=float(-st.v0[2]))
-                return
-        why = self.rules.check_state(x) or self.rules.check_slack_durations(self.slack)
+            st = self.state()
+            attach = st.x0 + self.p["rho"] @ st.R0.T
+            heights = np.concatenate([[attach[:, 2].min()],
+                                      dynamics.quad_positions(self.p, st)[:, 2]]) - self.floor_z
+            sinks = -np.concatenate([[st.v0[2]], dynamics.quad_velocities(self.p, st)[:, 2]])
+            self._airborne |= heights > CLEAR_M
+            for b in np.flatnonzero(self._airborne & (heights <= CONTACT_M)):
+                name = "payload" if b == 0 else f"quad {b - 1}"
+                self.touchdowns.append(dict(body=name, time_s=t,
+                                            speed_mps=float(max(self._last_sinks[b], 0.0))))
+                self._airborne[b] = False
+                if b == 0 and self.touchdown is None:
+                    self.touchdown = dict(time_s=t, sink_speed_mps=self.touchdowns[-1]["speed_mps"])
+            # the speed it comes down at is the frame's before contact stops it
+            self._last_sinks = sinks
+        why = self.rules.check_state(x)
         if why:
             self.crash = (t, why)

@@ -8,10 +8,17 @@ Pluto holds throttle 1300 after 0.5 s without commands) are a last resort.
 - Watchdog, per drone: a pose older than ``pose_timeout_s`` (any body: the
   controllers need all of them) or a drone silent for ``link_timeout_s`` starts a
   controlled descent of *every* drone (they share one payload), then disarms.
-- Controlled descent: level attitude, yaw held; thrust from each drone's hover
-  share, corrected on the payload's sink rate while poses are fresh, a fixed
-  fraction below hover when they are not. Disarm at touchdown or after
-  ``max_descent_s``.
+- Controlled descent, in two stages, to the floor:
+  1. the payload comes down: level attitude, yaw held; thrust from each drone's hover
+     share, corrected on the payload's sink rate while poses are fresh, a fixed
+     fraction below hover when they are not;
+  2. once the payload rests (below ``touchdown_height_m``), each drone comes down on its
+     own weight, corrected on its own sink rate, its cable slackening, and is disarmed
+     when it is down (below ``drone_touchdown_height_m``).
+  Every drone is disarmed after ``max_descent_s`` whatever happens. Without fresh poses
+  the thrust is a fixed fraction below hover, and below each drone's own weight after
+  half of ``max_descent_s``. Without the drones' heights (callers that pass only the
+  payload's) the payload's touchdown disarms all.
 - Emergency stop: latched; every drone is disarmed (forced) at once and stays so.
 - Clamps before packing: tilt within ``max_tilt_deg``, thrust within
   [0, ``max_thrust_fraction``]; a non-finite command is never sent (it starts a
@@ -64,10 +71,15 @@ class SafetySupervisor:
     """The rules above, for n drones. ``hover_thrust`` (n, N) and ``max_thrust`` (n, N)
     come from the parameters; ``clock`` is a monotonic wall clock in seconds."""
 
-    def __init__(self, settings, hover_thrust, max_thrust, max_firmware_tilt_deg, clock):
+    def __init__(self, settings, hover_thrust, max_thrust, max_firmware_tilt_deg, clock,
+                 weight=None):
+        """weight (n, N): each drone's own weight, what it holds once the payload rests
+        (default: its hover thrust, so stage 2 of the descent is as stage 1)."""
         self.s = settings
         self.n = len(hover_thrust)
         self.hover = np.asarray(hover_thrust, float)
+        self.weight = self.hover if weight is None else np.asarray(weight, float)
+        self.payload_down = False       # stage 2 of a descent: the payload rests
         self.max_thrust = np.asarray(max_thrust, float)
         self.max_tilt = math.radians(min(settings.max_tilt_deg, *max_firmware_tilt_deg))
         self.clock = clock
@@ -148,6 +160,7 @@ class SafetySupervisor:
                 changed = True
         if changed:
             self._descent_since = self.clock()
+            self.payload_down = False
             self.record(-1, "controlled descent", reason)
 
     def watchdog(self, pose_ages, link_ages, body_names):
@@ -163,19 +176,50 @@ class SafetySupervisor:
                                    f"(limit {self.s.link_timeout_s * 1e3:.0f} ms)")
                 break
 
-    def check_descent(self, payload_height, poses_fresh):
-        """Disarm after touchdown or the descent's time limit."""
+    def check_descent(self, payload_height, poses_fresh, drone_heights=None):
+        """Heights above the floor (m): the payload's, and each drone's (None: unknown).
+        Stage 2 once the payload is down; disarm each drone when it is down, and every
+        one after the descent's time limit."""
         if self._descent_since is None:
             return
-        why = None
-        if poses_fresh and payload_height < self.s.touchdown_height_m:
-            why = f"payload touched down (z = {payload_height:.3f} m)"
-        elif self.clock() - self._descent_since > self.s.max_descent_s:
-            why = f"descent time limit {self.s.max_descent_s:g} s"
-        if why:
-            for i, m in enumerate(self.modes):
-                if m == Mode.DESCENDING:
-                    self.modes[i] = Mode.LANDED
+        if self.clock() - self._descent_since > self.s.max_descent_s:
+            self._land(range(self.n), f"descent time limit {self.s.max_descent_s:g} s")
+            return
+        if not poses_fresh:
+            return
+        if not self.payload_down and payload_height < self.s.touchdown_height_m:
+            if drone_heights is None:
+                self._land(range(self.n), f"payload touched down (z = {payload_height:.3f} m)")
+                return
+            self.payload_down = True
+            self.record(-1, "descend on own weight",
+                        f"payload touched down (z = {payload_height:.3f} m)")
+        if self.payload_down and drone_heights is not None:
+            down = [i for i, h in enumerate(drone_heights)
+                    if h < self.s.drone_touchdown_height_m and self.modes[i] == Mode.DESCENDING]
+            for i in down:
+                self._land([i], f"touched down (z = {drone_heights[i]:.3f} m)")
+
+    def _land(self, drones, why):
+        """Disarm the descending drones among ``drones`` after a descent; log it once."""
+        landed = [i for i in drones if self.modes[i] == Mode.DESCENDING]
+        for i in landed:
+            self.modes[i] = Mode.LANDED
+        if landed:
+            self.record(-1 if len(landed) == self.n or len(landed) > 1 else landed[0],
+                        "disarm", why)
+
+    def land_now(self, why):
+        """Disarm every flying drone as landed (the take-off and landing phases put them
+        on the floor themselves)."""
+        if self.estop:
+            return
+        landed = False
+        for i, m in enumerate(self.modes):
+            if m in (Mode.FLYING, Mode.DESCENDING):
+                self.modes[i] = Mode.LANDED
+                landed = True
+        if landed:
             self.record(-1, "disarm", why)
 
     def all_down(self):
@@ -188,11 +232,12 @@ class SafetySupervisor:
 
     # --- the command to send ----------------------------------------------------------
 
-    def shape(self, i, command, sink_rate, poses_fresh):
+    def shape(self, i, command, sink_rate, poses_fresh, own_rate=math.nan):
         """(roll, pitch, yaw, thrust fraction) to send to drone i, or None (send a disarm).
 
         ``command`` is the controllers' [roll, pitch, yaw (rad), thrust (N)];
-        ``sink_rate`` the measured vertical speed of the payload (m/s, up positive)."""
+        ``sink_rate`` the measured vertical speed of the payload (m/s, up positive);
+        ``own_rate`` drone i's own (stage 2 of a descent)."""
         mode = self.modes[i]
         if not self.armed(i):
             return None
@@ -201,12 +246,20 @@ class SafetySupervisor:
             self.start_descent(f"non-finite command for drone {i} from the controllers")
             mode = self.modes[i]
         if mode == Mode.DESCENDING:
-            if poses_fresh and math.isfinite(sink_rate):
-                factor = 1.0 + self.s.descent_gain * (-self.s.descent_speed_mps - sink_rate) / 9.81
+            # Stage 2 (the payload rests): the drone's own weight on its own sink rate.
+            own = self.payload_down and math.isfinite(own_rate)
+            rate, base = (own_rate, self.weight[i]) if own else (sink_rate, self.hover[i])
+            if poses_fresh and math.isfinite(rate):
+                factor = 1.0 + self.s.descent_gain * (-self.s.descent_speed_mps - rate) / 9.81
                 factor = min(max(factor, 0.85), 1.1)
             else:
                 factor = 1.0 - self.s.blind_thrust_drop
-            roll, pitch, yaw, thrust = 0.0, 0.0, self._last_yaw[i], self.hover[i] * factor
+                # Blind, nobody sees the payload land: after half the time limit it is down
+                # from any height a lab flies (1.2 m at 3 % below hover takes ~3 s), so the
+                # drones come down on their own weight and rest on the floor by the limit.
+                if self.clock() - self._descent_since > self.s.max_descent_s / 2:
+                    base = self.weight[i]
+            roll, pitch, yaw, thrust = 0.0, 0.0, self._last_yaw[i], base * factor
         else:
             roll, pitch, yaw, thrust = command
             self._last_yaw[i] = yaw

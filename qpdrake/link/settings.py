@@ -67,11 +67,13 @@ class HardwareSettings:
     descent_gain: float = 3.0
     # Controlled descent without fresh poses: thrust this fraction below hover.
     blind_thrust_drop: float = 0.03
-    # Disarm when the payload is this low (poses fresh): its centre-of-mass height when it
-    # rests on the floor, m (hwsim ends the flight there too) ...
+    # The payload is down when this low (poses fresh): its centre-of-mass height above the
+    # floor when it rests there, m; the drones then descend on their own weight ...
     touchdown_height_m: float = 0.05
-    # ... or after this long descending, whatever happens, s.
-    max_descent_s: float = 8.0
+    # ... and each is disarmed when its own height above the floor is below this, m ...
+    drone_touchdown_height_m: float = 0.02
+    # ... or all of them after this long descending, whatever happens, s.
+    max_descent_s: float = 12.0
     # Ground-side clamps, tighter than any firmware: tilt, deg, and thrust, fraction of max.
     max_tilt_deg: float = 15.0
     max_thrust_fraction: float = 0.9

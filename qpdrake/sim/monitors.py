@@ -23,8 +23,10 @@ class CrashMonitor:
         self.rules = CrashRules(flight.params, flight.layout, floor_z=settings.floor_z,
                                 tilt_margin_deg=settings.tilt_margin_deg,
                                 max_slack_s=settings.max_slack_s,
+                                # Real drones rest on a real floor, whatever the scenario's
+                                # simulated contact says.
                                 floor_depth=contact.crash_depth(settings.max_touchdown_speed)
-                                if contact.enabled else 0.0)
+                                if contact.enabled or flight.hardware else 0.0)
         # Hybrid cables model slack (take-off, landing): it is physics, not a crash.
         self._judge_slack = settings.cables != "hybrid"
         self._last_check = -float("inf")
