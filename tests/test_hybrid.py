@@ -11,6 +11,7 @@ from scipy.integrate import solve_ivp
 from helpers import asymmetric_system, random_state
 from qpdrake.model.presets import paper_triangle_system
 from qpdrake.model import kernel, switches
+from qpdrake.model.switches import JERK_FIELDS
 from qpdrake.model.linalg import rotations_from_quaternions
 from qpdrake.model.state import StateLayout
 
@@ -256,7 +257,7 @@ def _plant_run(hybrid, u_scale, duration, accuracy=1e-10, samples=200):
         times.append(t)
         states.append(pc.get_continuous_state_vector().CopyToVector())
         modes.append(plant.taut(pc).copy())
-        jerks.append(plant.GetOutputPort("cable_jerks").Eval(pc)[0::3].sum() if hybrid else 0)
+        jerks.append(plant.GetOutputPort("cable_jerks").Eval(pc)[0::JERK_FIELDS].sum() if hybrid else 0)
     return plant, u, np.array(times), np.array(states), np.array(modes), np.array(jerks)
 
 
@@ -326,18 +327,20 @@ def test_compiled_stepper_switches_where_drakes_witnesses_do():
     want_taut = plant.taut(pc).copy()
 
     integ, taut = np.zeros(3 * n), np.ones(n)
-    slack, jerks, tension = np.zeros(n), np.zeros(3 * n), np.zeros(n)
+    slack, jerks, tension = np.zeros(n), np.zeros(JERK_FIELDS * n), np.zeros(n)
     step = stepper.compiled_step()
     for k in range(60):
         step(x, integ, cmd.ravel(), cmd.ravel(), 0.0, 0.01, 0.001, np.ones(n), taut,
              NO_FLOOR, kernel.pack_params(params.arrays()),
              pid_kernel.pack_pid_params(params.quads), n, 10.0, True, slack, jerks,
              0.01 * k, tension)
-    assert want_jerks[0::3].sum() >= 1                      # something did jerk
+    assert want_jerks[0::JERK_FIELDS].sum() >= 1                      # something did jerk
     np.testing.assert_array_equal(taut, want_taut)
-    np.testing.assert_array_equal(jerks[0::3], want_jerks[0::3])
-    np.testing.assert_allclose(jerks[2::3], want_jerks[2::3], atol=1e-6)   # when, s
-    np.testing.assert_allclose(jerks[1::3], want_jerks[1::3], rtol=1e-4)   # impulse
+    f = JERK_FIELDS
+    np.testing.assert_array_equal(jerks[0::f], want_jerks[0::f])
+    np.testing.assert_allclose(jerks[2::f], want_jerks[2::f], atol=1e-6)   # when, s
+    np.testing.assert_allclose(jerks[1::f], want_jerks[1::f], rtol=1e-4)   # impulse
+    np.testing.assert_allclose(jerks[3::f], want_jerks[3::f], rtol=1e-4)   # the last one's
     np.testing.assert_allclose(x, want_x, atol=1e-6)
 
 

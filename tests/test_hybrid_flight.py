@@ -4,6 +4,7 @@ the crash rules with floor contact."""
 import numpy as np
 import pytest
 
+from qpdrake.model.switches import JERK_FIELDS
 from qpdrake.design.analysis import resolve_gains
 from qpdrake.flight import fly
 from qpdrake.model.crash import CrashRules
@@ -89,8 +90,8 @@ def test_tension_plot_shades_slack_and_marks_jerks(tmp_path):
     tension[slack, 1] = 0.0
     modes = np.ones((len(t), 3))
     modes[slack, 1] = 0.0
-    jerks = np.zeros((len(t), 9))
-    jerks[t >= 1.5, 3] = 1.0
+    jerks = np.zeros((len(t), 3 * JERK_FIELDS))
+    jerks[t >= 1.5, JERK_FIELDS] = 1.0             # cable 1's count
     logs = dict(tension=(t, tension), cable_taut=(t, modes), cable_jerks=(t, jerks))
     _tension_plot(plt, tmp_path, 3, logs)
     assert (tmp_path / "tensions.png").stat().st_size > 10_000

@@ -93,6 +93,14 @@ def test_rod_metrics_report_liftoff_jerks_and_touchdowns(rod):
     assert all(c >= 1 for c in m["jerks"])
     assert all(0 < j < 0.01 for j in m["max_jerk_impulse_Ns"])
     assert all(t < times["flight"] + 1.0 for t in m["last_jerk_time_s"])
+    # ... and each is listed with its time and impulse
+    events = m["jerk_events"]
+    assert sum(e["count"] for e in events) == sum(m["jerks"])
+    for i in range(2):
+        mine = [e for e in events if e["cable"] == i]
+        assert mine[-1]["time_s"] == pytest.approx(m["last_jerk_time_s"][i])
+        assert max(e["impulse_Ns"] for e in mine) <= m["max_jerk_impulse_Ns"][i] + 1e-15
+        assert all(times["climb"] < e["time_s"] < times["flight"] + 1.0 for e in mine)
     # PAC/CAC are judged in flight only: there the cables stay taut and near hover.
     assert m["min_tension_N"] > 0.05 and m["max_cable_error"] < 0.01
 

@@ -23,7 +23,7 @@ from pydrake.math import RollPitchYaw, RotationMatrix
 import dataclasses
 
 from ..control.phases import floor_start_state
-from ..model import dynamics, kernel, pid_kernel, stepper
+from ..model import dynamics, kernel, pid_kernel, stepper, switches
 from ..model.crash import CrashRules
 from ..model.plant import PayloadQuadsPlant
 
@@ -66,7 +66,7 @@ class HwsimPhysics:
         self.motors = np.zeros(self.n)          # 1 where a drone is armed
         self.slack = np.zeros(self.n)           # s each cable has been slack
         self.tension = np.zeros(self.n)
-        self.jerks = np.zeros(3 * self.n)
+        self.jerks = np.zeros(switches.JERK_FIELDS * self.n)
         self._env = self.floor.env(self.floor_z)
         self._args = (kernel.pack_params(self.p), pid_kernel.pack_pid_params(params.quads),
                       self.n,

@@ -30,10 +30,11 @@ class HybridCables:
         self.plant = plant
         n = self.n = plant.n
         self._taut = plant.DeclareDiscreteState(BasicVector(np.ones(n)))
-        self._jerks = plant.DeclareDiscreteState(BasicVector(np.zeros(3 * n)))
+        self._jerks = plant.DeclareDiscreteState(BasicVector(np.zeros(switches.JERK_FIELDS * n)))
         # 1.0 per taut cable, 0.0 per slack one.
         plant.DeclareStateOutputPort("cable_taut", self._taut)
-        # Per cable: [jerks so far, largest impulse (N s), time of the last jerk (s)].
+        # Per cable: [jerks so far, largest impulse (N s), time of the last jerk (s), impulse
+        # of the last (N s)] (switches.JERK_FIELDS).
         plant.DeclareStateOutputPort("cable_jerks", self._jerks)
         self._q = plant.layout["q"].start
         self._tension_witness, self._length_witness = [], []

@@ -159,8 +159,8 @@ def step_vehicles(x, integ, cmd_old, cmd_new, t_switch, period, h_max, motors, t
     off (its PID still integrates, as a firmware's does). taut (n, in/out): the cable modes;
     env: the floor (kernel.ENV_SIZE). hybrid: let cables switch (else they stay taut, and a
     negative tension only counts as slack time for the crash rules). slack (n, s): how long
-    each cable has been slack; jerks (3n): per cable [count, largest impulse (N s), time of
-    the last (s)], t0 the time at the period's start (s); tension (n, N): at the end.
+    each cable has been slack; jerks (switches.JERK_FIELDS n): per cable [count, largest
+    impulse (N s), time of the last (s), impulse of the last (N s)], t0 the time at the period's start (s); tension (n, N): at the end.
     """
     work = np.empty(work_size(n))
     _fly(x, integ, cmd_old, t_switch, h_max, motors, taut, env, prm, pp, n, k_stab, hybrid,

@@ -27,6 +27,9 @@ AT_LENGTH = 1e-8
 CLOSING = 1e-9
 # retension: a taut cable left closing slower than this (m/s) stays taut.
 V_REST = 1e-2
+# Per cable in a jerk record: [jerks so far, largest impulse (N s), time of the last (s),
+# impulse of the last (N s)].
+JERK_FIELDS = 4
 
 
 def _slots(n, quad_attitudes):
@@ -257,9 +260,10 @@ def settle(x, u, taut, env, prm, n, quad_attitudes, k_stab, xdot, tension, work)
 def switch(x, u, taut, env, prm, n, quad_attitudes, k_stab, fired, t, jerks, xdot, tension,
            work):
     """Make the switches ``fired`` asks for at state x, time t (s), in place, under input u
-    (the plant's): a taut cable goes slack, a slack one jerks taut (recorded in jerks (3n):
-    count, largest impulse N s, time s); then ``settle`` picks the modes of the cables at
-    their length. Both engines switch through here."""
+    (the plant's): a taut cable goes slack, a slack one jerks taut (recorded in jerks
+    (JERK_FIELDS n): count, largest impulse N s, time s, impulse N s of the last); then
+    ``settle`` picks the modes of the cables at their length. Both engines switch through
+    here."""
     for i in range(n):
         if not fired[i]:
             continue
@@ -268,7 +272,9 @@ def switch(x, u, taut, env, prm, n, quad_attitudes, k_stab, fired, t, jerks, xdo
             taut[i] = 0.0
             continue
         impulse = retension(x, taut, prm, n, quad_attitudes, i, SWEEPS)
-        jerks[3 * i] += 1.0
-        jerks[3 * i + 1] = max(jerks[3 * i + 1], impulse)
-        jerks[3 * i + 2] = t
+        j = JERK_FIELDS * i
+        jerks[j] += 1.0
+        jerks[j + 1] = max(jerks[j + 1], impulse)
+        jerks[j + 2] = t
+        jerks[j + 3] = impulse
     settle(x, u, taut, env, prm, n, quad_attitudes, k_stab, xdot, tension, work)

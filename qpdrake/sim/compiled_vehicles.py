@@ -21,13 +21,15 @@ Ports (the Vehicles contract, plus what the flight logs):
 - output ``cable_slack_s`` (n, s): how long each cable has been slack, judged every step;
 - output ``applied_commands`` (4n): the command the drones hold at the last frame time;
 - output ``cable_stretch`` (n): |attachment - quad| / length from the mocap poses;
-- outputs ``cable_taut`` (n) and ``cable_jerks`` (3n): the cable modes and their jerks.
+- outputs ``cable_taut`` (n) and ``cable_jerks`` (4n, switches.JERK_FIELDS per cable): the
+  cable modes and their jerks.
 """
 
 import numpy as np
 from pydrake.systems.framework import BasicVector, LeafSystem
 
 from ..model import kernel, pid_kernel, stepper
+from ..model.switches import JERK_FIELDS as JERKS
 from ..model.plant import PayloadQuadsPlant
 from .mocap import MocapFrames, MocapSettings
 
@@ -71,12 +73,12 @@ class CompiledVehicles(LeafSystem):
         self._commands = self.DeclareVectorInputPort("commands", 4 * n)
         groups = dict(true_state=size, pid_integrals=3 * n, applied_commands=4 * n,
                       frames=self.frames.size, measured_state=size, cable_tensions=n,
-                      cable_slack_s=n, cable_taut=n, cable_jerks=3 * n, cable_stretch=n)
+                      cable_slack_s=n, cable_taut=n, cable_jerks=JERKS * n, cable_stretch=n)
         self._group = {}
         for name, width in groups.items():
             self._group[name] = self.DeclareDiscreteState(BasicVector(np.zeros(width)))
         # cable_taut: 1 per taut cable, 0 per slack one; cable_jerks: per cable [jerks so far,
-        # largest impulse (N s), time of the last (s)]; cable_stretch: |attachment - quad| /
+        # largest impulse (N s), time of the last (s), impulse of the last (N s)]; cable_stretch: |attachment - quad| /
         # length from the mocap poses (what the ground can tell: 1 taut, < 1 slack).
         for name in ("measured_state", "true_state", "cable_tensions", "cable_slack_s",
                      "applied_commands", "cable_taut", "cable_jerks", "cable_stretch"):
@@ -111,7 +113,7 @@ class CompiledVehicles(LeafSystem):
                                                                stretch),
                       cable_stretch=stretch,
                       cable_taut=taut, cable_tensions=self._tensions(x, commands, taut),
-                      cable_slack_s=np.zeros(self.n), cable_jerks=np.zeros(3 * self.n))
+                      cable_slack_s=np.zeros(self.n), cable_jerks=np.zeros(JERKS * self.n))
         for name, value in values.items():
             context.SetDiscreteState(self._group[name], value)
 
@@ -133,7 +135,7 @@ class CompiledVehicles(LeafSystem):
     def _tensions(self, x, commands, taut):
         """Cable tensions (N) at state x with the PIDs (integrals zero) flying ``commands``."""
         xs, integ = np.array(x, float), np.zeros(3 * self.n)
-        tension, slack, jerks = np.empty(self.n), np.zeros(self.n), np.zeros(3 * self.n)
+        tension, slack, jerks = np.empty(self.n), np.zeros(self.n), np.zeros(JERKS * self.n)
         cmd = np.asarray(commands, float)
         # A zero-length period runs no step and evaluates the tensions at the state only.
         self._step(xs, integ, cmd, cmd, 0.0, 0.0, self.step_s, self._motors,

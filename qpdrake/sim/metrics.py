@@ -8,6 +8,7 @@ import numpy as np
 
 from ..control.phases import FLIGHT, PHASE_NAMES
 from ..model import dynamics
+from ..model.switches import JERK_FIELDS
 from ..design.controllability import collinear_spin_axis
 
 # A body this close above the floor (m) is on it; one higher than CLEAR_M has left it.
@@ -90,11 +91,29 @@ def cable_metrics(t, modes, jerks):
     dt = np.diff(t, prepend=t[0])
     out = dict(slack_time_s=[float(v) for v in ((modes < 0.5) * dt[:, None]).sum(axis=0)])
     if jerks is not None:
-        last = jerks[1][-1].reshape(-1, 3)
+        t_j, rec = jerks[0], jerks[1].reshape(len(jerks[1]), -1, JERK_FIELDS)
+        last = rec[-1]
         out.update(jerks=[int(c) for c in last[:, 0]],
                    max_jerk_impulse_Ns=[float(v) for v in last[:, 1]],
-                   last_jerk_time_s=[float(v) if c > 0 else None for c, v in last[:, [0, 2]]])
+                   last_jerk_time_s=[float(v) if c > 0 else None for c, v in last[:, [0, 2]]],
+                   jerk_events=jerk_events(rec))
     return out
+
+
+def jerk_events(rec):
+    """Every jerk taut from a logged jerk record (k, n, JERK_FIELDS): cable, time (s) and
+    impulse (N s; a jerk's peak tension is an impulse in the rigid-cable model), in time
+    order. Jerks of one cable within one log period (a rattle) are one entry: the last of
+    them, with ``count`` how many (the largest of all is max_jerk_impulse_Ns)."""
+    events = []
+    prev = np.zeros(rec.shape[1:])
+    for row in rec:
+        for i in np.flatnonzero(row[:, 0] > prev[:, 0]):
+            count = int(row[i, 0] - prev[i, 0])
+            events.append(dict(cable=int(i), time_s=float(row[i, 2]),
+                               impulse_Ns=float(row[i, 3]), count=count))
+        prev = row
+    return sorted(events, key=lambda e: e["time_s"])
 
 
 def ground_metrics(layout, params, logs, floor_z):

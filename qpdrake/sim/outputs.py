@@ -7,6 +7,7 @@ import subprocess
 
 import numpy as np
 
+from ..model.switches import JERK_FIELDS
 from ..model.linalg import vee
 from .metrics import flight_metrics, performance
 
@@ -97,7 +98,7 @@ def _tension_plot(plt, folder, n, logs):
                                 transform=ax.get_xaxis_transform(), step="post")
         if "cable_jerks" in logs:
             t_j, jerks = logs["cable_jerks"]
-            counts = jerks[:, 0::3]
+            counts = jerks[:, 0::JERK_FIELDS]
             for i, line in enumerate(lines):
                 at = t_j[1:][np.diff(counts[:, i]) > 0]
                 ax.plot(at, np.zeros_like(at), "v", color=line.get_color(), ms=6)
