@@ -294,6 +294,22 @@ def test_bridge_lands_before_the_firmware_failsafe(rig):
     assert not rig.fw.armed and rig.bridge.landing is None
 
 
+def test_bridge_disarms_its_own_landing_after_land_disarm_s(rig):
+    """The ground gone for good: the drone lands itself and the bridge disarms it once the
+    landing has lasted land_disarm_s (it is on the floor by then), and says so."""
+    rig.step()
+    rig.step(command="arm", setpoint=SETPOINT)
+    rig.fly(1.0, SETPOINT)
+    while rig.bridge.landing is None:
+        rig.step()
+    began = rig.clock.t
+    while rig.fw.armed and rig.clock.t - began < rig.profile.land_disarm_s + 1.0:
+        rig.step()
+    assert not rig.fw.armed and rig.bridge.landing is None
+    assert rig.profile.land_disarm_s <= rig.clock.t - began <= rig.profile.land_disarm_s + 0.2
+    assert any(t.startswith("landed: disarmed after") for t in rig.texts())
+
+
 def test_bridge_reconnects_after_a_tcp_drop_within_the_failsafe_delay(rig):
     rig.step()
     rig.step(command="arm", setpoint=SETPOINT)

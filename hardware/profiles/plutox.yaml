@@ -67,6 +67,7 @@ heading_offset_deg: 0.0         # ESTIMATE mocap yaw of the drone when its firmw
                                 #   (heading + mocap yaw, which stays constant as the drone turns)
 
 ground_link_timeout_s: 0.3      # no setpoint from the ground for this long -> the bridge lands the drone itself, s
+land_disarm_s: 12.0             # a landing of the bridge's own the ground does not end: disarm after this long, s
                                 #   (before the firmware's own RC-loss failsafe at about 0.5 s; must stay below 0.5)
 land_command: 2                 # MSP_SET_COMMAND (217) code the bridge sends to land (1 = take off, 2 = land)
 

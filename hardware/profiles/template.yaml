@@ -66,6 +66,7 @@ heading_offset_deg: 0.0         # mocap yaw of the drone when its firmware reads
                                 #   (heading + mocap yaw, which stays constant as the drone turns)
 
 ground_link_timeout_s: 0.3      # no setpoint from the ground for this long -> the bridge lands the drone itself, s
+land_disarm_s: 12.0             # a landing of the bridge's own the ground does not end: disarm after this long, s
                                 #   (below the firmware's RC-loss delay, and below 0.5 s)
 land_command: ~                 # MSP_SET_COMMAND (217) code for "land" (PlutoX: 2), or 0: the bridge then lands by
                                 #   sticks alone (level, 90 % of hover throttle). Use 0 on Betaflight and Cleanflight:

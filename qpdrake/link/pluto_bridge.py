@@ -20,7 +20,9 @@ Safety, on the bridge's side:
   ``vbat_land_v``: the bridge lands the drone itself: MSP_SET_COMMAND land at 5 Hz
   (unless the profile's ``land_command`` is 0) and level sticks at 90 % of hover throttle,
   which sink even if the firmware ignores the command. The landing is latched until
-  the ground disarms: a link that comes and goes must not make the drone climb back;
+  the ground disarms (a link that comes and goes must not make the drone climb back), or
+  until ``land_disarm_s`` has passed: the drone is on the floor by then, and the bridge
+  disarms it there;
 - a dropped TCP link is reconnected (non-blocking, so one drone's drop never
   delays another's sticks) with back-off from 0.1 s; every drop and reconnect is
   logged and sent to the ground. The firmware holds the last sticks for 0.5 s, so a
@@ -203,6 +205,7 @@ class PlutoBridge:
         self.armed_at = None             # when the arm hold began (bridge clock), s
         self.setpoint, self.setpoint_at, self._stamp = None, -math.inf, None
         self.landing = None              # why the bridge is landing the drone, or None
+        self._landing_since = None       # when that landing began (bridge clock, s)
         self.attitude = (0.0, 0.0, 0.0)  # roll, pitch, yaw (rad, z-up mocap frame) read back
         self.vbat = math.nan             # battery voltage read back, V
         self.rc_sent = 0
@@ -228,7 +231,7 @@ class PlutoBridge:
     def start_landing(self, why):
         if self.landing is not None or not self.armed:
             return
-        self.landing = why
+        self.landing, self._landing_since = why, None
         self._tell_ground(f"landing: {why}")
         self._send_land()
 
@@ -298,6 +301,11 @@ class PlutoBridge:
                                f"{now - self.setpoint_at:.2f} s" if self.setpoint else
                                "no setpoint from the ground after arming")
         if self.landing is not None:
+            self._landing_since = now if self._landing_since is None else self._landing_since
+            if now - self._landing_since > p.land_disarm_s:
+                self.armed, self.landing = False, None
+                self._tell_ground(f"landed: disarmed after {p.land_disarm_s:g} s of landing")
+                return p.to_sticks(0, 0, 0, 0, 0, armed=False)
             return p.to_sticks(0.0, 0.0, yaw, 0.9 * p.hover_thrust_fraction, yaw, armed=True)
         roll, pitch, yaw_sp, thrust = self.setpoint
         return p.to_sticks(roll, pitch, yaw_sp, thrust, yaw, armed=True)

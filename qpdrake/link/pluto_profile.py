@@ -62,6 +62,10 @@ class PlutoProfile:
     ground_link_timeout_s: float = 0.3
     # MSP_SET_COMMAND code for land; 0: land by sticks alone (Betaflight: 217 is another command).
     land_command: int = 2
+    # A landing of the bridge's own that the ground does not end (the ground lost): disarm
+    # the drone after this long, s (down from 2 m at the firmware's 0.3 m/s, with margin;
+    # it waits on the floor, motors low, until then).
+    land_disarm_s: float = 12.0
     # 1S LiPo: warn below, land below, V.
     vbat_warn_v: float = 3.5
     vbat_land_v: float = 3.3
@@ -83,7 +87,7 @@ class PlutoProfile:
             raise PlutoProfileError(f"{where}.max_angle_deg: must be in (0, 20] (the "
                                     "firmware's maximum inclination)")
         for name in ("angle_us_per_deg", "yaw_rate_us_per_deg_s", "yaw_p",
-                     "ground_link_timeout_s", "arm_hold_s"):
+                     "ground_link_timeout_s", "arm_hold_s", "land_disarm_s"):
             if not getattr(self, name) > 0:
                 raise PlutoProfileError(f"{where}.{name}: must be positive")
         if not self.ground_link_timeout_s < 0.5:
