@@ -31,6 +31,7 @@ def _assert_landed_gently(flight):
     assert not flight.hwsim["crashed"], flight.hwsim["crash_reason"]
     assert td is not None and td["sink_speed_mps"] < 0.5, td
     down = {d["body"]: d for d in flight.hwsim["touchdowns"]}
+    print("hwsim touchdowns:", {b: round(d["speed_mps"], 3) for b, d in down.items()})
     assert set(down) == {"payload", "quad 0", "quad 1"}, flight.hwsim["touchdowns"]
     assert flight.hwsim["max_touchdown_speed_mps"] < 0.8, flight.hwsim["touchdowns"]
     assert down["payload"]["time_s"] < min(down["quad 0"]["time_s"], down["quad 1"]["time_s"])
@@ -96,6 +97,8 @@ def test_takes_off_from_the_floor_and_lands_on_it(tmp_path):
     down = [d["body"] for d in f.hwsim["touchdowns"]]
     assert down.count("payload") == 1 and {"quad 0", "quad 1"} <= set(down), down
     assert f.hwsim["max_touchdown_speed_mps"] < 0.8, f.hwsim["touchdowns"]
+    print("hwsim touchdowns:", [(d["body"], round(d["time_s"], 2), round(d["speed_mps"], 3))
+                                for d in f.hwsim["touchdowns"]])
     for d in f.hwsim["drones"]:
         assert not d["armed"] and any(e[2] == "disarmed by command" for e in d["events"])
     assert f.metrics["duration_s"] < 35.0             # ended at the landing, not the plan

@@ -112,6 +112,12 @@ def test_triangle_starts_on_the_floor_at_O_as_the_paper_does():
     np.testing.assert_allclose(st.x0, [0.0, 0.0, 0.0], atol=1e-3)
     phase = logs["phase"][1][:, 0].round().astype(int)
     assert phase[-1] == PHASE_NAMES.index("landed")
+    # Lifted off the floor, and set down again to rest at the same height, level.
+    lifted = max(_bodies(flight, logs, k)[0].x0[2] for k in range(0, len(phase), 50))
+    assert lifted > 1.1
+    end, before = _bodies(flight, logs, -1)[0], _bodies(flight, logs, len(phase) - 200)[0]
+    assert abs(end.x0[2] - st.x0[2]) < 1e-3 and end.R0[2, 2] > 0.9999
+    assert np.linalg.norm(end.x0 - before.x0) < 0.01
     # The paper's corners A B C D at 1.2 m were flown (the PD pilot rounds them by ~0.2 m).
     x0 = np.array([_bodies(flight, logs, k)[0].x0 for k in np.flatnonzero(phase == FLIGHT)])
     for corner in ([0, 0, 1.2], [2, 0, 1.2], [2, 2, 1.2], [0, 2, 1.2]):
