@@ -22,16 +22,20 @@ from .sim.vehicles import make_simulated_vehicles
 
 
 def make_vehicles(scenario, params):
-    """The Vehicles block the scenario names: (system, hardware?)."""
+    """The Vehicles block the scenario names: (system, hardware?). Simulated vehicles are
+    made of the scenario's true world (``truth.apply(params)``), never of ``params``
+    itself unless the truth is nominal."""
     if scenario.vehicles == "hardware":
         return HardwareVehicles(params, scenario.hardware, scenario.link_rates()), True
+    params = scenario.truth.apply(params)
     sim = scenario.simulation
     physics = dict(hybrid=sim.cables == "hybrid",
                    floor=sim.floor_contact if sim.floor_contact.enabled else None,
                    floor_z=sim.floor_z)
     if sim.engine == "compiled":
         return CompiledVehicles(params, scenario.mocap, scenario.compute_delay_s, sim.step_s,
-                                **physics), False
+                                command_loss=scenario.truth.command_loss,
+                                loss_seed=scenario.truth.seed, **physics), False
     return make_simulated_vehicles(params, scenario.mocap, **physics), False
 
 

@@ -22,6 +22,7 @@ from pydrake.systems.analysis import GetIntegrationSchemes, SimulatorConfig
 from .control.phases import PhaseSettings
 from .design.gains import FollowerGains, GainDesignSettings, LeaderModel
 from .model.floor import FloorContact
+from .model.truth import TruthSettings
 from .model.hover import HoverInfeasibleError, hover_equilibrium
 from .pilot.human_input import Waypoint, waypoint_trajectory
 from .link.mavwire import LinkConfigError
@@ -176,6 +177,9 @@ class Scenario:
     # Take-off from and landing on the floor (control.phases); off: a flight starts and
     # ends hovering.
     phases: PhaseSettings = field(default_factory=PhaseSettings)
+    # How the simulated world differs from the model the gains are designed on (sweeps);
+    # nominal by default.
+    truth: TruthSettings = field(default_factory=TruthSettings)
 
     def link_rates(self):
         """The ground station's timing (LinkRates) for the vehicles block."""
@@ -302,6 +306,20 @@ class Scenario:
                                 else f"system: {e}") from None
         self._check_start_above_floor(params)
         self._check_phases(params)
+        try:
+            world = self.truth.apply(params)
+        except ParameterError as e:
+            msg = str(e)
+            raise ScenarioError(msg if msg.startswith("truth.") else
+                                f"truth: the perturbed world is invalid: {msg}") from None
+        if self.truth.command_loss > 0 and self.simulation.engine != "compiled":
+            raise ScenarioError("truth.command_loss: the command link's losses are modelled on "
+                                "simulation.engine: compiled only")
+        if self.phases.enabled:
+            try:
+                self.phases.check([c.length for c in world.cables], where="phases")
+            except ValueError as e:
+                raise ScenarioError(f"{e} (with truth's cable lengths)") from None
         try:
             self.hardware.check(params.n)
             self.hwsim.check()

@@ -41,11 +41,12 @@ class CompiledVehicles(LeafSystem):
     frame reaches the drones, s after the frame (0 <= delay < frame period); step_s: the
     largest RK4 step, s; hybrid: cables may go slack and jerk taut (model.stepper), else
     they stay taut; floor: a model.floor.FloorContact, or None for none; floor_z: its
-    height, m.
+    height, m; command_loss: the fraction of command frames the link loses (the drones
+    hold the last), lost frames chosen by (loss_seed, frame number).
     """
 
     def __init__(self, params, mocap=None, compute_delay_s=0.002, step_s=0.001, hybrid=False,
-                 floor=None, floor_z=0.0):
+                 floor=None, floor_z=0.0, command_loss=0.0, loss_seed=0):
         super().__init__()
         self.params = params
         self.n = n = params.n
@@ -67,6 +68,10 @@ class CompiledVehicles(LeafSystem):
         self._k_stab = self._plant.stabilization_rate
         self._motors = np.ones(n)               # simulated drones fly armed throughout
         self.hybrid, self.floor = bool(hybrid), floor
+        # The link loses this fraction of the ground's command frames (drones hold the last);
+        # which ones is a function of (seed, frame number) only, so a rerun loses the same.
+        self.command_loss, self.loss_seed = float(command_loss), int(loss_seed)
+        self.commands_lost = 0
         self._env = floor.env(floor_z) if floor is not None else np.zeros(kernel.ENV_SIZE)
         self._step = stepper.compiled_step()     # compile or load now, never mid-flight
         size = self.layout.size
@@ -155,6 +160,11 @@ class CompiledVehicles(LeafSystem):
         jerks = get(g["cable_jerks"]).CopyToVector()
         old = get(g["applied_commands"]).get_value()
         new = np.array(self._commands.Eval(context), float)
+        if self.command_loss > 0:
+            frame = int(round(context.get_time() / self.period))
+            if np.random.default_rng([self.loss_seed, frame]).random() < self.command_loss:
+                new = np.array(old, float)
+                self.commands_lost += 1
         tension = np.empty(self.n)
         self._step(x, integ, old, new, self.compute_delay_s, self.period, self.step_s,
                    self._motors, taut, self._env, self._prm, self._pp, self.n, self._k_stab,

@@ -119,8 +119,11 @@ def assemble_flight(scenario, params, gains, vehicles, hardware=False, human=Non
     diagram.set_name("qpdrake_flight")
     # The compiled vehicles hold the plant's state themselves and serve its set-up calls.
     plant = None if hardware else vehicles if compiled else vehicles.GetSubsystemByName("plant")
+    # The flight is judged on the world the vehicles are made of (truth), which the
+    # controllers above were not designed on.
+    world = params if hardware else plant.params
     return FlightDiagram(diagram=diagram, vehicles=vehicles, plant=plant, link=link,
-                         mux=commands, params=params, gains=gains, loggers=loggers, phases=phases,
+                         mux=commands, params=world, gains=gains, loggers=loggers, phases=phases,
                          floor_z=scenario.simulation.floor_z,
                          layout=vehicles.layout if hardware else plant.layout, hardware=hardware)
 

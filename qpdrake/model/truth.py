@@ -1,0 +1,99 @@
+"""Truth versus design: the simulated world perturbed, the controller left as designed.
+
+A scenario's ``truth:`` section changes what the vehicles are made of (payload, cables, quads,
+their onboard PIDs) and what the command link does, never what the gains were designed on:
+``flight.make_vehicles`` builds the simulated vehicles from ``TruthSettings.apply(params)``,
+while the controllers and the gain design keep the nominal ``params``. Every field's
+neutral value leaves the world exactly nominal.
+"""
+
+import copy
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .params import ParameterError
+
+
+@dataclass
+class TruthSettings:
+    """How the simulated world differs from the model the controller was designed on."""
+
+    # Payload mass, as a multiple of the designed one.
+    payload_mass_scale: float = 1.0
+    # Payload inertia about its centre of mass, as a multiple of the designed one.
+    payload_inertia_scale: float = 1.0
+    # Where the payload's centre of mass truly is, from the designed one, payload frame, m
+    # (the attachment points move by the opposite, as seen from the true centre).
+    payload_com_offset_m: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
+    # Each attachment point's error, payload frame, m (n rows of 3; empty: none).
+    attachment_offsets_m: list[list[float]] = field(default_factory=list)
+    # Every cable's length, as a multiple of the designed one ...
+    cable_length_scale: float = 1.0
+    # ... and each cable's own further multiple (n numbers; empty: none).
+    cable_length_scales: list[float] = field(default_factory=list)
+    # Every quad's mass and inertia, as multiples of the designed ones.
+    quad_mass_scale: float = 1.0
+    quad_inertia_scale: float = 1.0
+    # Every quad's onboard attitude PID gains (kp, ki, kd), as a multiple of the designed.
+    pid_gain_scale: float = 1.0
+    # Fraction of the ground's command frames the link loses, in [0, 1): a drone that
+    # misses one holds the last it got (as a radio link does).
+    command_loss: float = 0.0
+    # Seed of the link's losses: the same seed loses the same frames on every machine.
+    seed: int = 0
+
+    def check(self, n, where="truth"):
+        """Raise ParameterError naming the field when a value is out of range."""
+        for name in ("payload_mass_scale", "payload_inertia_scale", "cable_length_scale",
+                     "quad_mass_scale", "quad_inertia_scale", "pid_gain_scale"):
+            v = getattr(self, name)
+            if not np.isfinite(v) or v <= 0:
+                raise ParameterError(f"{where}.{name}: must be a positive number, got {v!r}")
+        if len(self.payload_com_offset_m) != 3 or not np.all(np.isfinite(
+                self.payload_com_offset_m)):
+            raise ParameterError(f"{where}.payload_com_offset_m: expected 3 numbers (m), got "
+                                 f"{self.payload_com_offset_m!r}")
+        if self.attachment_offsets_m:
+            a = np.asarray(self.attachment_offsets_m, float)
+            if a.shape != (n, 3) or not np.all(np.isfinite(a)):
+                raise ParameterError(f"{where}.attachment_offsets_m: expected {n} rows of 3 "
+                                     f"numbers (m), got {self.attachment_offsets_m!r}")
+        if self.cable_length_scales:
+            s = np.asarray(self.cable_length_scales, float)
+            if s.shape != (n,) or not np.all(s > 0):
+                raise ParameterError(f"{where}.cable_length_scales: expected {n} positive "
+                                     f"numbers, got {self.cable_length_scales!r}")
+        if not 0 <= self.command_loss < 1:
+            raise ParameterError(f"{where}.command_loss: must be in [0, 1), got "
+                                 f"{self.command_loss!r}")
+        return self
+
+    def apply(self, params):
+        """The true SystemParams: a perturbed copy of the designed ``params`` (unchanged)."""
+        self.check(params.n)
+        p = copy.deepcopy(params)
+        p.payload.mass *= self.payload_mass_scale
+        p.payload.inertia = (np.asarray(p.payload.inertia, float) *
+                             self.payload_inertia_scale).tolist()
+        rho = np.asarray(p.payload.attachment_points, float) - np.asarray(
+            self.payload_com_offset_m, float)
+        if self.attachment_offsets_m:
+            rho = rho + np.asarray(self.attachment_offsets_m, float)
+        p.payload.attachment_points = rho.tolist()
+        scales = np.asarray(self.cable_length_scales or [1.0] * p.n, float)
+        for cable, s in zip(p.cables, scales):
+            cable.length *= self.cable_length_scale * s
+        for q in p.quads:
+            q.mass *= self.quad_mass_scale
+            q.inertia = (np.asarray(q.inertia, float) * self.quad_inertia_scale).tolist()
+            pid = q.attitude_pid
+            pid.kp = [k * self.pid_gain_scale for k in pid.kp]
+            pid.ki = [k * self.pid_gain_scale for k in pid.ki]
+            pid.kd = [k * self.pid_gain_scale for k in pid.kd]
+        p.validate()
+        return p
+
+    def is_nominal(self):
+        """True when the world is exactly the designed one."""
+        return self == TruthSettings(seed=self.seed)
