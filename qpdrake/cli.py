@@ -6,6 +6,16 @@ import json
 import sys
 
 
+def _positive_int(text):
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if not value > 0:
+        raise argparse.ArgumentTypeError(f"must be positive, got {text!r}")
+    return value
+
+
 def _positive_float(text):
     try:
         value = float(text)
@@ -28,6 +38,7 @@ examples:
   qpdrake simulate --scenario_name two_quad_rod --output_dir out/rod
   qpdrake linearize --scenario_name three_quad_triangle
   qpdrake fly --scenario_name two_quad_rod --input keyboard
+  qpdrake sweep --scenario_name two_quad_rod_airborne --sweep_name rod_robustness --output_dir out/sweep
 
 'qpdrake COMMAND --help' tells more about each command; the README and docs/ the rest."""
 
@@ -67,6 +78,25 @@ def _parser():
     sim.add_argument("--output_dir", required=True, help="folder for the results")
     sim.add_argument("--no_replay", action="store_true", help="skip the 3-D replay HTML")
     sim.add_argument("--quiet", action="store_true", help="no progress bar")
+
+    sw = sub.add_parser("sweep", help="fly a scenario many times against a perturbed world "
+                        "(a sweep file's samples) on Dask; writes runs.parquet and report.md")
+    _scenario_arguments(sw)
+    sw.add_argument("--sweep_file", default=None,
+                    help="sweep YAML (default: the packaged sweeps.yaml, diagrams/sweeps.yaml "
+                    "in the repository)")
+    sw.add_argument("--sweep_name", required=True, help="which named sweep in the file")
+    sw.add_argument("--sweep_text", default=None,
+                    help="YAML applied on top of the sweep, e.g. '{samples: 20}'")
+    sw.add_argument("--output_dir", required=True,
+                    help="folder for runs.parquet, report.md and plots; rerun into the same "
+                    "folder to finish an interrupted sweep")
+    where = sw.add_mutually_exclusive_group()
+    where.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                       help="an existing Dask scheduler, e.g. tcp://10.0.0.5:8786")
+    where.add_argument("--workers", type=_positive_int, default=None,
+                       help="worker processes of the local cluster (default: one per core)")
+    sw.add_argument("--quiet", action="store_true", help="no progress bar")
 
     hw = sub.add_parser("hwsim", help="the realtime hardware simulator: the plant and each "
                         "drone's firmware behind the same signed MAVLink as real drones and mocap")
@@ -180,6 +210,9 @@ def main(argv=None):
         return _linearize(args)
     if args.command == "simulate":
         return _simulate(args)
+    if args.command == "sweep":
+        from .sweep.main import sweep_command
+        return sweep_command(args)
     if args.command == "hwsim":
         return _hwsim(args)
     if args.command == "fly":

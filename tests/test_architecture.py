@@ -15,6 +15,8 @@ ROOT = pathlib.Path(__file__).resolve().parents[1] / "qpdrake"
 # Lowest first; the modules directly in qpdrake/ are the top layer.
 LAYERS = ["model", "control", "design", "pilot", "sim", "link"]
 TOP = len(LAYERS)
+# Folders of the top layer: what flies whole scenarios (qpdrake.flight) many times.
+TOP_FOLDERS = ["sweep"]
 MAX_LINES = 500
 
 
@@ -63,7 +65,8 @@ GRAPH = {name: imports(name, path) for name, path in MODULES.items()}
 def test_every_module_has_a_layer_folder_or_is_top_level():
     for name in MODULES:
         parts = name.split(".")
-        assert len(parts) <= 2 or parts[1] in LAYERS, f"{name}: not in a layer folder"
+        assert len(parts) <= 2 or parts[1] in LAYERS + TOP_FOLDERS, \
+            f"{name}: not in a layer folder"
 
 
 def test_no_import_reaches_a_higher_layer():

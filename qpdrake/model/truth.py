@@ -12,6 +12,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from pydrake.common.eigen_geometry import AngleAxis
+from pydrake.math import RotationMatrix
+
 from .params import ParameterError
 
 
@@ -40,7 +43,11 @@ class TruthSettings:
     # Fraction of the ground's command frames the link loses, in [0, 1): a drone that
     # misses one holds the last it got (as a radio link does).
     command_loss: float = 0.0
-    # Seed of the link's losses: the same seed loses the same frames on every machine.
+    # A hover start disturbed: each cable tilted from its hover direction by this angle,
+    # and the payload by the other, each about a horizontal axis drawn from the seed, deg.
+    initial_cable_angle_deg: float = 0.0
+    initial_payload_angle_deg: float = 0.0
+    # Seed of the link's losses and the start's axes: the same on every machine.
     seed: int = 0
 
     def check(self, n, where="truth"):
@@ -64,6 +71,10 @@ class TruthSettings:
             if s.shape != (n,) or not np.all(s > 0):
                 raise ParameterError(f"{where}.cable_length_scales: expected {n} positive "
                                      f"numbers, got {self.cable_length_scales!r}")
+        for name in ("initial_cable_angle_deg", "initial_payload_angle_deg"):
+            v = getattr(self, name)
+            if not np.isfinite(v) or not 0 <= v < 90:
+                raise ParameterError(f"{where}.{name}: must be in [0, 90) deg, got {v!r}")
         if not 0 <= self.command_loss < 1:
             raise ParameterError(f"{where}.command_loss: must be in [0, 1), got "
                                  f"{self.command_loss!r}")
@@ -93,6 +104,23 @@ class TruthSettings:
             pid.kd = [k * self.pid_gain_scale for k in pid.kd]
         p.validate()
         return p
+
+    def disturb(self, state):
+        """The hover start ``state`` (PlantState, every cable taut, at rest) with the cables
+        and the payload tilted as ``initial_*_angle_deg`` say; a new PlantState."""
+        if not (self.initial_cable_angle_deg or self.initial_payload_angle_deg):
+            return state
+        rng = np.random.default_rng([self.seed, 1])
+
+        def tilt(angle_deg):
+            a = rng.uniform(0.0, 2.0 * np.pi)
+            axis = np.array([np.cos(a), np.sin(a), 0.0])
+            return RotationMatrix(AngleAxis(np.radians(angle_deg), axis)).matrix()
+
+        st = copy.deepcopy(state)
+        st.R0 = tilt(self.initial_payload_angle_deg) @ st.R0
+        st.q = np.array([tilt(self.initial_cable_angle_deg) @ q for q in st.q])
+        return st
 
     def is_nominal(self):
         """True when the world is exactly the designed one."""

@@ -152,7 +152,8 @@ def run_simulation(flight, scenario, progress=True, initial_state=None, realtime
                                                    sim_settings.floor_z, where[:2],
                                                    contact.sink_m)
     else:
-        start = initial_state or plant.HoverState(x0=where)
+        # truth.initial_*_angle_deg disturb the hover start (a region-of-attraction sweep).
+        start = initial_state or scenario.truth.disturb(plant.HoverState(x0=where))
     plant.SetState(plant.GetMyMutableContextFromRoot(context), start, taut=start.taut)
     bar = Progress(sim_settings.duration) if progress else None
     monitor = CrashMonitor(flight, sim_settings, bar)

@@ -1,0 +1,1 @@
+../qpdrake/diagrams/sweeps.yaml

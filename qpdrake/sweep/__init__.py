@@ -1,0 +1,1 @@
+"""Robustness sweeps: sample perturbed flights, run them on Dask, report."""
