@@ -6,10 +6,10 @@ helpers they call compiled alongside; ``python`` re-creates them as plain Python
 math functions taken from pydrake.math, so AutoDiffXd flows through the same code.
 
 numba's disk cache (``cache=True``: nothing compiles on a second start) is keyed on the
-file of the function compiled only. A kernel that compiles in code from other files (the
-stepper inlines eom and the PID) names those files as ``sources``; when any of them
-changes, its cache is dropped before it loads, so a stale copy of an edited equation can
-never run.
+file of the function compiled only, yet a compiled function holds the code of everything it
+calls. So every compiled copy of a kernel (its entry and each helper) is dropped before it
+loads whenever any file behind the kernel changed: the entry's, its helpers', and the
+``sources`` it names. A stale copy of an edited equation can never run.
 """
 
 import functools
@@ -39,23 +39,28 @@ def compiled(entry, helpers=(), sources=(), signature=None):
     for h in helpers:
         names.update({k: v for k, v in h.__globals__.items() if k not in names})
     jit = functools.partial(numba.njit, cache=True, error_model="numpy")
-    _rebind(helpers, names, jit)
+    compiled_helpers = _rebind(helpers, names, jit)
     dispatcher = jit(types.FunctionType(entry.__code__, names, entry.__name__))
-    if sources:
-        _drop_stale_cache(dispatcher, [entry.__code__.co_filename, *sources])
+    # Every compiled copy here (the helpers too: a helper's cache holds the code of what it
+    # calls, from other files) is flushed when any file behind this kernel changed.
+    files = sorted({entry.__code__.co_filename, *sources,
+                    *(h.__code__.co_filename for h in helpers)})
+    for d in (*compiled_helpers, dispatcher):
+        _drop_stale_cache(d, files, tag=entry.__name__)
     if signature is not None:
         dispatcher.compile(signature)
         dispatcher.disable_compile()    # no caller can trigger a second, silent compilation
     return dispatcher
 
 
-def _drop_stale_cache(dispatcher, files):
-    """Flush the dispatcher's disk cache when the files it was compiled from changed."""
+def _drop_stale_cache(dispatcher, files, tag):
+    """Flush the dispatcher's disk cache when the files it was compiled from changed since
+    the kernel ``tag`` last looked (a helper shared by two kernels keeps a stamp for each)."""
     cache = getattr(dispatcher, "_cache", None)
     if cache is None or not hasattr(cache, "flush"):
         return
     digest = hashlib.sha256(b"".join(Path(f).read_bytes() for f in files)).hexdigest()
-    stamp = Path(cache.cache_path) / f"{dispatcher.py_func.__name__}.sources"
+    stamp = Path(cache.cache_path) / f"{dispatcher.py_func.__name__}.{tag}.sources"
     try:
         if stamp.exists() and stamp.read_text() == digest:
             return
