@@ -34,8 +34,7 @@ def make_vehicles(scenario, params):
                    floor_z=sim.floor_z)
     if sim.engine == "compiled":
         return CompiledVehicles(params, scenario.mocap, scenario.compute_delay_s, sim.step_s,
-                                command_loss=scenario.truth.command_loss,
-                                loss_seed=scenario.truth.seed, **physics), False
+                                link=scenario.truth, **physics), False
     return make_simulated_vehicles(params, scenario.mocap, **physics), False
 
 

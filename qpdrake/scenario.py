@@ -312,9 +312,15 @@ class Scenario:
             msg = str(e)
             raise ScenarioError(msg if msg.startswith("truth.") else
                                 f"truth: the perturbed world is invalid: {msg}") from None
-        if self.truth.command_loss > 0 and self.simulation.engine != "compiled":
-            raise ScenarioError("truth.command_loss: the command link's losses are modelled on "
-                                "simulation.engine: compiled only")
+        if self.truth.link_faults() and self.simulation.engine != "compiled":
+            raise ScenarioError("truth.command_loss, command_latency_frames, command_jitter_s, "
+                                "thrust_scale: the command link's faults and the motors' error "
+                                "are modelled on simulation.engine: compiled only")
+        period = 1.0 / max(self.mocap.rate_hz, 1e-9)
+        if self.compute_delay_s + self.truth.command_jitter_s >= period:
+            raise ScenarioError(f"truth.command_jitter_s: compute_delay_s + jitter must stay "
+                                f"below one frame ({period:g} s); use command_latency_frames "
+                                "for whole frames")
         if self.phases.enabled:
             try:
                 self.phases.check([c.length for c in world.cables], where="phases")

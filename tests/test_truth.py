@@ -85,10 +85,63 @@ def test_disturbed_start_tilts_cables_and_payload_by_the_angles():
     ("{truth: {command_loss: 1.0}}", r"truth\.command_loss: must be in \[0, 1\)"),
     ("{truth: {initial_cable_angle_deg: 95}}", r"truth\.initial_cable_angle_deg"),
     ("{truth: {command_loss: 0.1}, simulation: {engine: drake}}",
-     r"truth\.command_loss: the command link's losses"),
+     r"truth\.command_loss, command_latency_frames, command_jitter_s, thrust_scale: the"),
     ("{truth: {nope: 1}}", r"truth\.nope: unknown field"),
 ])
 def test_bad_truth_fields_are_named(text, message):
     with pytest.raises(ScenarioError, match=message):
         load_scenario(DEFAULT_SCENARIO_FILE, ROD, text)
     assert issubclass(ParameterError, ValueError)
+
+
+def _first_applied(link, t_step=0.105, duration=0.3):
+    """When the vehicles first apply a command the ground switches to at ``t_step``."""
+    from pydrake.systems.analysis import Simulator
+    from pydrake.systems.framework import DiagramBuilder
+    from pydrake.systems.primitives import LogVectorOutput, TrajectorySource
+    from pydrake.trajectories import PiecewisePolynomial
+    from qpdrake.sim.compiled_vehicles import CompiledVehicles
+    params = load_scenario(DEFAULT_SCENARIO_FILE, ROD).system.build()
+    n = params.n
+    hover = np.tile([0.0, 0.0, 0.0, 0.6], n)
+    step = hover + np.tile([0.05, 0.0, 0.0, 0.0], n)
+    builder = DiagramBuilder()
+    v = builder.AddSystem(CompiledVehicles(params, link=link))
+    src = builder.AddSystem(TrajectorySource(PiecewisePolynomial.ZeroOrderHold(
+        [0.0, t_step, 10.0], np.column_stack([hover, step, step]))))
+    builder.Connect(src.get_output_port(), v.GetInputPort("commands"))
+    log = LogVectorOutput(v.GetOutputPort("applied_commands"), builder, 0.01)
+    diagram = builder.Build()
+    sim = Simulator(diagram)
+    ctx = v.GetMyMutableContextFromRoot(sim.get_mutable_context())
+    v.SetState(ctx, v.HoverState((0, 0, 1)), commands=hover)
+    sim.AdvanceTo(duration)
+    data = log.FindLog(sim.get_context())
+    t, u = data.sample_times(), data.data()[0]
+    return t[np.argmax(u > 0.01)]
+
+
+def test_command_latency_delays_the_commands_by_whole_frames():
+    base = _first_applied(TruthSettings())
+    assert _first_applied(TruthSettings(command_latency_frames=2)) == pytest.approx(base + 0.02)
+    assert _first_applied(TruthSettings(command_latency_frames=5)) == pytest.approx(base + 0.05)
+
+
+def test_thrust_scale_and_jitter_change_the_flight_as_stated():
+    def final(text):
+        # the first 8 s of the square: hover, then a side under way (commands changing)
+        scenario = load_scenario(DEFAULT_SCENARIO_FILE, ROD,
+                                 "{" + text + "simulation: {duration: 8}}")
+        _, logs, info = fly(scenario, progress=False)
+        assert not info["crashed"], (text, info["crash_reason"])
+        return logs["true_state"][1]
+    nominal = final("")
+    # weaker motors than modelled: the PD pilot holds the payload lower (no integrator)
+    assert final("truth: {thrust_scale: 0.9}, ")[-1, 2] < nominal[-1, 2] - 0.05
+    # jitter: seeded, so one seed flies one flight; another seed another
+    a = final("truth: {command_jitter_s: 0.006, seed: 1}, ")
+    np.testing.assert_array_equal(a, final("truth: {command_jitter_s: 0.006, seed: 1}, "))
+    assert np.abs(a - final("truth: {command_jitter_s: 0.006, seed: 2}, ")).max() > 1e-9
+    assert np.abs(a - nominal).max() > 1e-9
+    with pytest.raises(ScenarioError, match=r"truth\.command_jitter_s: compute_delay_s \+ jitter"):
+        load_scenario(DEFAULT_SCENARIO_FILE, ROD, "{truth: {command_jitter_s: 0.009}}")

@@ -10,14 +10,17 @@ import numpy as np
 from . import jit
 
 # pid_params layout, per quad: kp (3), ki (3), kd (3), integral_limit (3), max_moment (3),
-# max_thrust, i.e. roll, pitch, yaw in that order (rad, rad s, N m, N).
-_PID_PER_QUAD = 16
+# max_thrust, i.e. roll, pitch, yaw in that order (rad, rad s, N m, N), and the motors'
+# thrust per newton commanded (1 as modelled; a sweep's truth.thrust_scale).
+_PID_PER_QUAD = 17
 
 
-def pack_pid_params(quads):
-    """One float vector of every quad's onboard PID gains and limits, layout above."""
+def pack_pid_params(quads, thrust_scale=1.0):
+    """One float vector of every quad's onboard PID gains and limits, layout above;
+    thrust_scale: the motors' true thrust per newton the firmware commands."""
     rows = [np.concatenate([q.attitude_pid.kp, q.attitude_pid.ki, q.attitude_pid.kd,
-                            q.attitude_pid.integral_limit, q.max_moment, [q.max_thrust]])
+                            q.attitude_pid.integral_limit, q.max_moment, [q.max_thrust],
+                            [thrust_scale]])
             for q in quads]
     return np.asarray(rows, float).ravel()
 
@@ -71,7 +74,7 @@ def pid(x, cmd, integ, pp, n, iquat, iOm, tm, dinteg):
             f = fmax + 0.0 * f
         elif f < 0.0:
             f = 0.0 * f
-        tm[4 * i] = f
+        tm[4 * i] = f * pp[b + 16]
 
 
 

@@ -40,6 +40,15 @@ class TruthSettings:
     quad_inertia_scale: float = 1.0
     # Every quad's onboard attitude PID gains (kp, ki, kd), as a multiple of the designed.
     pid_gain_scale: float = 1.0
+    # The motors' true thrust per newton the firmware commands (a motor-map error; 1 as
+    # modelled). Compiled engine.
+    thrust_scale: float = 1.0
+    # Whole mocap frames the command link adds before a command reaches the drones, on top
+    # of compute_delay_s (compiled engine).
+    command_latency_frames: int = 0
+    # Each command arrives up to this much later again, uniformly and seeded, within its
+    # frame, s (compiled engine; < one frame minus compute_delay_s).
+    command_jitter_s: float = 0.0
     # Fraction of the ground's command frames the link loses, in [0, 1): a drone that
     # misses one holds the last it got (as a radio link does).
     command_loss: float = 0.0
@@ -53,7 +62,8 @@ class TruthSettings:
     def check(self, n, where="truth"):
         """Raise ParameterError naming the field when a value is out of range."""
         for name in ("payload_mass_scale", "payload_inertia_scale", "cable_length_scale",
-                     "quad_mass_scale", "quad_inertia_scale", "pid_gain_scale"):
+                     "quad_mass_scale", "quad_inertia_scale", "pid_gain_scale",
+                     "thrust_scale"):
             v = getattr(self, name)
             if not np.isfinite(v) or v <= 0:
                 raise ParameterError(f"{where}.{name}: must be a positive number, got {v!r}")
@@ -75,6 +85,12 @@ class TruthSettings:
             v = getattr(self, name)
             if not np.isfinite(v) or not 0 <= v < 90:
                 raise ParameterError(f"{where}.{name}: must be in [0, 90) deg, got {v!r}")
+        if not 0 <= self.command_latency_frames <= 50:
+            raise ParameterError(f"{where}.command_latency_frames: must be in [0, 50], got "
+                                 f"{self.command_latency_frames!r}")
+        if not np.isfinite(self.command_jitter_s) or self.command_jitter_s < 0:
+            raise ParameterError(f"{where}.command_jitter_s: must be >= 0 s, got "
+                                 f"{self.command_jitter_s!r}")
         if not 0 <= self.command_loss < 1:
             raise ParameterError(f"{where}.command_loss: must be in [0, 1), got "
                                  f"{self.command_loss!r}")
@@ -121,6 +137,12 @@ class TruthSettings:
         st.R0 = tilt(self.initial_payload_angle_deg) @ st.R0
         st.q = np.array([tilt(self.initial_cable_angle_deg) @ q for q in st.q])
         return st
+
+    def link_faults(self):
+        """True when the command link or the motors differ from the model (what the
+        compiled engine alone simulates)."""
+        return bool(self.command_loss or self.command_latency_frames or self.command_jitter_s
+                    or self.thrust_scale != 1.0)
 
     def is_nominal(self):
         """True when the world is exactly the designed one."""

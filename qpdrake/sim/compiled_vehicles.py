@@ -41,12 +41,13 @@ class CompiledVehicles(LeafSystem):
     frame reaches the drones, s after the frame (0 <= delay < frame period); step_s: the
     largest RK4 step, s; hybrid: cables may go slack and jerk taut (model.stepper), else
     they stay taut; floor: a model.floor.FloorContact, or None for none; floor_z: its
-    height, m; command_loss: the fraction of command frames the link loses (the drones
-    hold the last), lost frames chosen by (loss_seed, frame number).
+    height, m; link: a model.truth.TruthSettings whose command_loss, command_latency_frames,
+    command_jitter_s and thrust_scale fault the link and the motors (None: none), chosen
+    by (its seed, frame number) so a rerun is the same flight.
     """
 
     def __init__(self, params, mocap=None, compute_delay_s=0.002, step_s=0.001, hybrid=False,
-                 floor=None, floor_z=0.0, command_loss=0.0, loss_seed=0):
+                 floor=None, floor_z=0.0, link=None):
         super().__init__()
         self.params = params
         self.n = n = params.n
@@ -64,13 +65,19 @@ class CompiledVehicles(LeafSystem):
                              f"{step_s!r}")
         self.compute_delay_s, self.step_s = float(compute_delay_s), float(step_s)
         self._prm = kernel.pack_params(params.arrays())
-        self._pp = pid_kernel.pack_pid_params(params.quads)
+        self.link = link
+        self._pp = pid_kernel.pack_pid_params(
+            params.quads, thrust_scale=link.thrust_scale if link is not None else 1.0)
         self._k_stab = self._plant.stabilization_rate
         self._motors = np.ones(n)               # simulated drones fly armed throughout
         self.hybrid, self.floor = bool(hybrid), floor
-        # The link loses this fraction of the ground's command frames (drones hold the last);
-        # which ones is a function of (seed, frame number) only, so a rerun loses the same.
-        self.command_loss, self.loss_seed = float(command_loss), int(loss_seed)
+        # The link loses a fraction of the ground's command frames (drones hold the last),
+        # delays them by whole frames and jitters their arrival; which and how much is a
+        # function of (seed, frame number) only, so a rerun is the same flight.
+        self.command_loss = link.command_loss if link is not None else 0.0
+        self._latency = int(link.command_latency_frames) if link is not None else 0
+        self._jitter = float(link.command_jitter_s) if link is not None else 0.0
+        self._seed = int(link.seed) if link is not None else 0
         self.commands_lost = 0
         self._env = floor.env(floor_z) if floor is not None else np.zeros(kernel.ENV_SIZE)
         self._step = stepper.compiled_step()     # compile or load now, never mid-flight
@@ -78,7 +85,8 @@ class CompiledVehicles(LeafSystem):
         self._commands = self.DeclareVectorInputPort("commands", 4 * n)
         groups = dict(true_state=size, pid_integrals=3 * n, applied_commands=4 * n,
                       frames=self.frames.size, measured_state=size, cable_tensions=n,
-                      cable_slack_s=n, cable_taut=n, cable_jerks=JERKS * n, cable_stretch=n)
+                      cable_slack_s=n, cable_taut=n, cable_jerks=JERKS * n, cable_stretch=n,
+                      command_queue=4 * n * self._latency)
         self._group = {}
         for name, width in groups.items():
             self._group[name] = self.DeclareDiscreteState(BasicVector(np.zeros(width)))
@@ -118,7 +126,9 @@ class CompiledVehicles(LeafSystem):
                                                                stretch),
                       cable_stretch=stretch,
                       cable_taut=taut, cable_tensions=self._tensions(x, commands, taut),
-                      cable_slack_s=np.zeros(self.n), cable_jerks=np.zeros(JERKS * self.n))
+                      cable_slack_s=np.zeros(self.n), cable_jerks=np.zeros(JERKS * self.n),
+                      # what is on its way through a slow link: the same command for now
+                      command_queue=np.tile(np.asarray(commands, float), self._latency))
         for name, value in values.items():
             context.SetDiscreteState(self._group[name], value)
 
@@ -126,6 +136,7 @@ class CompiledVehicles(LeafSystem):
         """Set the command the drones hold now (4n), e.g. the ground's first answer."""
         commands = np.asarray(commands, float)
         context.SetDiscreteState(self._group["applied_commands"], commands)
+        context.SetDiscreteState(self._group["command_queue"], np.tile(commands, self._latency))
         x = context.get_discrete_state(self._group["true_state"]).get_value()
         taut = context.get_discrete_state(self._group["cable_taut"]).get_value()
         context.SetDiscreteState(self._group["cable_tensions"],
@@ -160,13 +171,21 @@ class CompiledVehicles(LeafSystem):
         jerks = get(g["cable_jerks"]).CopyToVector()
         old = get(g["applied_commands"]).get_value()
         new = np.array(self._commands.Eval(context), float)
-        if self.command_loss > 0:
-            frame = int(round(context.get_time() / self.period))
-            if np.random.default_rng([self.loss_seed, frame]).random() < self.command_loss:
-                new = np.array(old, float)
-                self.commands_lost += 1
+        frame = int(round(context.get_time() / self.period))
+        queue = get(g["command_queue"]).CopyToVector()
+        if self._latency:
+            # The command read now arrives _latency frames later; the oldest arrives now.
+            queue = np.concatenate([queue, new])
+            new, queue = queue[:4 * self.n].copy(), queue[4 * self.n:]
+        if self.command_loss > 0 and \
+                np.random.default_rng([self._seed, frame]).random() < self.command_loss:
+            new = np.array(old, float)
+            self.commands_lost += 1
+        arrive = self.compute_delay_s
+        if self._jitter > 0:
+            arrive += self._jitter * np.random.default_rng([self._seed, 2, frame]).random()
         tension = np.empty(self.n)
-        self._step(x, integ, old, new, self.compute_delay_s, self.period, self.step_s,
+        self._step(x, integ, old, new, arrive, self.period, self.step_s,
                    self._motors, taut, self._env, self._prm, self._pp, self.n, self._k_stab,
                    self.hybrid, slack, jerks, context.get_time(), tension)
         row = self.frames.measure(context.get_time() + self.period, x)
@@ -177,5 +196,6 @@ class CompiledVehicles(LeafSystem):
                             (g["applied_commands"], new), (g["frames"], frames),
                             (g["measured_state"], measured), (g["cable_tensions"], tension),
                             (g["cable_slack_s"], slack), (g["cable_taut"], taut),
-                            (g["cable_jerks"], jerks), (g["cable_stretch"], stretch)):
+                            (g["cable_jerks"], jerks), (g["cable_stretch"], stretch),
+                            (g["command_queue"], queue)):
             discrete_state.get_mutable_vector(name).SetFromVector(value)
