@@ -91,7 +91,8 @@ def _angle_errors(quats, commands):
     layout = StateLayout(k, True)
     x = np.zeros(layout.size)
     x[layout["quat"]] = np.ravel(quats)
-    pp = np.tile(np.r_[np.ones(3), np.zeros(6), np.full(3, 1e9), np.full(3, 1e9), 1.0], k)
+    # kp, ki, kd, integral limit, moment limit, thrust limit, thrust scale (pid_kernel)
+    pp = np.tile(np.r_[np.ones(3), np.zeros(6), np.full(3, 1e9), np.full(3, 1e9), 1.0, 1.0], k)
     tm, dinteg = np.empty(4 * k), np.empty(3 * k)
     cmd = np.column_stack([commands, np.zeros(k)]).ravel()
     pid_kernel.compiled_pid()(x, cmd, np.zeros(3 * k), pp, k, layout["quat"].start,

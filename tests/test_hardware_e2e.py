@@ -104,6 +104,8 @@ def test_takes_off_from_the_floor_and_lands_on_it(tmp_path):
     assert f.metrics["duration_s"] < 35.0             # ended at the landing, not the plan
 
 
+# Slow (~25 s of realtime flight on a lossy link): run with -m slow before resolving.
+@pytest.mark.slow
 def test_twenty_percent_loss_and_50ms_jitter(tmp_path):
     """Refined for a 90 ms delay (what this link adds), the loop does not crash; the loss is
     on the health port; if the 100 ms pose watchdog fires (a run of four or five lost frames

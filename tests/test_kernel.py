@@ -189,7 +189,7 @@ def test_pid_saturates_and_holds_its_integrals():
     pp, layout, x, cmd, integ = _pid_case(n, seed=7)
     out = _pid_compiled(pp, layout, x, cmd, integ)
     tm, dinteg = out[:4 * n].reshape(n, 4), out[4 * n:].reshape(n, 3)
-    per = pp.reshape(n, 16)
+    per = pp.reshape(n, pid_kernel._PID_PER_QUAD)
     assert np.all(tm[:, 0] >= 0) and np.all(tm[:, 0] <= per[:, 15])
     assert np.all(np.abs(tm[:, 1:]) <= per[:, 12:15] + 1e-15)
     s, lim = integ.reshape(n, 3), per[:, 9:12]
