@@ -155,7 +155,9 @@ def test_attacks_are_rejected_counted_and_change_nothing(tmp_path, pure):
     _assert_like_pure(f, pure)
 
 
-@pytest.mark.parametrize("how", ["signal", "key"])
+# The key's path through a pty is the slow one of the two (~20 s of flight); both run with
+# -m "slow or not slow" before resolving.
+@pytest.mark.parametrize("how", ["signal", pytest.param("key", marks=pytest.mark.slow)])
 def test_emergency_stop_disarms_every_drone_at_once(tmp_path, how):
     master = slave = None
     if how == "key":
