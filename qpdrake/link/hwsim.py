@@ -228,6 +228,7 @@ class Hwsim:
             ready()
         physics_dt = 1.0 / self.s.physics_rate_hz
         start, k, attacks, ended_at, flown = self.clock(), 0, 0, None, False
+        unix_start = time.time()
         last_step, took = -math.inf, False
         while not self._stop:
             k += 1
@@ -241,7 +242,10 @@ class Hwsim:
             # stamped with it on the unix clock: a late tick delivers its frame late, it
             # does not move it off the 100 Hz grid (which the ground would count as lost).
             late = now - deadline
-            now_unix = time.time() - late
+            # On the unix clock, but counted on the monotonic one from the start: a VM's
+            # wall clock can be stepped mid-flight (NTP), which would tear a hole of that
+            # size into the capture times (the ground counted one as 90 lost frames).
+            now_unix = unix_start + (deadline - start)
             self.max_lateness = max(self.max_lateness, late)
             if late > dt:
                 self.misses += 1
