@@ -49,8 +49,9 @@ def _scenario(n):
     if n == 3:
         return Scenario(system=SystemSpec(preset="paper_triangle")), paper_triangle_system()
     side = 0.6 * np.sin(np.pi / n)        # circumradius 0.3 m
+    # In a vacuum, as when tests/test_design_speed_result.py's stored plain result was taken.
     spec = SystemSpec(preset="regular_polygon", polygon_sides=n, polygon_mass=0.05,
-                      polygon_side=side)
+                      polygon_side=side, air_drag=False)
     return Scenario(system=spec), spec.build()
 
 

@@ -31,7 +31,7 @@ def make_vehicles(scenario, params):
     sim = scenario.simulation
     physics = dict(hybrid=sim.cables == "hybrid",
                    floor=sim.floor_contact if sim.floor_contact.enabled else None,
-                   floor_z=sim.floor_z)
+                   floor_z=sim.floor_z, wind=scenario.truth.wind)
     if sim.engine == "compiled":
         return CompiledVehicles(params, scenario.mocap, scenario.compute_delay_s, sim.step_s,
                                 link=scenario.truth, **physics), False

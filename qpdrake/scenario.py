@@ -58,13 +58,15 @@ class SystemSpec:
     cable_length: float = 0.5
     # Full parameters when preset is "custom".
     custom: typing.Optional[SystemParams] = None
+    # False: every body in a vacuum (the presets' air drag set to zero, as the paper models).
+    air_drag: bool = True
 
     def build(self):
         """The validated SystemParams this spec names."""
         if self.preset == "custom":
             if self.custom is None:
                 raise ScenarioError("system.custom: preset 'custom' needs the full parameters")
-            return self.custom.validate()
+            return (self.custom if self.air_drag else self.custom.in_vacuum()).validate()
         if self.preset == "paper_rod":
             sysp = paper_rod_system()
         elif self.preset == "paper_triangle":
@@ -81,7 +83,7 @@ class SystemSpec:
             raise ScenarioError(f"system.cable_length: must be positive, got {self.cable_length}")
         for c in sysp.cables:
             c.length = self.cable_length
-        return sysp.validate()
+        return (sysp if self.air_drag else sysp.in_vacuum()).validate()
 
 
 @dataclass
@@ -400,9 +402,12 @@ def check_fields(data, schema, path=""):
 
 
 def load_scenario(scenario_file=None, scenario_name=None, scenario_text=None):
-    """Load a named scenario, apply YAML overrides, validate; errors say where."""
+    """Load a named scenario, apply YAML overrides, validate; errors say where. A name
+    without a file names one of the shipped scenarios (DEFAULT_SCENARIO_FILE)."""
     scenario = Scenario()
     where = "defaults"
+    if scenario_file is None and scenario_name is not None:
+        scenario_file = DEFAULT_SCENARIO_FILE
     if scenario_file is not None:
         if not os.path.exists(scenario_file):
             raise ScenarioError(f"--scenario_file: no such file {scenario_file!r}")

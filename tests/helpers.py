@@ -106,3 +106,23 @@ def hoverable_asymmetric_system(n, seed):
         except HoverInfeasibleError:
             continue
     raise RuntimeError("no hoverable layout found")
+
+
+def with_random_drag(sysp, rng, scale=1.0):
+    """A copy of sysp whose payload and quads all have random air drag, every kind of term
+    large enough to matter (N s/m, N s^2/m^2, N m s/rad, N m s^2/rad^2, times scale)."""
+    import copy
+
+    from qpdrake.model.params import AirDrag
+    out = copy.deepcopy(sysp)
+    for body in [out.payload, *out.quads]:
+        body.drag = AirDrag(linear=(rng.uniform(0, 0.05, 3) * scale).tolist(),
+                            quadratic=(rng.uniform(0, 0.05, 3) * scale).tolist(),
+                            rotational_linear=(rng.uniform(0, 1e-4, 3) * scale).tolist(),
+                            rotational_quadratic=(rng.uniform(0, 1e-4, 3) * scale).tolist())
+    return out.validate()
+
+
+def without_drag(sysp):
+    """A copy of sysp in a vacuum: every drag coefficient zero (energy is conserved)."""
+    return sysp.in_vacuum().validate()

@@ -65,7 +65,11 @@ from scipy.integrate import solve_ivp
 
 from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
 from pydrake.multibody.math import SpatialVelocity
-from pydrake.multibody.plant import MultibodyPlant, Propeller, PropellerInfo
+from pydrake.common.value import AbstractValue
+from pydrake.multibody.math import SpatialForce
+from pydrake.multibody.plant import (ExternallyAppliedSpatialForce,
+                                     ExternallyAppliedSpatialForceMultiplexer, MultibodyPlant,
+                                     Propeller, PropellerInfo)
 from pydrake.multibody.tree import (
     BallRpyJoint,
     FixedOffsetFrame,
@@ -74,9 +78,52 @@ from pydrake.multibody.tree import (
     SpatialInertia,
     UniversalJoint,
 )
-from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.framework import DiagramBuilder, LeafSystem
 
 _E3 = np.array([0.0, 0.0, 1.0])
+
+
+class AirDragForces(LeafSystem):
+    """Air drag on chosen bodies of a MultibodyPlant, from its body poses and velocities.
+
+    Per body b with coefficients c (12: linear, quadratic, rotational linear, rotational
+    quadratic, each along body x, y, z) and a steady wind w (world, m/s): with v the body
+    origin's velocity relative to the air and W its angular velocity, both in body axes,
+    force -(c_lin + c_quad |v|) v and moment -(c_rot + c_rotquad |W|) W, applied at the
+    body origin (its centre of mass here). Written from the law in docs/dynamics.md
+    with Drake's own kinematics, independently of qpdrake's kernel."""
+
+    def __init__(self, plant, bodies, coefficients, wind):
+        super().__init__()
+        self._bodies = [b.index() for b in bodies]
+        self._c = [np.asarray(c, float).reshape(4, 3) for c in coefficients]
+        self._wind = np.asarray(wind, float)
+        self._poses = self.DeclareAbstractInputPort(
+            "body_poses", plant.get_body_poses_output_port().Allocate())
+        self._vels = self.DeclareAbstractInputPort(
+            "body_spatial_velocities",
+            plant.get_body_spatial_velocities_output_port().Allocate())
+        self.DeclareAbstractOutputPort(
+            "spatial_forces", lambda: AbstractValue.Make([ExternallyAppliedSpatialForce()]),
+            self._calc)
+
+    def _calc(self, context, output):
+        poses = self._poses.Eval(context)
+        vels = self._vels.Eval(context)
+        out = []
+        for b, c in zip(self._bodies, self._c):
+            R = poses[int(b)].rotation().matrix()
+            V = vels[int(b)]
+            v = R.T @ (V.translational() - self._wind)
+            W = R.T @ V.rotational()
+            f = -(c[0] + c[1] * np.abs(v)) * v
+            tau = -(c[2] + c[3] * np.abs(W)) * W
+            force = ExternallyAppliedSpatialForce()
+            force.body_index = b
+            force.p_BoBq_B = np.zeros(3)
+            force.F_Bq_W = SpatialForce(R @ tau, R @ f)
+            out.append(force)
+        output.set_value(out)
 
 
 def _rotational_inertia(J, what):
@@ -137,7 +184,7 @@ class MultibodyReference:
     """
 
     def __init__(self, m0, J0, rho, quad_masses, quad_inertias, cable_lengths,
-                 g=9.81, singularity_tol=1e-2):
+                 g=9.81, singularity_tol=1e-2, drag0=None, drags=None, wind=(0.0, 0.0, 0.0)):
         """Build and finalize the plant.
 
         Args:
@@ -148,6 +195,8 @@ class MultibodyReference:
             quad_inertias: (n,3,3) quad inertias about their CoM, quad body frames (kg m^2).
             cable_lengths: (n,) cable lengths (m).
             g: gravitational acceleration (m/s^2), gravity is ``-g e3``.
+            drag0, drags: air drag coefficients (12, and n x 12; see AirDragForces) of the
+                payload and the quads; None: no drag. wind: steady wind, m/s, world.
             singularity_tol: ``set_state`` raises ValueError when the universal
                 joint's ``|cos(theta2)|`` or the ball joint's ``|cos(pitch)|`` is
                 below this value (the joint coordinates become ill-conditioned
@@ -230,8 +279,21 @@ class MultibodyReference:
                       PropellerInfo(b, RigidTransform(), 0.0, 1.0)]  # M_i,z
         props = builder.AddSystem(Propeller(infos))
         builder.Connect(plant.get_body_poses_output_port(), props.get_body_poses_input_port())
-        builder.Connect(props.get_spatial_forces_output_port(),
-                        plant.get_applied_spatial_force_input_port())
+        if drag0 is None and drags is None:
+            builder.Connect(props.get_spatial_forces_output_port(),
+                            plant.get_applied_spatial_force_input_port())
+        else:
+            coefficients = [np.zeros(12) if drag0 is None else drag0] + list(
+                np.zeros((n, 12)) if drags is None else drags)
+            air = builder.AddSystem(AirDragForces(plant, [self.payload, *self.quads],
+                                                  coefficients, wind))
+            builder.Connect(plant.get_body_poses_output_port(), air.GetInputPort("body_poses"))
+            builder.Connect(plant.get_body_spatial_velocities_output_port(),
+                            air.GetInputPort("body_spatial_velocities"))
+            mux = builder.AddSystem(ExternallyAppliedSpatialForceMultiplexer(2))
+            builder.Connect(props.get_spatial_forces_output_port(), mux.get_input_port(0))
+            builder.Connect(air.get_output_port(), mux.get_input_port(1))
+            builder.Connect(mux.get_output_port(), plant.get_applied_spatial_force_input_port())
         self._input_port_index = builder.ExportInput(props.get_command_input_port(), "f_M")
         self.diagram = builder.Build()
         self.diagram_context = self.diagram.CreateDefaultContext()

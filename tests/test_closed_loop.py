@@ -32,7 +32,14 @@ def test_full_closed_loop_is_verified(reports, name):
     named = sum(len(m["eigenvalues"]) for m in report["uncontrollable_modes"])
     assert excluded == named == (2 if name == "two_quad_rod" else 0)
     if named:
-        assert np.allclose(report["full_loop_uncontrollable_eigenvalues"], 0, atol=1e-6)
+        # The rod's spin about its own axis: its angle is neutral (eigenvalue 0) and its
+        # rate decays only through the air, at -c_rot / J_xx (the strip's slow-flow drag).
+        params = load_scenario(DEFAULT_SCENARIO_FILE, name).system.build()
+        decay = -params.payload.drag.rotational_linear[0] / np.array(params.payload.inertia)[0, 0]
+        ev = np.sort(np.array(report["full_loop_uncontrollable_eigenvalues"])[:, 0])
+        np.testing.assert_allclose(ev, [decay, 0.0], atol=1e-6)
+        assert np.all(np.abs(np.array(report["full_loop_uncontrollable_eigenvalues"])[:, 1])
+                      < 1e-9)
 
 
 def test_paper_negative_case_is_not_asymptotically_stable(reports):
@@ -42,11 +49,13 @@ def test_paper_negative_case_is_not_asymptotically_stable(reports):
     assert report["spectral_abscissa"] > -1e-6
     failing = report["failing_modes"]
     # Which modes fail: the payload's pitch and yaw are left without any restoring
-    # action (eigenvalues at zero), and a cable/yaw swing near 8 rad/s is barely damped.
+    # action (eigenvalues at zero).
     at_zero = [m for m in failing if abs(m["eigenvalue"][0]) < 1e-6 and abs(m["eigenvalue"][1]) < 1e-6]
     assert any({"eta0.y", "eta0.z"} & set(m["main_coordinates"]) for m in at_zero)
-    swing = [m for m in failing if m["eigenvalue"][1] > 1.0]
-    assert swing and any(k.startswith("s[") for m in swing for k in m["main_coordinates"])
+    # ... and a swing near 8 rad/s is damped by the air alone (damping ratio < 2 %).
+    ev = np.array(report["closed_loop_eigenvalues"])
+    swing = ev[(ev[:, 1] > 5.0) & (ev[:, 1] < 10.0)]
+    assert np.any(-swing[:, 0] / np.hypot(*swing.T) < 0.02), swing
 
 
 def test_loop_model_matches_drake_linearization():

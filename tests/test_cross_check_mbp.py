@@ -8,14 +8,15 @@ of accelerations and trajectories checks our reduced equations of motion.
 import numpy as np
 import pytest
 
-from helpers import asymmetric_system, random_state
+from helpers import asymmetric_system, random_state, with_random_drag
 from mbp_reference import MultibodyReference
 from qpdrake import PayloadQuadsPlant
 
 
-def reference_for(sysp):
+def reference_for(sysp, wind=(0.0, 0.0, 0.0)):
     a = sysp.arrays()
-    return MultibodyReference(a["m0"], a["J0"], a["rho"], a["m"], a["J"], a["l"], g=a["g"])
+    return MultibodyReference(a["m0"], a["J0"], a["rho"], a["m"], a["J"], a["l"], g=a["g"],
+                              drag0=a["drag0"], drags=a["drag"], wind=wind)
 
 
 def our_accelerations(plant, context, st):
@@ -38,20 +39,28 @@ def rel_err(ours, ref):
     return np.linalg.norm(np.ravel(ours) - np.ravel(ref)) / max(np.linalg.norm(ref), 1e-12)
 
 
-@pytest.mark.parametrize("n", [1, 2, 3, 4, 6])
-def test_accelerations_match_multibody_plant(n):
-    sysp = asymmetric_system(n, seed=10 + n)
-    plant = PayloadQuadsPlant(sysp)
-    context = plant.CreateDefaultContext()
-    ref = reference_for(sysp)
+@pytest.mark.parametrize("n, air", [(1, False), (2, False), (3, False), (4, False),
+                                    (6, False), (2, True), (3, True)])
+def test_accelerations_match_multibody_plant(n, air):
+    """air: random drag on every body and a steady wind, as MultibodyPlant applies them
+    (mbp_reference.AirDragForces) and our kernel does."""
     rng = np.random.default_rng(100 + n)
+    sysp = asymmetric_system(n, seed=10 + n)
+    wind = np.zeros(3)
+    if air:
+        sysp, wind = with_random_drag(sysp, rng, scale=5.0), rng.normal(size=3)
+    plant = PayloadQuadsPlant(sysp, wind_input=air)
+    context = plant.CreateDefaultContext()
+    if air:
+        plant.GetInputPort("wind_velocity").FixValue(context, wind)
+    ref = reference_for(sysp, wind)
     worst = {}
     for trial in range(20):
         st = random_state(rng, n, max_cable_angle_deg=40, max_payload_angle=0.5)
         f = weight_share(sysp) * rng.uniform(0.6, 1.4, n)
         M = rng.normal(size=(n, 3)) * 1e-3
         plant.SetState(context, st)
-        plant.get_input_port().FixValue(context, np.c_[f, M].ravel())
+        plant.GetInputPort("thrust_moment").FixValue(context, np.c_[f, M].ravel())
         ref.set_state(st.x0, st.R0, st.v0, st.Omega0, st.q, st.omega, st.R, st.Omega)
         ref.set_inputs(f, M)
         expected = ref.accelerations()

@@ -28,8 +28,9 @@ def _scenario(n):
     """The benchmark's scenario for n = 3 or a regular n-gon (circumradius 0.3 m)."""
     if n == 3:
         return Scenario(system=SystemSpec(preset="paper_triangle"))
+    # In a vacuum: the problem the stored plain result (above) was measured on.
     return Scenario(system=SystemSpec(preset="regular_polygon", polygon_sides=n, polygon_mass=0.05,
-                                      polygon_side=0.6 * np.sin(np.pi / n)))
+                                      polygon_side=0.6 * np.sin(np.pi / n), air_drag=False))
 
 
 def _designed(n):

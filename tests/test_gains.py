@@ -2,7 +2,6 @@
 
 import numpy as np
 import pytest
-from pydrake.systems.primitives import ControllabilityMatrix, LinearSystem
 
 from helpers import hoverable_asymmetric_system
 from qpdrake import make_system, paper_rod_system, paper_triangle_system, regular_polygon_payload
@@ -20,12 +19,24 @@ def test_rod_spin_is_the_only_uncontrollable_mode():
     assert dec.num_uncontrollable == 2
     (mode,) = dec.modes
     assert set(mode.coordinates) == {"eta0.x", "eta0.x'"}
-    assert np.allclose(mode.eigenvalues, 0.0, atol=1e-6)
+    # The spin's angle is neutral; its rate decays through the air alone, at -c_rot / J_xx.
+    decay = -sysp.payload.drag.rotational_linear[0] / np.array(sysp.payload.inertia)[0, 0]
+    np.testing.assert_allclose(sorted(e[0] for e in mode.eigenvalues), [decay, 0.0], atol=1e-9)
+    assert np.allclose([e[1] for e in mode.eigenvalues], 0.0)
     assert "collinear attachment points" in mode.reason
-    # Drake's controllability matrix agrees on the rank.
-    lin = LinearSystem(dm.A0, dm.B0, np.zeros((0, dm.A0.shape[0])), np.zeros((0, dm.B0.shape[1])))
-    rank = np.linalg.matrix_rank(ControllabilityMatrix(lin), tol=1e-6 * np.linalg.norm(dm.B0))
-    assert rank == dm.A0.shape[0] - 2
+    # The Popov-Belevitch-Hautus test agrees, independently of the staircase: [A - lambda I,
+    # B] loses rank exactly at the two uncontrollable eigenvalues, and only there. (The
+    # Krylov matrix [B, AB, ...] is too ill-conditioned here, singular values down to 1e-18
+    # of the largest, for its rank to say anything.)
+    nz = dm.A0.shape[0]
+    for lam in [e[0] for e in mode.eigenvalues]:
+        sv = np.linalg.svd(np.hstack([dm.A0 - lam * np.identity(nz), dm.B0]), compute_uv=False)
+        assert sv[-1] < 1e-12 * sv[0] and sv[-2] > 1e-6 * sv[0], sv[-3:]
+    for lam in np.linalg.eigvals(dm.A0)[:6]:
+        if min(abs(lam - e[0]) for e in mode.eigenvalues) > 1e-3:
+            sv = np.linalg.svd(np.hstack([dm.A0 - lam * np.identity(nz), dm.B0]),
+                               compute_uv=False)
+            assert sv[-1] > 1e-6 * sv[0]
 
 
 @pytest.mark.parametrize("n", [3, 4, 6, 8, 16])
@@ -80,7 +91,11 @@ def test_design_model_is_hurwitz_on_the_stabilizable_subspace(name):
     # The excluded part is exactly the named uncontrollable modes (none off the rod).
     assert dec.num_uncontrollable == (2 if name == "rod" else 0)
     if dec.num_uncontrollable:
-        assert np.allclose(np.linalg.eigvals(dec.uncontrollable_block(A_cl)), 0, atol=1e-6)
+        # Feedback does not move them: the open loop's (spin angle 0, rate -c_rot / J_xx).
+        open_loop = np.sort(np.linalg.eigvals(dec.uncontrollable_block(dm.A0)).real)
+        closed = np.sort(np.linalg.eigvals(dec.uncontrollable_block(A_cl)).real)
+        np.testing.assert_allclose(closed, open_loop, atol=1e-9)
+        assert np.all(np.abs(closed) < 0.01)
 
 
 @pytest.mark.parametrize("make", [paper_rod_system, paper_triangle_system])

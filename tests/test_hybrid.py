@@ -8,7 +8,7 @@ import pytest
 from pydrake.autodiffutils import ExtractValue, InitializeAutoDiff
 from scipy.integrate import solve_ivp
 
-from helpers import asymmetric_system, random_state
+from helpers import asymmetric_system, random_state, without_drag
 from qpdrake.model.presets import paper_triangle_system
 from qpdrake.model import kernel, switches
 from qpdrake.model.switches import JERK_FIELDS
@@ -202,7 +202,7 @@ def test_payload_dropped_on_the_floor_comes_to_rest_on_it():
     corners sunk by the static sink (m0 g / 3 each on a spring of that sink). During the
     impact the floor gives at most about v / w, w = sqrt(g / sink) its natural frequency."""
     n = 3
-    p = paper_triangle_system().arrays()
+    p = without_drag(paper_triangle_system()).arrays()
     prm = kernel.pack_params(p)
     layout = StateLayout(n, quad_attitudes=False)
     st = random_state(np.random.default_rng(1), n, quad_attitudes=False, rate_scale=0.0)
@@ -236,7 +236,7 @@ def _plant_run(hybrid, u_scale, duration, accuracy=1e-10, samples=200):
     from pydrake.systems.framework import DiagramBuilder
     from pydrake.systems.primitives import ConstantVectorSource
     from qpdrake.model.plant import PayloadQuadsPlant
-    params = paper_triangle_system()
+    params = without_drag(paper_triangle_system())   # the mechanics alone, in a vacuum
     builder = DiagramBuilder()
     plant = builder.AddSystem(PayloadQuadsPlant(params, input_mode="thrust_vector",
                                                 hybrid=hybrid))
@@ -300,7 +300,7 @@ def test_compiled_stepper_switches_where_drakes_witnesses_do():
     from qpdrake.model import pid_kernel, stepper
     from qpdrake.model.attitude_pid import AttitudePid
     from qpdrake.model.plant import PayloadQuadsPlant
-    params = paper_triangle_system()
+    params = without_drag(paper_triangle_system())   # the mechanics alone, in a vacuum
     n = params.n
     builder = DiagramBuilder()
     plant = builder.AddSystem(PayloadQuadsPlant(params, hybrid=True))

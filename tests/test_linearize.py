@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from helpers import hoverable_asymmetric_system
+from helpers import hoverable_asymmetric_system, with_random_drag, without_drag
 from qpdrake import (PayloadQuadsPlant, make_system, paper_rod_system, paper_triangle_system,
                      plutox_quad, point_payload, regular_polygon_payload)
 from qpdrake.model import dynamics
@@ -18,6 +18,8 @@ def _systems():
     for n in range(2, 9):
         yield f"asymmetric{n}", hoverable_asymmetric_system(n, seed=n)
     yield "hexagon", make_system(regular_polygon_payload(6, 0.06, 0.3))
+    yield "asymmetric3_draggy", with_random_drag(hoverable_asymmetric_system(3, seed=3),
+                                                 np.random.default_rng(3))
 
 
 SYSTEMS = dict(_systems())
@@ -32,12 +34,17 @@ def test_analytic_matches_drake(name):
     scale_A, scale_B = np.max(np.abs(dm.A0)), np.max(np.abs(dm.B0))
     assert np.max(np.abs(A0 - dm.A0)) < 1e-8 * scale_A
     assert np.max(np.abs(B0 - dm.B0)) < 1e-8 * scale_B
-    # The open loop is conservative: every eigenvalue on the imaginary axis
+    # In a vacuum the open loop is conservative: every eigenvalue on the imaginary axis
     # (these layouts hang from at or above the centre of mass).
-    ev = np.linalg.eigvals(dm.A0)
+    ev = np.linalg.eigvals(analytic_design_model(without_drag(sysp)).A0)
     assert np.max(np.abs(ev.real)) < 1e-6 * np.max(np.abs(ev)), ev[np.argmax(np.abs(ev.real))]
     # ... and not trivially: there are pendulum modes.
     assert np.max(np.abs(ev.imag)) > 1.0
+    # The air only takes energy out: nothing grows, and where there is drag, modes decay.
+    ev = np.linalg.eigvals(dm.A0)
+    assert np.max(ev.real) < 1e-6 * np.max(np.abs(ev))
+    if np.any(dm.D):
+        assert np.min(ev.real) < -1e-3
 
 
 def test_mass_matrix_is_the_kinetic_energy():

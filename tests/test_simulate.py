@@ -18,8 +18,8 @@ from qpdrake.scenario import DEFAULT_SCENARIO_FILE, load_scenario
 from qpdrake.flight import fly
 
 
-def _flown(name, tmp_path_factory):
-    scenario = load_scenario(DEFAULT_SCENARIO_FILE, name)
+def _flown(name, tmp_path_factory, text=None):
+    scenario = load_scenario(DEFAULT_SCENARIO_FILE, name, text)
     flight, logs, info = fly(scenario, progress=False)
     folder = tmp_path_factory.mktemp(name)
     metrics, _ = write_outputs(str(folder), scenario, name, flight, logs, info, replay=False)
@@ -30,14 +30,31 @@ def _flown(name, tmp_path_factory):
                 folder=folder)
 
 
+# The paper's simulation had no air: its corner-to-corner decay is checked on that model.
+VACUUM = "{system: {air_drag: false}}"
+
+
 @pytest.fixture(scope="module")
 def rod(tmp_path_factory):
-    return _flown("two_quad_rod_airborne", tmp_path_factory)
+    return _flown("two_quad_rod_airborne", tmp_path_factory, VACUUM)
 
 
 @pytest.fixture(scope="module")
 def triangle(tmp_path_factory):
-    return _flown("three_quad_triangle_airborne", tmp_path_factory)
+    return _flown("three_quad_triangle_airborne", tmp_path_factory, VACUUM)
+
+
+@pytest.mark.parametrize("name", ["two_quad_rod_airborne", "three_quad_triangle_airborne"])
+def test_in_air_the_errors_settle_to_a_small_lag_on_each_leg(name, tmp_path_factory):
+    """With the air's drag (the default), a payload moving at a steady speed is pushed back
+    by it, so between corners the errors settle to a small steady lag instead of to
+    nothing: still peaking at the corners, then below 20 % of the peak and 1 mrad."""
+    run = _flown(name, tmp_path_factory)
+    assert not run["metrics"]["crashed"]
+    _check_corners(run, fraction=0.2)
+    t, corners = run["t"], run["corners"]
+    for c, end in zip(corners, corners[1:] + [t[-1]]):
+        assert run["psi_R"][(t >= c + 4.0) & (t < end)].max() < 1e-3
 
 
 def _check_corners(run, fraction=0.1, peak_window=3.0, settle=4.0):

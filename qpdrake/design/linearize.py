@@ -8,7 +8,9 @@ notes write dq_i = xi_i x e3, i.e. the opposite sign of xi_i; with ours the onli
 error e_q_i = hat(q_di) q_i equals xi_i exactly.) With z = [x, x'] and
 du = [du_1 .. du_n] (thrust-vector deviations, N):
 
-    M x'' + G x = B du,      z' = A0 z + B0 du.
+    M x'' + D x' + G x = B du,      z' = A0 z + B0 du,
+
+D being the air's linear drag (zero in a vacuum; the quadratic terms vanish at hover).
 
 ``analytic_design_model`` gives M, G, B in closed form; ``drake_design_model``
 linearizes PayloadQuadsPlant (thrust-vector mode) with Drake's AutoDiff
@@ -37,14 +39,16 @@ def minimal_names(n, quad_attitudes=False):
 
 @dataclass
 class DesignModel:
-    """Linear design model about hover: M x'' + G x = B du and z' = A0 z + B0 du."""
+    """Linear design model about hover: M x'' + D x' + G x = B du and z' = A0 z + B0 du."""
 
-    M: np.ndarray
-    G: np.ndarray
-    B: np.ndarray
+    M: np.ndarray       # mass matrix (kg, kg m, kg m^2 by coordinate)
+    G: np.ndarray       # stiffness of gravity and the hover thrusts (N/m, N m/rad)
+    B: np.ndarray       # input map of the thrust-vector deviations du
     A0: np.ndarray
     B0: np.ndarray
     names: list
+    # Linear air drag's damping (N s/m, N m s/rad by coordinate; zero in a vacuum).
+    D: np.ndarray = None
 
     @property
     def nx(self):
@@ -52,11 +56,11 @@ class DesignModel:
         return self.M.shape[0]
 
 
-def _state_space(M, G, B):
-    """A0, B0 of z' = A0 z + B0 du from M x'' + G x = B du."""
+def _state_space(M, G, B, D):
+    """A0, B0 of z' = A0 z + B0 du from M x'' + D x' + G x = B du."""
     k = M.shape[0]
     Minv = np.linalg.inv(M)
-    A0 = np.block([[np.zeros((k, k)), np.identity(k)], [-Minv @ G, np.zeros((k, k))]])
+    A0 = np.block([[np.zeros((k, k)), np.identity(k)], [-Minv @ G, -Minv @ D]])
     B0 = np.vstack([np.zeros((k, B.shape[1])), Minv @ B])
     return A0, B0
 
@@ -80,7 +84,10 @@ def analytic_design_model(params):
     G = Hessian of the potential -sum_i T_i e3.x_i (gravity and the hover thrusts
         together, whose gradient vanishes at hover):
         G_eta eta = sum_i T_i rho_i,z (I - e3 e3^T),  G_s_i s_i = T_i l_i I_2,
-    B = [P_1^T .. P_n^T]  (virtual work of du_i at the quads).
+    B = [P_1^T .. P_n^T]  (virtual work of du_i at the quads),
+    D = diag(c0, c0_rot, 0) + sum_i P_i^T diag(c_i) P_i  (the linear drag coefficients'
+        virtual work at hover, where every body's axes are the world's and the quadratic
+        terms' slopes vanish).
     """
     a, n = params.arrays(), params.n
     T = hover_equilibrium(params, check_thrust_limits=False).tensions
@@ -95,8 +102,12 @@ def analytic_design_model(params):
     for i in range(n):
         G[L.cable(i), L.cable(i)] = T[i] * a["l"][i] * np.identity(2)
     B = np.concatenate([P[i].T for i in range(n)], axis=1)
-    A0, B0 = _state_space(M, G, B)
-    return DesignModel(M=M, G=G, B=B, A0=A0, B0=B0, names=L.names())
+    D = np.zeros((L.nx, L.nx))
+    D[L.dx0, L.dx0] = np.diag(a["drag0"][0:3])
+    D[L.eta0, L.eta0] = np.diag(a["drag0"][6:9])
+    D += np.einsum("ia,iak,ial->kl", a["drag"][:, 0:3], P, P)
+    A0, B0 = _state_space(M, G, B, D)
+    return DesignModel(M=M, G=G, B=B, A0=A0, B0=B0, names=L.names(), D=D)
 
 
 class TangentMap:

@@ -68,6 +68,9 @@ class HwsimPhysics:
         self.tension = np.zeros(self.n)
         self.jerks = np.zeros(switches.JERK_FIELDS * self.n)
         self._env = self.floor.env(self.floor_z)
+        # The scenario's wind (truth.wind), held over each physics span at its start value.
+        wind = scenario.truth.wind
+        self._wind = None if wind.is_still() else wind.field()
         self._args = (kernel.pack_params(self.p), pid_kernel.pack_pid_params(params.quads),
                       self.n,
                       plant.stabilization_rate)
@@ -128,6 +131,8 @@ class HwsimPhysics:
         t0 = time.perf_counter()
         span = self.flight_t - self.t
         if span > 0:
+            if self._wind is not None:
+                self._env[kernel._WIND:kernel._WIND + 3] = self._wind.velocity(self.t)
             self._step(self.x, self.integ, self.commands, self.commands, 0.0, span,
                        self._step_s, self.motors, self.taut, self._env, *self._args,
                        True, self.slack, self.jerks, self.t, self.tension)

@@ -48,8 +48,9 @@ class FloorContact:
         self.validate()
         if not np.isfinite(z):
             raise ValueError(f"floor_z: must be finite, got {z!r}")
-        out = np.array([1.0 if self.enabled else 0.0, float(z), self.sink_m,
-                        self.damping_ratio, self.friction, self.slip_speed])
+        out = np.zeros(kernel.ENV_SIZE)     # still air: the wind's slots stay zero
+        out[:6] = [1.0 if self.enabled else 0.0, float(z), self.sink_m, self.damping_ratio,
+                   self.friction, self.slip_speed]
         assert len(out) == kernel.ENV_SIZE
         return out
 

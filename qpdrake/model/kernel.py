@@ -22,12 +22,15 @@ import numpy as np
 
 from . import jit
 
-# prm layout: [m0, g, J0 (9, row-major)] then per quad [m, l, rho (3), J (9), J_inv (9)].
+# prm layout: [m0, g, J0 (9, row-major)] then per quad [m, l, rho (3), J (9), J_inv (9)],
+# then the air drag (params.AirDrag.vector, 12 each) of the payload and of each quad.
 _HEAD = 11
 _PER_QUAD = 23
+_DRAG = 12
 # work layout: R0 (9, row-major, from 0), M (36, lower triangle used), b (6), then per
 # cable [g_i = (q_i, -c_i) (6), omega_i (3), u_i (3), centripetal_i (3), |omega_i|^2, q_i.u_i],
-# then a floor force (3) and a jerk's g_i (6).
+# then a floor force (3), a jerk's g_i (6), a drag force and moment (6) and a quad's
+# rotation matrix (9).
 _M, _B, _CABLES = 9, 45, 51
 _PER_CABLE = 17
 
@@ -37,13 +40,15 @@ def pack_params(p):
     n = len(p["m"])
     per_quad = np.concatenate([p["m"][:, None], p["l"][:, None], p["rho"].reshape(n, 3),
                                p["J"].reshape(n, 9), p["J_inv"].reshape(n, 9)], axis=1)
+    drag0 = np.asarray(p.get("drag0", np.zeros(_DRAG)), float).reshape(_DRAG)
+    drag = np.asarray(p.get("drag", np.zeros((n, _DRAG))), float).reshape(n * _DRAG)
     return np.concatenate([[p["m0"], p["g"]], np.asarray(p["J0"], float).ravel(),
-                           per_quad.ravel()]).astype(float)
+                           per_quad.ravel(), drag0, drag]).astype(float)
 
 
 def work_size(n):
     """Length of the scratch array eom needs for n quads (entries, no unit)."""
-    return _CABLES + _PER_CABLE * n + 9
+    return _CABLES + _PER_CABLE * n + 24
 
 
 def rotation(v, k, R):
@@ -71,9 +76,40 @@ def eom(x, u, prm, n, quad_attitudes, k_stab, xdot, tension, work):
     eom_hybrid(x, u, taut, env, prm, n, quad_attitudes, k_stab, xdot, tension, work)
 
 
-# env layout (floor contact): [on (0/1), floor_z (m), static sink (m), damping ratio,
-# friction coefficient, slip speed (m/s)].
-ENV_SIZE = 6
+# env layout: the floor [on (0/1), floor_z (m), static sink (m), damping ratio, friction
+# coefficient, slip speed (m/s)], then the wind's velocity (3, m/s, world), the same at
+# every body.
+ENV_SIZE = 9
+_WIND = 6
+
+
+def _drag(R, k, vx, vy, vz, Wx, Wy, Wz, prm, j, out):
+    """out[0:3] = world drag force (N), out[3:6] = body drag moment (N m) on a body whose
+    world-from-body rotation is R[k:k+9] (row-major), moving at (vx, vy, vz) (m/s, world)
+    relative to the air and turning at (Wx, Wy, Wz) (rad/s, body); coefficients prm[j:j+12]
+    (params.AirDrag). Per body axis a: F_a = -(c1 v_a + c2 |v_a| v_a): it only ever takes
+    power out of the motion through the air."""
+    bx = R[k] * vx + R[k + 3] * vy + R[k + 6] * vz
+    by = R[k + 1] * vx + R[k + 4] * vy + R[k + 7] * vz
+    bz = R[k + 2] * vx + R[k + 5] * vy + R[k + 8] * vz
+    fx = -(prm[j] + prm[j + 3] * abs(bx)) * bx
+    fy = -(prm[j + 1] + prm[j + 4] * abs(by)) * by
+    fz = -(prm[j + 2] + prm[j + 5] * abs(bz)) * bz
+    out[0] = R[k] * fx + R[k + 1] * fy + R[k + 2] * fz
+    out[1] = R[k + 3] * fx + R[k + 4] * fy + R[k + 5] * fz
+    out[2] = R[k + 6] * fx + R[k + 7] * fy + R[k + 8] * fz
+    out[3] = -(prm[j + 6] + prm[j + 9] * abs(Wx)) * Wx
+    out[4] = -(prm[j + 7] + prm[j + 10] * abs(Wy)) * Wy
+    out[5] = -(prm[j + 8] + prm[j + 11] * abs(Wz)) * Wz
+
+
+def has_drag(prm, n):
+    """True when any drag coefficient in prm (pack_params) is nonzero."""
+    base = _HEAD + _PER_QUAD * n
+    for j in range(base, base + _DRAG * (n + 1)):
+        if prm[j] != 0.0:
+            return True
+    return False
 
 
 def _floor_force(z, vx, vy, vz, mass, g, env, out):
@@ -107,6 +143,13 @@ def eom_hybrid(x, u, taut, env, prm, n, quad_attitudes, k_stab, xdot, tension, w
     """
     w = work
     f3 = work[_CABLES + _PER_CABLE * n:]        # the floor's force on one contact point (3)
+    fd = work[_CABLES + _PER_CABLE * n + 9:]    # a drag force (3, world), moment (3, body)
+    rq = work[_CABLES + _PER_CABLE * n + 15:]   # a quad's rotation matrix (9)
+    base = _HEAD + _PER_QUAD * n
+    drag = has_drag(prm, n)
+    if drag and not quad_attitudes:
+        eye = np.zeros(9)
+        eye[0], eye[4], eye[8] = 1.0, 1.0, 1.0
     iquat0 = 3 + 3 * n
     npos = 7 + 3 * n + (4 * n if quad_attitudes else 0)
     iv0, iW0, iom, iOm = npos, npos + 3, npos + 6, npos + 6 + 3 * n
@@ -152,20 +195,35 @@ def eom_hybrid(x, u, taut, env, prm, n, quad_attitudes, k_stab, xdot, tension, w
             uz = f * (aw * aw - ax * ax - ay * ay + az * az)
         else:
             ux, uy, uz = u[3 * i], u[3 * i + 1], u[3 * i + 2]
-        if env[0] > 0.5:
-            # The floor acts on the quad at x_i = x0 + R0 rho_i - l_i e, moving at
-            # x_i' = v0 + R0 (Omega0 x rho_i) - l_i (o x e if taut, else o).
+        if env[0] > 0.5 or drag:
+            # The floor and the air act on the quad at x_i = x0 + R0 rho_i - l_i e, moving
+            # at x_i' = v0 + R0 (Omega0 x rho_i) - l_i (o x e if taut, else o).
             tx, ty, tz = Wy * rz - Wz * ry, Wz * rx - Wx * rz, Wx * ry - Wy * rx
             if is_taut:
                 dx, dy, dz = oy * ez - oz * ey, oz * ex - ox * ez, ox * ey - oy * ex
             else:
                 dx, dy, dz = ox, oy, oz
-            zq = x[2] + w[6] * rx + w[7] * ry + w[8] * rz - li * ez
             vqx = x[iv0] + w[0] * tx + w[1] * ty + w[2] * tz - li * dx
             vqy = x[iv0 + 1] + w[3] * tx + w[4] * ty + w[5] * tz - li * dy
             vqz = x[iv0 + 2] + w[6] * tx + w[7] * ty + w[8] * tz - li * dz
-            _floor_force(zq, vqx, vqy, vqz, mi, g, env, f3)
-            ux, uy, uz = ux + f3[0], uy + f3[1], uz + f3[2]
+            if env[0] > 0.5:
+                zq = x[2] + w[6] * rx + w[7] * ry + w[8] * rz - li * ez
+                _floor_force(zq, vqx, vqy, vqz, mi, g, env, f3)
+                ux, uy, uz = ux + f3[0], uy + f3[1], uz + f3[2]
+            if drag:
+                # Without quad attitudes (the design model) the quad's axes are taken as
+                # the world's: exact for drag the same along every axis.
+                if quad_attitudes:
+                    rotation(x, k4, rq)
+                    ir = iOm + 3 * i
+                    _drag(rq, 0, vqx - env[_WIND], vqy - env[_WIND + 1],
+                          vqz - env[_WIND + 2], x[ir], x[ir + 1], x[ir + 2], prm,
+                          base + _DRAG * (1 + i), fd)
+                else:
+                    _drag(eye, 0, vqx - env[_WIND], vqy - env[_WIND + 1],
+                          vqz - env[_WIND + 2], 0.0 * ox, 0.0 * ox, 0.0 * ox, prm,
+                          base + _DRAG * (1 + i), fd)
+                ux, uy, uz = ux + fd[0], uy + fd[1], uz + fd[2]
         # w_i = R0^T q_i, c_i = w_i x rho_i.
         vx = w[0] * ex + w[3] * ey + w[6] * ez
         vy = w[1] * ex + w[4] * ey + w[7] * ez
@@ -225,6 +283,13 @@ def eom_hybrid(x, u, taut, env, prm, n, quad_attitudes, k_stab, xdot, tension, w
             w[_B + 3] = w[_B + 3] + ry * bz - rz * by
             w[_B + 4] = w[_B + 4] + rz * bx - rx * bz
             w[_B + 5] = w[_B + 5] + rx * by - ry * bx
+
+    if drag:
+        # The air on the payload: force at its centre of mass, moment about it.
+        _drag(w, 0, x[iv0] - env[_WIND], x[iv0 + 1] - env[_WIND + 1],
+              x[iv0 + 2] - env[_WIND + 2], Wx, Wy, Wz, prm, base, fd)
+        for a in range(6):
+            w[_B + a] = w[_B + a] + fd[a]
 
     # Gyroscopic term: b[3:] -= Omega0 x J0 Omega0.
     jx = prm[2] * Wx + prm[3] * Wy + prm[4] * Wz
@@ -316,6 +381,11 @@ def eom_hybrid(x, u, taut, env, prm, n, quad_attitudes, k_stab, xdot, tension, w
             hx = u[4 * i + 1] - (Oy * jz - Oz * jy)
             hy = u[4 * i + 2] - (Oz * jx - Ox * jz)
             hz = u[4 * i + 3] - (Ox * jy - Oy * jx)
+            if drag:
+                j = base + _DRAG * (1 + i)
+                hx = hx - (prm[j + 6] + prm[j + 9] * abs(Ox)) * Ox
+                hy = hy - (prm[j + 7] + prm[j + 10] * abs(Oy)) * Oy
+                hz = hz - (prm[j + 8] + prm[j + 11] * abs(Oz)) * Oz
             p = p + 9
             xdot[ir] = prm[p] * hx + prm[p + 1] * hy + prm[p + 2] * hz
             xdot[ir + 1] = prm[p + 3] * hx + prm[p + 4] * hy + prm[p + 5] * hz
@@ -335,7 +405,7 @@ def compiled():
 
 
 # What eom calls.
-HELPERS = (rotation, _floor_force, eom_hybrid)
+HELPERS = (rotation, _floor_force, _drag, has_drag, eom_hybrid)
 
 
 @functools.cache

@@ -21,6 +21,36 @@ def _identity_inertia():
     return [[1e-4, 0.0, 0.0], [0.0, 1e-4, 0.0], [0.0, 0.0, 1e-4]]
 
 
+def _zeros3():
+    return [0.0, 0.0, 0.0]
+
+
+@dataclass
+class AirDrag:
+    """Air drag on one rigid body, per axis of its body frame (docs/dynamics.md, "Air drag
+    and wind"): force -(linear v + quadratic |v| v) on its velocity v relative to the air,
+    moment -(rotational_linear W + rotational_quadratic |W| W) on its body rate W. All zero
+    (the default) is still air without drag, the model the paper designs on."""
+
+    # Linear (viscous) translational coefficients along body x, y, z, N s/m.
+    linear: list[float] = field(default_factory=_zeros3)
+    # Quadratic (pressure) translational coefficients, 1/2 rho Cd A per axis, N s^2/m^2.
+    quadratic: list[float] = field(default_factory=_zeros3)
+    # Linear rotational coefficients about body x, y, z, N m s/rad.
+    rotational_linear: list[float] = field(default_factory=_zeros3)
+    # Quadratic rotational coefficients about body x, y, z, N m s^2/rad^2.
+    rotational_quadratic: list[float] = field(default_factory=_zeros3)
+
+    def vector(self):
+        """The 12 coefficients in kernel order: linear, quadratic, rotational linear, quadratic."""
+        return np.concatenate([np.asarray(getattr(self, f), float).reshape(3)
+                               for f in DRAG_FIELDS])
+
+
+# AirDrag's fields, in the order the kernel reads them.
+DRAG_FIELDS = ("linear", "quadratic", "rotational_linear", "rotational_quadratic")
+
+
 @dataclass
 class PayloadParams:
     """The rigid payload; its body frame has its origin at the centre of mass."""
@@ -33,6 +63,8 @@ class PayloadParams:
     inertia: list[list[float]] = field(default_factory=_identity_inertia)
     # Cable attachment points rho_i in the body frame, m; one per cable/quad.
     attachment_points: list[list[float]] = field(default_factory=list)
+    # Air drag on the payload (presets give the paper's strip and plate theirs).
+    drag: AirDrag = field(default_factory=AirDrag)
 
 
 @dataclass
@@ -72,6 +104,8 @@ class QuadParams:
     max_tilt_deg: float = 20.0
     # Onboard attitude PID gains.
     attitude_pid: AttitudePidGains = field(default_factory=AttitudePidGains)
+    # Air drag on the quad's airframe and rotors (presets.plutox_quad gives an estimate).
+    drag: AirDrag = field(default_factory=AirDrag)
 
 
 @dataclass
@@ -104,6 +138,14 @@ class SystemParams:
         _validate_system(self)
         return self
 
+    def in_vacuum(self):
+        """A copy with every body's air drag zero (energy is then conserved)."""
+        import copy
+        out = copy.deepcopy(self)
+        for body in [out.payload, *out.quads]:
+            body.drag = AirDrag()
+        return out
+
     # Array views used by the dynamics; computed on demand so the dataclass stays plain.
     def arrays(self):
         """The parameters as numpy arrays: m0, J0, rho (n,3), m (n,), J, J_inv (n,3,3), l (n,), g."""
@@ -115,6 +157,9 @@ class SystemParams:
             J=np.array([q.inertia for q in self.quads], dtype=float).reshape(-1, 3, 3),
             l=np.array([c.length for c in self.cables], dtype=float),
             g=float(self.gravity),
+            # Air drag coefficients (AirDrag.vector order): payload (12,), quads (n, 12).
+            drag0=self.payload.drag.vector(),
+            drag=np.array([q.drag.vector() for q in self.quads], dtype=float).reshape(-1, 12),
         )
         a["J_inv"] = np.linalg.inv(a["J"])
         return a
@@ -193,6 +238,7 @@ def _validate_system(p):
             if np.linalg.norm(rho[i] - rho[j]) < 1e-9:
                 raise ParameterError(f"payload.attachment_points[{i}]: duplicates "
                                      f"attachment_points[{j}] ({rho[i].tolist()})")
+    _validate_drag(p.payload.drag, "payload.drag")
     n = len(pts)
     if len(p.quads) != n:
         raise ParameterError(f"quads: {len(p.quads)} given but payload.attachment_points "
@@ -215,8 +261,20 @@ def _validate_system(p):
             value = _matrix(getattr(q.attitude_pid, gain), (3,), where)
             if np.any(value < 0) or (gain in ("kp", "integral_limit") and np.any(value == 0)):
                 raise ParameterError(f"{where}: must be positive, got {value.tolist()}")
+    for i, q in enumerate(p.quads):
+        _validate_drag(q.drag, f"quads[{i}].drag")
     for i, c in enumerate(p.cables):
         _positive(c.length, f"cables[{i}].length")
     g = _finite_number(p.gravity, "gravity")
     if g < 0:
         raise ParameterError(f"gravity: must be >= 0 (gravity acts along -e3), got {g}")
+
+
+def _validate_drag(drag, where):
+    if not isinstance(drag, AirDrag):
+        raise ParameterError(f"{where}: expected an AirDrag")
+    for name in DRAG_FIELDS:
+        value = _matrix(getattr(drag, name), (3,), f"{where}.{name}")
+        if np.any(value < 0):
+            raise ParameterError(f"{where}.{name}: must be >= 0 (drag dissipates), got "
+                                 f"{value.tolist()}")

@@ -35,7 +35,8 @@ def PayloadQuadsPlant_(T):
         """n quads + cables + rigid payload (see the module docstring for ports)."""
 
         def _construct(self, params, input_mode="thrust_moment", stabilization_rate=10.0,
-                       hybrid=False, floor=None, floor_z=0.0, converter=None):
+                       hybrid=False, floor=None, floor_z=0.0, wind_input=False,
+                       converter=None):
             LeafSystem_[T].__init__(self, converter)
             if input_mode not in INPUT_MODES:
                 raise ValueError(f"input_mode: expected one of {INPUT_MODES}, got {input_mode!r}")
@@ -58,7 +59,7 @@ def PayloadQuadsPlant_(T):
                 # Compile (or load numba's disk cache) now, while the plant is built, never
                 # in the first step of a realtime loop (hwsim would stall at take-off).
                 kernel.compiled()
-                if hybrid or floor is not None:
+                if hybrid or floor is not None or kernel.has_drag(self._prm, n):
                     kernel.compiled_hybrid()
             self._xdot = np.empty(self.layout.size)
             self._tension = np.empty(n)
@@ -76,6 +77,14 @@ def PayloadQuadsPlant_(T):
             # [f_i, M_i] per quad (N, N m body) or u_i per quad (N, world).
             self._u_port = self.DeclareVectorInputPort(input_mode, width * n)
             self._u_index = self._u_port.get_index()
+            # With wind_input: the air's velocity, m/s, world (3), still air when not
+            # connected (model/wind.py's Wind drives it); only drag feels it. Off by
+            # default so the plant keeps one input port (get_input_port()).
+            self.wind_input = bool(wind_input)
+            self._wind_index = None
+            if self.wind_input:
+                self._wind_index = self.DeclareVectorInputPort("wind_velocity", 3).get_index()
+            self._has_drag = kernel.has_drag(self._prm, n)
             state_only = {self.all_state_ticket()}
             # Full state vector, layout in state.py.
             self.DeclareVectorOutputPort("state", self.layout.size, self._calc_state,
@@ -101,7 +110,8 @@ def PayloadQuadsPlant_(T):
 
         def _construct_copy(self, other, converter=None):
             Impl._construct(self, other.params, other.input_mode, other.stabilization_rate,
-                            other.hybrid, other.floor, other.floor_z, converter=converter)
+                            other.hybrid, other.floor, other.floor_z, other.wind_input,
+                            converter=converter)
 
         # --- state access -------------------------------------------------
 
@@ -152,9 +162,23 @@ def PayloadQuadsPlant_(T):
             """1.0 per taut cable, 0.0 per slack one (all taut unless hybrid)."""
             return self._cables.taut(context) if self._cables else self._all_taut
 
+        def _wind(self, context):
+            """True when the wind port is connected, after copying its value into env."""
+            if self._wind_index is None or not self._has_drag:
+                return False
+            wind = self.EvalVectorInput(context, self._wind_index)
+            if wind is None:
+                return False
+            value = wind.get_value()
+            for a in range(3):
+                self._env[kernel._WIND + a] = float(value[a]) if self._is_float else \
+                    value[a].value()
+            return True
+
         def _run_kernel(self, context):
             """(xdot, T_i in N) at the context's state and input, from kernel.eom."""
-            if (self.hybrid or self.floor is not None) and not self._is_float:
+            windy = self._wind(context)
+            if (self.hybrid or self.floor is not None or windy) and not self._is_float:
                 x, u = self._x(context), self._u_port.Eval(context)
                 return self._hybrid_kernel(x, u, self.taut(context))
             if not self._is_float:
@@ -166,7 +190,7 @@ def PayloadQuadsPlant_(T):
             if u is None:
                 self._u_port.Eval(context)  # raises Drake's "not connected" error
             x = context.get_continuous_state_vector().get_value()
-            if self.hybrid or self.floor is not None:
+            if self.hybrid or self.floor is not None or windy:
                 # Same buffers as the taut path: no allocation per evaluation.
                 kernel.compiled_hybrid()(x, u.get_value(), self.taut(context), self._env,
                                          self._prm, self.n, self._quad_attitudes,

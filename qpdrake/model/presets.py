@@ -9,11 +9,69 @@ from pydrake.multibody.tree import UnitInertia
 
 import copy
 
-from .params import AttitudePidGains, CableParams, PayloadParams, QuadParams, SystemParams
+from .params import (AirDrag, AttitudePidGains, CableParams, PayloadParams, QuadParams,
+                     SystemParams)
+
+# Still air at sea level and 20 C: density (kg/m^3) and dynamic viscosity (Pa s).
+AIR_DENSITY = 1.2
+AIR_VISCOSITY = 1.8e-5
+# Drag coefficients of a flat plate broadside (long strip, and a compact plate) and a
+# blunt body end-on, no unit (Hoerner, Fluid-Dynamic Drag, ch. 3).
+CD_STRIP, CD_PLATE, CD_END = 2.0, 1.17, 1.0
 
 
 def _box_inertia(mass, lx, ly, lz):
     return (mass * UnitInertia.SolidBox(lx, ly, lz).CopyToFullMatrix3()).tolist()
+
+
+def _air_drag(**coefficients):
+    """AirDrag from numbers of any float type, stored as plain floats (so scenarios dump)."""
+    return AirDrag(**{k: [float(c) for c in v] for k, v in coefficients.items()})
+
+
+def strip_drag(length, width, thickness):
+    """AirDrag of a thin strip along body x (width along y, thickness along z), in still air.
+
+    Quadratic terms are 1/2 rho Cd A per axis (and its integral along the strip for
+    rotation: about x the two half-widths sweep rho Cd L w^4 / 64, about y and z the two
+    half-lengths rho Cd h L^4 / 64 with h the swept height). Linear terms are the slow-flow
+    (Stokes) limits that dominate a slow spin: a slender body's resistance 4 pi mu L /
+    (ln(L/w) + 1/2) broadside and 2 pi mu L / (ln(L/w) - 1/2) along, and about the long
+    axis the 2-D rotating ellipse's 2 pi mu (a^2 + b^2) per length (a, b the half-width and
+    half-thickness). The long-axis spin is what the cables cannot control, so this last
+    coefficient is the one that makes it decay (time constant J_xx / c, about 2 min for
+    the paper's strip).
+    """
+    L, w, t = float(length), float(width), float(thickness)
+    rho, mu, log = AIR_DENSITY, AIR_VISCOSITY, np.log(length / max(width, thickness))
+    side = 4 * np.pi * mu * L / (log + 0.5)
+    return _air_drag(
+        linear=[2 * np.pi * mu * L / max(log - 0.5, 0.5), side, side],
+        quadratic=[0.5 * rho * CD_END * w * t, 0.5 * rho * CD_STRIP * L * t,
+                   0.5 * rho * CD_STRIP * L * w],
+        rotational_linear=[2 * np.pi * mu * ((w / 2) ** 2 + (t / 2) ** 2) * L,
+                           side * L**2 / 12, side * L**2 / 12],
+        rotational_quadratic=[rho * CD_STRIP * L * w**4 / 64, rho * CD_STRIP * w * L**4 / 64,
+                              rho * CD_STRIP * t * L**4 / 64])
+
+
+def plate_drag(area, thickness, perimeter):
+    """AirDrag of a compact flat plate in the body x-y plane (its normal along z).
+
+    Treated as the disk of the same area (radius a): broadside 1/2 rho Cd A, edgewise
+    1/2 rho Cd_strip (perimeter / 2) t; tumbling about a diameter rho Cd 8 a^5 / 30 (the
+    quadratic pressure integral over the disk); slow-flow terms 8 mu a broadside, 16/3 mu a
+    edgewise (Stokes disk) and 32/3 mu a^3 for rotation about any axis.
+    """
+    a = np.sqrt(float(area) / np.pi)
+    rho, mu = AIR_DENSITY, AIR_VISCOSITY
+    edge = 0.5 * rho * CD_STRIP * 0.5 * float(perimeter) * float(thickness)
+    tumble = rho * CD_PLATE * 8 * a**5 / 30
+    spin = 32.0 / 3.0 * mu * a**3
+    return _air_drag(linear=[16 / 3 * mu * a, 16 / 3 * mu * a, 8 * mu * a],
+                   quadratic=[edge, edge, 0.5 * rho * CD_PLATE * float(area)],
+                   rotational_linear=[spin, spin, spin],
+                   rotational_quadratic=[tumble, tumble, 0.0])
 
 
 def mdf_strip_payload(mass=0.024, length=0.60, width=0.015, thickness=0.003):
@@ -29,6 +87,7 @@ def mdf_strip_payload(mass=0.024, length=0.60, width=0.015, thickness=0.003):
         mass=mass,
         inertia=_box_inertia(mass, length, width, thickness),
         attachment_points=[[half, 0.0, 0.0], [-half, 0.0, 0.0]],
+        drag=strip_drag(length, width, thickness),
     )
 
 
@@ -48,11 +107,13 @@ def regular_polygon_payload(n, mass, side, thickness=0.003, name=None):
     jxy = 0.5 * jz + mass * thickness**2 / 12.0
     angles = 2.0 * np.pi * np.arange(n) / n
     corners = np.stack([r * np.cos(angles), r * np.sin(angles), np.zeros(n)], axis=1)
+    area = 0.5 * n * r**2 * np.sin(2.0 * np.pi / n)
     return PayloadParams(
         name=name or f"polygon{n}",
         mass=mass,
         inertia=np.diag([jxy, jxy, jz + 0.0]).tolist(),
         attachment_points=np.round(corners, 15).tolist(),
+        drag=plate_drag(area, thickness, n * side),
     )
 
 
@@ -104,7 +165,13 @@ def plutox_quad():
       - max tilt: the firmware's 20 deg maximum-inclination setting;
       - attitude PID: placed at 25 rad/s (roll, pitch) and 8 rad/s (yaw), damping
         0.8 (attitude_pid_for_bandwidth), since the firmware's own gains are in
-        firmware units that no public source maps to N m/rad.
+        firmware units that no public source maps to N m/rad;
+      - drag: the rotors' induced drag, linear in airspeed, from the Crazyflie's
+        identified coefficients (Foerster 2015: 9.18e-7 in x, y and 10.3e-7 in z, N s/m
+        per rad/s of the rotor speeds' sum, ~6700 rad/s at hover, so ~6.2e-3 and 6.9e-3
+        N s/m) scaled by thrust (52/27), plus 1/2 rho Cd A of the frame (0.13 x 0.03 m
+        side on, the 0.013 m^2 rotor disks from above, Cd 1). No rotational drag: the
+        rotors' yaw drag is inside max_moment and the rate loop dominates the rest.
     """
     scale = (0.052 / 0.027) * (0.130 / 0.092) ** 2
     inertia = np.diag(np.array([1.66e-5, 1.66e-5, 2.93e-5]) * scale)
@@ -116,6 +183,9 @@ def plutox_quad():
         max_moment=[0.011, 0.011, 0.0022],
         max_tilt_deg=20.0,
         attitude_pid=attitude_pid_for_bandwidth(inertia),
+        drag=AirDrag(linear=[0.012, 0.012, 0.0133],
+                     quadratic=[0.5 * AIR_DENSITY * CD_END * 0.13 * 0.03] * 2
+                     + [0.5 * AIR_DENSITY * CD_END * 0.013]),
     )
 
 

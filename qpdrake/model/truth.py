@@ -15,7 +15,8 @@ import numpy as np
 from pydrake.common.eigen_geometry import AngleAxis
 from pydrake.math import RotationMatrix
 
-from .params import ParameterError
+from .params import DRAG_FIELDS, ParameterError
+from .wind import WindSettings
 
 
 @dataclass
@@ -52,6 +53,11 @@ class TruthSettings:
     # Fraction of the ground's command frames the link loses, in [0, 1): a drone that
     # misses one holds the last it got (as a radio link does).
     command_loss: float = 0.0
+    # Every body's air drag coefficients, as a multiple of the modelled ones.
+    drag_scale: float = 1.0
+    # The wind over the flight, steady plus gusts, on the payload and every quad (the
+    # controller knows nothing of it).
+    wind: WindSettings = field(default_factory=WindSettings)
     # A hover start disturbed: each cable tilted from its hover direction by this angle,
     # and the payload by the other, each about a horizontal axis drawn from the seed, deg.
     initial_cable_angle_deg: float = 0.0
@@ -67,6 +73,12 @@ class TruthSettings:
             v = getattr(self, name)
             if not np.isfinite(v) or v <= 0:
                 raise ParameterError(f"{where}.{name}: must be a positive number, got {v!r}")
+        if not np.isfinite(self.drag_scale) or self.drag_scale < 0:
+            raise ParameterError(f"{where}.drag_scale: must be >= 0, got {self.drag_scale!r}")
+        try:
+            self.wind.check(f"{where}.wind")
+        except ValueError as e:
+            raise ParameterError(str(e)) from None
         if len(self.payload_com_offset_m) != 3 or not np.all(np.isfinite(
                 self.payload_com_offset_m)):
             raise ParameterError(f"{where}.payload_com_offset_m: expected 3 numbers (m), got "
@@ -111,6 +123,10 @@ class TruthSettings:
         scales = np.asarray(self.cable_length_scales or [1.0] * p.n, float)
         for cable, s in zip(p.cables, scales):
             cable.length *= self.cable_length_scale * s
+        for body in [p.payload, *p.quads]:
+            for name in DRAG_FIELDS:
+                setattr(body.drag, name, [c * self.drag_scale
+                                          for c in getattr(body.drag, name)])
         for q in p.quads:
             q.mass *= self.quad_mass_scale
             q.inertia = (np.asarray(q.inertia, float) * self.quad_inertia_scale).tolist()

@@ -43,11 +43,13 @@ class CompiledVehicles(LeafSystem):
     they stay taut; floor: a model.floor.FloorContact, or None for none; floor_z: its
     height, m; link: a model.truth.TruthSettings whose command_loss, command_latency_frames,
     command_jitter_s and thrust_scale fault the link and the motors (None: none), chosen
-    by (its seed, frame number) so a rerun is the same flight.
+    by (its seed, frame number) so a rerun is the same flight; wind: a
+    model.wind.WindSettings (None: still air), held over each frame at its value at the
+    frame's start (gusts are far slower than the 100 Hz frames).
     """
 
     def __init__(self, params, mocap=None, compute_delay_s=0.002, step_s=0.001, hybrid=False,
-                 floor=None, floor_z=0.0, link=None):
+                 floor=None, floor_z=0.0, link=None, wind=None):
         super().__init__()
         self.params = params
         self.n = n = params.n
@@ -80,6 +82,7 @@ class CompiledVehicles(LeafSystem):
         self._seed = int(link.seed) if link is not None else 0
         self.commands_lost = 0
         self._env = floor.env(floor_z) if floor is not None else np.zeros(kernel.ENV_SIZE)
+        self._wind = wind.field() if wind is not None and not wind.is_still() else None
         self._step = stepper.compiled_step()     # compile or load now, never mid-flight
         size = self.layout.size
         self._commands = self.DeclareVectorInputPort("commands", 4 * n)
@@ -185,6 +188,8 @@ class CompiledVehicles(LeafSystem):
         if self._jitter > 0:
             arrive += self._jitter * np.random.default_rng([self._seed, 2, frame]).random()
         tension = np.empty(self.n)
+        if self._wind is not None:
+            self._env[kernel._WIND:kernel._WIND + 3] = self._wind.velocity(context.get_time())
         self._step(x, integ, old, new, arrive, self.period, self.step_s,
                    self._motors, taut, self._env, self._prm, self._pp, self.n, self._k_stab,
                    self.hybrid, slack, jerks, context.get_time(), tension)

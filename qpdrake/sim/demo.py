@@ -39,9 +39,10 @@ def swinging_state(plant, swing_deg=15.0, twist_rate=0.4):
 def run_release_demo(output_dir, duration=10.0, accuracy=1e-8, params=None, replay=True):
     """Simulate, then write metrics.json, trajectory.npz, demo.png and replay.html.
 
-    Returns the metrics dict.
+    Returns the metrics dict. The strip swings in a vacuum (no air drag), so its
+    conserved quantity measures the integrator alone.
     """
-    params = params or paper_rod_system()
+    params = (params or paper_rod_system()).in_vacuum()
     builder = DiagramBuilder()
     plant = builder.AddSystem(PayloadQuadsPlant(params))
     plant.set_name("plant")

@@ -18,13 +18,15 @@ from ..model.airframe import add_plant_and_pids
 from .mocap import MocapEstimator, MocapSettings
 
 
-def make_simulated_vehicles(params, mocap=None, hybrid=False, floor=None, floor_z=0.0):
+def make_simulated_vehicles(params, mocap=None, hybrid=False, floor=None, floor_z=0.0,
+                            wind=None):
     """Build the simulated Vehicles Diagram (ports in the module docstring); hybrid, floor
-    and floor_z as PayloadQuadsPlant takes them. A hybrid plant adds the outputs
-    ``cable_taut`` and ``cable_jerks`` (model/hybrid.py)."""
+    and floor_z as PayloadQuadsPlant takes them, wind a model.wind.WindSettings (None:
+    still air). A hybrid plant adds the outputs ``cable_taut`` and ``cable_jerks``
+    (model/hybrid.py)."""
     builder = DiagramBuilder()
     plant, pid = add_plant_and_pids(builder, params, hybrid=hybrid, floor=floor,
-                                    floor_z=floor_z)
+                                    floor_z=floor_z, wind=wind)
     estimator = builder.AddNamedSystem("mocap", MocapEstimator(params, mocap or MocapSettings()))
     builder.Connect(plant.GetOutputPort("state"), estimator.GetInputPort("true_state"))
     builder.ExportInput(pid.GetInputPort("commands"), "commands")

@@ -1,0 +1,104 @@
+"""The wind: one air velocity field, steady plus seeded gusts, the same at every body.
+
+The kernel's drag (kernel._drag, params.AirDrag) acts on each body's velocity relative to
+the air, so the wind enters the equations of motion only through kernel's env vector
+(env[6:9]). A flight is a few metres across and gusts are metres to tens of metres long,
+so the field is taken as uniform in space and varying in time.
+
+Gusts are a sum of sinusoids per world axis, frequencies and phases drawn from the seed,
+amplitudes shaped like a first-order (Dryden-like) spectrum with corner
+``gust_bandwidth_hz``, scaled so each axis has the asked standard deviation. A pure
+function of time: every engine (Drake's integrator, the compiled stepper, hwsim) and every
+machine sees the same wind at the same instant.
+"""
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+# Sinusoids per axis: enough for a gust record that does not look periodic over minutes.
+_TONES = 24
+
+
+@dataclass
+class WindSettings:
+    """The air's velocity over the flight: steady plus gusts (all zero: still air)."""
+
+    # Steady wind velocity, world frame, m/s.
+    velocity: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
+    # Gusts' standard deviation along world x, y, z, m/s (0: steady wind only).
+    gust_std: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
+    # Corner frequency of the gusts' spectrum, Hz: most of their power lies below it.
+    gust_bandwidth_hz: float = 0.5
+    # Seed of the gusts: the same seed gives the same gusts on every machine.
+    seed: int = 0
+
+    def check(self, where="wind"):
+        """Raise ValueError naming the field when a value is out of range; returns self."""
+        for name in ("velocity", "gust_std"):
+            v = np.asarray(getattr(self, name), float)
+            if v.shape != (3,) or not np.all(np.isfinite(v)):
+                raise ValueError(f"{where}.{name}: expected 3 finite numbers (m/s), got "
+                                 f"{getattr(self, name)!r}")
+        if np.any(np.asarray(self.gust_std, float) < 0):
+            raise ValueError(f"{where}.gust_std: must be >= 0 m/s, got {self.gust_std!r}")
+        if not (np.isfinite(self.gust_bandwidth_hz) and self.gust_bandwidth_hz > 0):
+            raise ValueError(f"{where}.gust_bandwidth_hz: must be positive, got "
+                             f"{self.gust_bandwidth_hz!r}")
+        return self
+
+    def is_still(self):
+        """True when there is no wind at all."""
+        return not (np.any(self.velocity) or np.any(self.gust_std))
+
+    def field(self):
+        """The WindField these settings describe."""
+        return WindField(self.check())
+
+
+class WindField:
+    """velocity(t): the air's velocity (m/s, world, 3) at time t (s)."""
+
+    def __init__(self, settings):
+        self.mean = np.asarray(settings.velocity, float).copy()
+        std = np.asarray(settings.gust_std, float)
+        rng = np.random.default_rng([int(settings.seed), 7])
+        fc = float(settings.gust_bandwidth_hz)
+        # Frequencies up to 4 corners, weighted by the spectrum 1 / (1 + (f/fc)^2).
+        self.freq = 2 * np.pi * rng.uniform(0.02 * fc, 4.0 * fc, size=(3, _TONES))
+        self.phase = rng.uniform(0, 2 * np.pi, size=(3, _TONES))
+        weight = 1.0 / (1.0 + (self.freq / (2 * np.pi * fc)) ** 2)
+        # A sinusoid of amplitude a has variance a^2 / 2.
+        amp = np.sqrt(weight)
+        amp *= (std / np.sqrt(0.5 * np.sum(amp**2, axis=1)))[:, None]
+        self.amp = amp
+        self.still = not (np.any(self.mean) or np.any(std))
+
+    def velocity(self, t):
+        """The wind (m/s, world, shape (3,)) at time t (s)."""
+        if self.still:
+            return np.zeros(3)
+        return self.mean + np.sum(self.amp * np.sin(self.freq * float(t) + self.phase), axis=1)
+
+
+def Wind(settings):
+    """A Drake source system: output ``wind_velocity`` (3, m/s, world) = the WindField of
+    ``settings`` (WindSettings) at the context's time; feeds PayloadQuadsPlant's
+    ``wind_velocity`` input (built with wind_input=True)."""
+    from pydrake.systems.framework import LeafSystem
+
+    wind_field = settings.field()
+
+    class _Wind(LeafSystem):
+        """The air's velocity over time (model/wind.py)."""
+
+        def __init__(self):
+            super().__init__()
+            self.settings = settings
+            # The wind, m/s, world, at the context's time.
+            self.DeclareVectorOutputPort(
+                "wind_velocity", 3,
+                lambda context, out: out.SetFromVector(wind_field.velocity(context.get_time())),
+                prerequisites_of_calc={self.time_ticket()})
+
+    return _Wind()
