@@ -159,6 +159,10 @@ class Scenario:
     pac_cac: bool = True
     # Thrust vector to attitude map: "small_angle" (the paper's) or "exact".
     thrust_map: str = "small_angle"
+    # The followers' payload-attitude errors: "spin_invariant" leaves out the spin the
+    # cables cannot control (the rod's, about its axis; docs/linearization.md), "plain"
+    # is the paper's 1/2 (R0 - R0^T)^vee, which a long-lived spin drives unstable.
+    follower_errors: str = "spin_invariant"
     # The person on the leader.
     pilot: PilotInput = field(default_factory=PilotInput)
     # Motion capture (rate, latency, noise).
@@ -226,6 +230,9 @@ class Scenario:
         if self.thrust_map not in ("small_angle", "exact"):
             raise ScenarioError(f"thrust_map: expected 'small_angle' or 'exact', got "
                                 f"{self.thrust_map!r}")
+        if self.follower_errors not in ("spin_invariant", "plain"):
+            raise ScenarioError(f"follower_errors: expected 'spin_invariant' or 'plain', got "
+                                f"{self.follower_errors!r}")
         if len(self.target) != 3:
             raise ScenarioError(f"target: expected 3 numbers (m), got {self.target!r}")
         if self.vehicles not in ("sim", "hardware"):

@@ -53,6 +53,15 @@ class ErrorLayout:
         return self._part(j, 2)
 
 
+def _unit_axis(axis):
+    """axis (3) as a unit float array, or zeros when it is (near) zero: no invariant axis."""
+    a = np.asarray(axis, float).reshape(3)
+    norm = np.linalg.norm(a)
+    if not np.isfinite(norm):
+        raise ValueError(f"invariant_axis: must be 3 finite numbers, got {axis!r}")
+    return np.ascontiguousarray(a / norm if norm > 0.5 else np.zeros(3))
+
+
 @TemplateSystem.define("FollowerErrors_", T_list=(float, AutoDiffXd))
 def FollowerErrors_(T):
 
@@ -67,9 +76,11 @@ def FollowerErrors_(T):
         minimal coordinates eta0, eta0', s_i, s_i' of linearize.py.
         """
 
-        def _construct(self, n, converter=None):
+        def _construct(self, n, axis=(0.0, 0.0, 0.0), converter=None):
             LeafSystem_[T].__init__(self, converter)
             self.n = n
+            # The payload axis whose spin the errors leave out (zeros: none).
+            self.axis = _unit_axis(axis)
             self.layout = StateLayout(n, quad_attitudes=True)
             self._kernel = ground_kernel.functions(T is float)["follower_errors"]
             self.DeclareVectorInputPort("measured_state", self.layout.size)
@@ -78,12 +89,12 @@ def FollowerErrors_(T):
                                          prerequisites_of_calc={self.all_input_ports_ticket()})
 
         def _construct_copy(self, other, converter=None):
-            Impl._construct(self, other.n, converter=converter)
+            Impl._construct(self, other.n, other.axis, converter=converter)
 
         def _calc(self, context, output):
             x = self.get_input_port().Eval(context)
             e = np.empty(ErrorLayout(self.n).size, dtype=x.dtype)
-            self._kernel(x, self.n, e, np.empty(6, dtype=x.dtype))
+            self._kernel(x, self.n, self.axis, e, np.empty(15, dtype=x.dtype))
             output.SetFromVector(e)
 
     return Impl
@@ -117,10 +128,13 @@ def FollowerLaw_(T):
         pitch_d, yaw_d (rad), thrust_d (N)] for quads 1..n-1.
         """
 
-        def _construct(self, params, K, thrust_map="small_angle", converter=None):
+        def _construct(self, params, K, thrust_map="small_angle", axis=(0.0, 0.0, 0.0),
+                       converter=None):
             LeafSystem_[T].__init__(self, converter)
             self.params, self.n = params, params.n
             self.K = np.ascontiguousarray(K, dtype=float)
+            # The payload axis whose spin the errors leave out (zeros: none).
+            self.axis = _unit_axis(axis)
             self.thrust_map = thrust_map
             hover = hover_equilibrium(params, check_thrust_limits=False)
             self._u_hover = np.ascontiguousarray(hover.thrust_vectors[1:].ravel())
@@ -137,15 +151,16 @@ def FollowerLaw_(T):
                                          prerequisites_of_calc={self.all_input_ports_ticket()})
 
         def _construct_copy(self, other, converter=None):
-            Impl._construct(self, other.params, other.K, other.thrust_map, converter=converter)
+            Impl._construct(self, other.params, other.K, other.thrust_map, other.axis,
+                            converter=converter)
 
         def _calc(self, context, output):
             x = self.get_input_port().Eval(context)
             n, dt = self.n, x.dtype
             out = np.empty(4 * (n - 1), dtype=dt)
-            self._kernel(x, n, self.K, self._u_hover, *self._map.map_args, out,
+            self._kernel(x, n, self.axis, self.K, self._u_hover, *self._map.map_args, out,
                          np.empty(self.K.shape[1], dtype=dt), np.empty(3 * (n - 1), dtype=dt),
-                         np.empty(6, dtype=dt))
+                         np.empty(15, dtype=dt))
             output.SetFromVector(out)
 
     return Impl
@@ -163,7 +178,7 @@ def make_follower_controller(params, gains, thrust_map="small_angle", enabled=Tr
     K = error_gain(gains, params.n)
     builder = DiagramBuilder()
     law = builder.AddNamedSystem("law", FollowerLaw(params, K if enabled else 0.0 * K,
-                                                    thrust_map))
+                                                    thrust_map, gains.invariant_axis))
     builder.ExportInput(law.get_input_port(), "measured_state")
     builder.ExportOutput(law.get_output_port(), "commands")
     diagram = builder.Build()

@@ -34,17 +34,50 @@ def _cable(x, n, i, out):
     out[3], out[4], out[5] = ox - along * ex, oy - along * ey, oz - along * ez
 
 
-def follower_errors(x, n, e, scratch):
+def follower_errors(x, n, axis, e, scratch):
     """Fill e (ErrorLayout, follower.py) with the online errors about level hover:
     e_R0 = 1/2 (R0 - R0^T)^vee (rad), e_Omega0 = Omega0 (rad/s), then per follower j
-    (quad j + 1) C^T e_q = first two of (-e3) x q (rad) and of omega (rad/s)."""
+    (quad j + 1) C^T e_q = first two of (-e3) x q (rad) and of omega (rad/s).
+
+    axis (3): a unit payload-frame axis the cables cannot turn the payload about (the
+    rod's; FollowerGains.invariant_axis), or zeros for none. With one, the payload errors
+    are taken on the quotient that forgets the spin about it (docs/linearization.md,
+    "Errors that ignore the spin"): with d = R0 a the axis's direction in the world and
+    R0 = R_s R_t split into the swing R_s (the least rotation taking a to d) and a twist
+    R_t about a, e_R0 = a x d and e_Omega0 = (I - a a^T) R_t Omega0. Both are unchanged by
+    any twist, and agree with the plain errors to first order on everything but the spin.
+    scratch: 15 entries."""
     iq0 = 3 + 3 * n
-    qw, qx, qy, qz = x[iq0], x[iq0 + 1], x[iq0 + 2], x[iq0 + 3]
-    # With R0 from the normalised quaternion, R0 - R0^T = 4 w hat(v) / |quat|^2.
-    k = 2.0 * qw / (qw * qw + qx * qx + qy * qy + qz * qz)
-    e[0], e[1], e[2] = k * qx, k * qy, k * qz
     iW0 = 10 + 7 * n
-    e[3], e[4], e[5] = x[iW0], x[iW0 + 1], x[iW0 + 2]
+    ax, ay, az = axis[0], axis[1], axis[2]
+    if ax * ax + ay * ay + az * az > 0.25:
+        R = scratch
+        rotation(x, iq0, R[6:])                  # R0 into scratch[6:15]
+        dx = R[6] * ax + R[7] * ay + R[8] * az
+        dy = R[9] * ax + R[10] * ay + R[11] * az
+        dz = R[12] * ax + R[13] * ay + R[14] * az
+        # v = a x d = sin(swing) times its axis, c = a . d = cos(swing).
+        vx, vy, vz = ay * dz - az * dy, az * dx - ax * dz, ax * dy - ay * dx
+        c = ax * dx + ay * dy + az * dz
+        e[0], e[1], e[2] = vx, vy, vz
+        Wx, Wy, Wz = x[iW0], x[iW0 + 1], x[iW0 + 2]
+        # w = R0 Omega0 (world), then R_t Omega0 = R_s^T w = c w - v x w + v (v . w)/(1 + c)
+        # (Rodrigues; the swing is below 180 deg in any flight worth controlling).
+        wx = R[6] * Wx + R[7] * Wy + R[8] * Wz
+        wy = R[9] * Wx + R[10] * Wy + R[11] * Wz
+        wz = R[12] * Wx + R[13] * Wy + R[14] * Wz
+        f = (vx * wx + vy * wy + vz * wz) / (1.0 + c) if c > -0.999 else 0.0 * c
+        rx = c * wx - (vy * wz - vz * wy) + f * vx
+        ry = c * wy - (vz * wx - vx * wz) + f * vy
+        rz = c * wz - (vx * wy - vy * wx) + f * vz
+        along = ax * rx + ay * ry + az * rz
+        e[3], e[4], e[5] = rx - along * ax, ry - along * ay, rz - along * az
+    else:
+        qw, qx, qy, qz = x[iq0], x[iq0 + 1], x[iq0 + 2], x[iq0 + 3]
+        # With R0 from the normalised quaternion, R0 - R0^T = 4 w hat(v) / |quat|^2.
+        k = 2.0 * qw / (qw * qw + qx * qx + qy * qy + qz * qz)
+        e[0], e[1], e[2] = k * qx, k * qy, k * qz
+        e[3], e[4], e[5] = x[iW0], x[iW0 + 1], x[iW0 + 2]
     for j in range(n - 1):
         _cable(x, n, j + 1, scratch)
         b = 6 + 4 * j
@@ -140,11 +173,12 @@ def attitude_commands(u, n, hover_thrusts, yaw_d, cos_tilt, sin_tilt, max_thrust
         out[4 * i + 2], out[4 * i + 3] = yaw_d[i] + 0.0 * thrust, thrust
 
 
-def follower_commands(x, n, K, u_hover, hover_thrusts, yaw_d, cos_tilt, sin_tilt,
+def follower_commands(x, n, axis, K, u_hover, hover_thrusts, yaw_d, cos_tilt, sin_tilt,
                       max_thrust, small_angle, out, e, u, scratch):
-    """The whole follower law in one call: errors e, u = u_hover - K e (3(n-1), N),
-    then attitude_commands for quads 1..n-1 into out (4(n-1))."""
-    follower_errors(x, n, e, scratch)
+    """The whole follower law in one call: errors e (follower_errors, with its axis),
+    u = u_hover - K e (3(n-1), N), then attitude_commands for quads 1..n-1 into out
+    (4(n-1))."""
+    follower_errors(x, n, axis, e, scratch)
     rows, cols = K.shape
     for r in range(rows):
         acc = u_hover[r]

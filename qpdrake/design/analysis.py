@@ -6,10 +6,12 @@ Drake at hover, removes the named uncontrollable modes (found on the vehicles al
 feedback can move them) and reports the rest.
 """
 
+import dataclasses
+
 import numpy as np
 
 from ..control.loop import build_closed_loop
-from .controllability import kalman_decomposition
+from .controllability import kalman_decomposition, uncontrollable_rotation_axis
 from .coordinates import MinimalLayout
 from .full_loop import describe_modes, full_loop_names, linearize_closed_loop, linearize_vehicles
 from .gains import FollowerGains, baseline_follower_gains, design_follower_gains
@@ -21,12 +23,28 @@ def _pairs(eigs):
     return [[float(e.real), float(e.imag)] for e in sorted(eigs, key=lambda e: (-e.real, e.imag))]
 
 
+def uncontrollable_spin_axis(params):
+    """The payload-frame axis the cables cannot turn the payload about (the rod's), from the
+    Kalman decomposition of the design model; zeros when every rotation is controllable."""
+    dm = analytic_design_model(params)
+    dec = kalman_decomposition(dm.A0, dm.B0, dm.names, params.arrays()["rho"])
+    return uncontrollable_rotation_axis(dec, dm.names)
+
+
 def resolve_gains(scenario, params):
-    """The scenario's saved gains, or freshly designed ones.
+    """The scenario's saved gains, or freshly designed ones, with the axis whose spin their
+    errors leave out (FollowerGains.invariant_axis) taken from the mechanism.
 
     Returns (gains, report): report is None for saved or baseline gains, else a
     dict with the design-model result and, when refined, the full-loop result.
     """
+    gains, report = _resolve_gains(scenario, params)
+    axis = (uncontrollable_spin_axis(params) if scenario.follower_errors == "spin_invariant"
+            else np.zeros(3))
+    return dataclasses.replace(gains, invariant_axis=axis.tolist()), report
+
+
+def _resolve_gains(scenario, params):
     if scenario.gains.num_followers:
         return scenario.gains, None
     if params.n < 2 or not scenario.pac_cac:

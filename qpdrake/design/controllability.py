@@ -84,6 +84,22 @@ def kalman_decomposition(A, B, names=None, rho=None, rtol=1e-9):
     return decomposition
 
 
+def uncontrollable_rotation_axis(decomposition, names):
+    """The unit payload-frame axis of the rotation the cables cannot reach, read off the
+    uncontrollable subspace's payload-rotation rows (``eta0.*``) when they span exactly one
+    direction (the rod's spin); zeros when they span none. More than one such direction
+    (no layout of two or more cables has that) also gives zeros, with the plain errors."""
+    if decomposition.num_uncontrollable == 0 or "eta0.x" not in names:
+        return np.zeros(3)
+    i0 = names.index("eta0.x")
+    rows = decomposition.Vu[i0:i0 + 3]
+    U, s, _ = np.linalg.svd(rows)
+    if s[0] < 1e-6 or (len(s) > 1 and s[1] > 1e-6 * s[0]):
+        return np.zeros(3)
+    axis = U[:, 0]
+    return axis * np.sign(axis[np.argmax(np.abs(axis))]) + 0.0
+
+
 def collinear_spin_axis(rho):
     """Unit body axis of the line through the attachment points when they are collinear
     and the line passes through the centre of mass (the paper's rod), else None.

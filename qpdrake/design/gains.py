@@ -106,6 +106,10 @@ class FollowerGains:
     K_eta0dot: list[list[list[float]]] = field(default_factory=list)
     K_xi: list[list[list[float]]] = field(default_factory=list)
     K_xidot: list[list[list[float]]] = field(default_factory=list)
+    # Unit payload-frame axis the cables cannot turn the payload about (the rod's long
+    # axis), whose spin the follower errors leave out; zeros: none. The design sets it
+    # from the controllability analysis (design.analysis.uncontrollable_spin_axis).
+    invariant_axis: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
 
     @property
     def num_followers(self):

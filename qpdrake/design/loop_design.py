@@ -97,6 +97,8 @@ def loop_model(scenario, params=None):
     A_v, B_v, T_plant = vehicles.A, vehicles.B, vehicles.T_plant
     leader = make_leader_pilot(params, scenario.leader, scenario.thrust_map)
     D_leader = _stateless_jacobian(leader, [x_hover, target], 0)
+    # The spin-invariant errors differ from the plain ones only along the uncontrollable
+    # spin, which the design leaves out, so the plain errors' Jacobian serves both.
     errors = FollowerErrors(n)
     C_e = _stateless_jacobian(errors, [x_hover], 0)
     to_attitude = ThrustToAttitude(params.quads[1:], hover.thrusts[1:], mode=scenario.thrust_map)

@@ -1,0 +1,187 @@
+"""Errors that ignore what the cables cannot control: the rod's spin about its own axis.
+
+The paper's follower error e_R0 = 1/2 (R0 - R0^T)^vee includes the rod's spin, which no
+cable can restore, so a spin left after a flight drove the follower's thrust and, near 60
+degrees, the loop diverged. The spin-invariant errors (control/ground_kernel.py,
+follower_errors with the axis the controllability analysis finds) leave it out.
+"""
+
+import numpy as np
+import pytest
+from pydrake.autodiffutils import ExtractGradient, InitializeAutoDiff
+from pydrake.common.eigen_geometry import AngleAxis, Quaternion
+from pydrake.math import RotationMatrix
+from pydrake.systems.framework import InputPortSelection, OutputPortSelection
+from pydrake.systems.primitives import Linearize
+
+from qpdrake.control.follower import FollowerLaw, error_gain
+from qpdrake.control.loop import build_closed_loop
+from qpdrake.design.analysis import resolve_gains, uncontrollable_spin_axis
+from qpdrake.design.controllability import collinear_spin_axis
+from qpdrake.flight import fly
+from qpdrake.scenario import load_scenario
+from qpdrake import PayloadQuadsPlant
+
+
+def _rod(errors="spin_invariant", text=""):
+    scenario = load_scenario(scenario_name="two_quad_rod_airborne",
+                             scenario_text=f"{{follower_errors: {errors}{text}}}")
+    params = scenario.system.build()
+    gains, _ = resolve_gains(scenario, params)
+    return scenario, params, gains
+
+
+def _spun_hover(params, roll, spin_rate=0.0):
+    """The rod at hover turned by ``roll`` (rad) about its own axis (body x), turning at
+    spin_rate (rad/s): every such state is hover as far as the cables can tell."""
+    plant = PayloadQuadsPlant(params)
+    st = plant.HoverState()
+    st.R0 = RotationMatrix.MakeXRotation(roll).matrix()
+    st.Omega0 = np.array([spin_rate, 0.0, 0.0])
+    return plant, st
+
+
+def test_the_axis_comes_from_the_controllability_analysis():
+    """The design's Kalman decomposition names the rod's long axis; the triangle has none."""
+    _, params, gains = _rod()
+    axis = uncontrollable_spin_axis(params)
+    np.testing.assert_allclose(axis, collinear_spin_axis(params.arrays()["rho"]), atol=1e-9)
+    np.testing.assert_allclose(gains.invariant_axis, [1.0, 0.0, 0.0], atol=1e-9)
+    triangle = load_scenario(scenario_name="three_quad_triangle_airborne")
+    assert not np.any(resolve_gains(triangle, triangle.system.build())[0].invariant_axis)
+    # The paper's errors are still there when asked for.
+    assert not np.any(_rod("plain")[2].invariant_axis)
+
+
+def _twisted(st, alpha, spin=0.0):
+    """st with the rod turned by alpha (rad) more about its own axis (body x), the world
+    angular velocity kept, plus a spin rate ``spin`` (rad/s) about that axis."""
+    import copy
+    out = copy.deepcopy(st)
+    Rx = RotationMatrix.MakeXRotation(alpha).matrix()
+    out.R0 = st.R0 @ Rx
+    out.Omega0 = Rx.T @ st.Omega0 + np.array([spin, 0.0, 0.0])
+    return out
+
+
+def test_the_followers_commands_do_not_feel_the_spin():
+    """At random flying states (tilted, swinging, turning), d(commands)/d(spin angle) and
+    d(commands)/d(spin rate) are zero with the spin-invariant errors (AutoDiff through the
+    law that flies): the uncontrollable mode feeds no input, anywhere. The plain errors'
+    are not zero, while every other direction (a pitch of the rod) reaches both."""
+    from helpers import random_state
+    rng = np.random.default_rng(8)
+    for errors in ("spin_invariant", "plain"):
+        scenario, params, gains = _rod(errors)
+        law = FollowerLaw(params, error_gain(gains, params.n), scenario.thrust_map,
+                          gains.invariant_axis).ToAutoDiffXd()
+        layout = PayloadQuadsPlant(params).layout
+        worst, felt = 0.0, np.inf
+        for trial in range(8):
+            st = random_state(rng, 2, max_cable_angle_deg=20, max_payload_angle=0.6,
+                              rate_scale=0.5)
+            x = layout.pack(st)
+            h = 1e-7
+            d_angle = (layout.pack(_twisted(st, h)) - x) / h
+            d_rate = (layout.pack(_twisted(st, 0.0, spin=h)) - x) / h
+            d_pitch = (layout.pack(_pitched(st, h)) - x) / h
+            context = law.CreateDefaultContext()
+            law.get_input_port().FixValue(context, InitializeAutoDiff(
+                x, np.stack([d_angle, d_rate, d_pitch], axis=1)).ravel())
+            J = ExtractGradient(law.get_output_port().Eval(context))
+            scale = np.max(np.abs(J[:, 2]))
+            felt = min(felt, scale)
+            worst = max(worst, np.max(np.abs(J[:, :2])) / scale)
+        assert felt > 1e-2                                  # pitch is felt
+        if errors == "spin_invariant":
+            assert worst < 1e-6, worst                      # finite-difference directions
+        else:
+            assert worst > 1e-2, worst
+
+
+def _pitched(st, beta):
+    """st with the rod pitched by beta (rad) about its body y axis."""
+    import copy
+    out = copy.deepcopy(st)
+    out.R0 = st.R0 @ RotationMatrix.MakeYRotation(beta).matrix()
+    return out
+
+
+def _eigenvalues_at(scenario, params, gains, roll):
+    """Eigenvalues of the whole closed loop (plant, PIDs, pilot model, followers) linearized
+    by Drake about the hover with the rod spun by ``roll`` about its axis."""
+    loop = build_closed_loop(scenario, params, gains)
+    context = loop.diagram.CreateDefaultContext()
+    plant, st = _spun_hover(params, roll)
+    st.x0 = np.asarray(scenario.target, float)
+    loop.plant.SetState(loop.plant.GetMyMutableContextFromRoot(context), st)
+    lin = Linearize(loop.diagram, context, input_port_index=InputPortSelection.kNoInput,
+                    output_port_index=OutputPortSelection.kNoOutput)
+    return np.linalg.eigvals(lin.A())
+
+
+def test_the_closed_loop_stays_hurwitz_however_far_the_rod_has_spun():
+    """Linearized about hover with the rod spun by 0..180 deg: with the spin-invariant
+    errors every mode but the spin's own pair (its angle, neutral, and its rate, which the
+    air alone damps) decays faster than e^(-0.1 t), with the level hover's eigenvalues to
+    0.1 %; with the plain errors the loop is unstable by 60 deg. (The stored
+    quaternion's and cable vectors' normal directions decay at the stabilisation rate.)"""
+    scenario, params, gains = _rod()
+    level = np.sort_complex(_eigenvalues_at(scenario, params, gains, 0.0))
+    for roll_deg in (0.0, 60.0, 120.0, 180.0):
+        ev = np.sort_complex(_eigenvalues_at(scenario, params, gains, np.radians(roll_deg)))
+        # Only physics moves them: the strip's inertia (J_yy != J_zz) and drag turn with it.
+        np.testing.assert_allclose(ev, level, rtol=1e-3, atol=1e-6)
+        slow = ev[ev.real > -0.05]
+        assert len(slow) == 2 and np.all(np.abs(slow) < 0.01), slow      # the spin's pair
+        assert np.max(ev[ev.real <= -0.05].real) < -0.1
+    plain = _rod("plain")
+    ev = _eigenvalues_at(*plain, np.radians(60.0))
+    assert np.max(ev.real) > 0.01, np.max(ev.real)
+
+
+def _roll_rate(logs, layout):
+    t, X = logs["true_state"]
+    return t, X[:, layout["Omega0"].start]
+
+
+@pytest.mark.parametrize("drag_scale", [0.0, 1.0])
+def test_rod_hovers_ten_minutes_after_its_square_spinning(drag_scale):
+    """The square, then 9.5 minutes of hover, the rod started spinning at 0.6 deg/s about
+    its axis (the rate the issue saw after a square): it never crashes. The square's
+    gyroscopic coupling (the strip's J_yy - J_zz is as large as its J_xx) changes the spin,
+    so it is judged from the hover after it (t > 40 s): in a vacuum it goes on unchanged and
+    turns the rod past the 60 deg that used to lose it; in air it decays as the closed form
+    says, W(t) = W(40) e^(-(t - 40)/tau), tau = J_xx / c_rot (the quadratic term is
+    negligible at these rates)."""
+    scenario, params, gains = _rod(text=f", simulation: {{duration: 600.0}}, "
+                                   f"truth: {{drag_scale: {drag_scale}}}")
+    plant, st = _spun_hover(params, 0.0, spin_rate=np.radians(0.6))
+    st.x0 = np.asarray(scenario.target, float)
+    flight, logs, info = fly(scenario, gains=gains, initial_state=st, progress=False)
+    assert not info["crashed"], info["crash_reason"]
+    assert info["duration_s"] == pytest.approx(600.0)
+    t, rate = _roll_rate(logs, flight.layout)
+    start, end = np.searchsorted(t, 40.0), len(t) - 1
+    w40 = rate[start]
+    assert abs(w40) > np.radians(0.1)                    # still spinning after the square
+    turned = np.trapezoid(rate[start:], t[start:])
+    if drag_scale == 0.0:
+        assert rate[end] == pytest.approx(w40, rel=0.02)
+        assert abs(np.degrees(turned)) > 90.0
+    else:
+        tau = np.array(params.payload.inertia)[0, 0] / params.payload.drag.rotational_linear[0]
+        for k in (np.searchsorted(t, 200.0), end):
+            assert rate[k] == pytest.approx(w40 * np.exp(-(t[k] - 40.0) / tau), rel=0.05)
+
+
+def test_plain_errors_lose_the_spinning_rod():
+    """The same ten minutes on the paper's plain errors, in a vacuum: once the spin has
+    turned the rod far enough, it reaches the follower and the loop diverges (the issue's
+    crash, 'cable slack')."""
+    scenario, params, gains = _rod("plain", text=", simulation: {duration: 600.0}, "
+                                   "truth: {drag_scale: 0.0}")
+    plant, st = _spun_hover(params, 0.0, spin_rate=np.radians(0.6))
+    st.x0 = np.asarray(scenario.target, float)
+    flight, logs, info = fly(scenario, gains=gains, initial_state=st, progress=False)
+    assert info["crashed"] and "slack" in info["crash_reason"], info
