@@ -10,6 +10,7 @@ import threading
 import time
 
 import pyarrow.parquet as pq
+import numpy as np
 import pytest
 
 from qpdrake.cli import main
@@ -86,11 +87,29 @@ def test_bad_sweep_fields_are_named(tmp_path, body, message):
         load_sweep(str(path), "s")
 
 
-def test_shipped_sweeps_load():
-    for name in ("rod_robustness", "triangle_robustness", "delay_margin"):
-        spec = load_sweep(DEFAULT_SWEEP_FILE, name)
-        assert spec.size >= 20 and spec.values(spec.size - 1)
-    assert load_sweep(DEFAULT_SWEEP_FILE, "delay_margin").size == 7 * 4
+@pytest.mark.parametrize("name, scenario", [
+    ("rod_robustness", "two_quad_rod_airborne"), ("rod_robustness", "two_quad_rod"),
+    ("triangle_robustness", "three_quad_triangle_airborne"),
+    ("delay_margin", "two_quad_rod_airborne"),
+    ("region_of_attraction", "two_quad_rod_airborne"),
+    ("region_of_attraction", "three_quad_triangle_airborne")])
+def test_shipped_sweeps_give_valid_scenarios(name, scenario):
+    """Every shipped sweep on the scenarios its description names: 20 of its samples
+    (first, last and between) load as valid scenarios, every swept field in place."""
+    from qpdrake.scenario import DEFAULT_SCENARIO_FILE, load_scenario
+    from qpdrake.sweep.run import sample_text
+    spec = load_sweep(DEFAULT_SWEEP_FILE, name)
+    assert spec.size >= 20
+    for k in np.unique(np.linspace(0, spec.size - 1, 20).astype(int)):
+        loaded = load_scenario(DEFAULT_SCENARIO_FILE, scenario, sample_text(spec, int(k)))
+        for path, value in spec.values(int(k)).items():
+            got = loaded
+            for part in path.split("."):
+                got = getattr(got, part)
+            if path != "pilot.waypoints":
+                assert np.allclose(got, value), (path, got, value)
+    if name == "delay_margin":
+        assert spec.size == 7 * 4 * 36 and len(spec.grids) == 2
 
 
 @pytest.fixture(scope="module")

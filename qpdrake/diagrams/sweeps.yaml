@@ -6,8 +6,9 @@
 rod_robustness:
   description: >-
     The paper's rod against the world it was not designed for: payload and quad masses,
-    cable length, onboard PID gains, mocap latency and command-link loss. Fly it on
-    two_quad_rod_airborne (the square) or two_quad_rod (ground to ground).
+    cable length, onboard PID gains, the motors' thrust map, mocap latency, command-link
+    loss and jitter, and wind (steady and gusts, m/s). Fly it on two_quad_rod_airborne (the
+    square) or two_quad_rod (ground to ground).
   samples: 200
   seed: 1
   parameters:
@@ -15,8 +16,13 @@ rod_robustness:
     truth.cable_length_scale: {uniform: [0.9, 1.1]}
     truth.quad_mass_scale: {uniform: [0.9, 1.1]}
     truth.pid_gain_scale: {uniform: [0.8, 1.2]}
+    truth.thrust_scale: {uniform: [0.9, 1.1]}
     mocap.latency_frames: {choice: [0, 1, 2, 3]}
     truth.command_loss: {uniform: [0.0, 0.2]}
+    truth.command_jitter_s: {uniform: [0.0, 0.006]}
+    truth.wind.velocity: {choice: [[0.0, 0.0, 0.0], [0.5, 0.0, 0.0], [0.0, 0.5, 0.0], [0.5, 0.5, 0.0]]}
+    truth.wind.gust_std: {choice: [[0.0, 0.0, 0.0], [0.3, 0.3, 0.1]]}
+    truth.wind.seed: {choice: [1, 2, 3, 4, 5, 6, 7, 8, 9, 10]}
 
 triangle_robustness:
   description: >-
@@ -33,12 +39,17 @@ triangle_robustness:
 delay_margin:
   description: >-
     Mocap latency (frames of 10 ms) against how fast the pilot flies (the leader model's
-    natural frequency, rad/s, x y z): a grid, one flight per cell.
-  samples: 1
+    natural frequency, rad/s, x y z): a grid, 36 flights per cell, each with the payload's
+    mass off by up to 10 %, up to 5 ms of command jitter and seeded gusts of 0.2 m/s.
+  samples: 36
   seed: 3
   parameters:
     mocap.latency_frames: {grid: [0, 1, 2, 3, 4, 5, 6]}
     leader.natural_frequency: {grid: [[0.5, 0.5, 0.75], [1.0, 1.0, 1.5], [1.5, 1.5, 2.25], [2.0, 2.0, 3.0]]}
+    truth.payload_mass_scale: {uniform: [0.9, 1.1]}
+    truth.command_jitter_s: {uniform: [0.0, 0.005]}
+    truth.wind.gust_std: {choice: [[0.2, 0.2, 0.05]]}
+    truth.wind.seed: {choice: [1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12]}
 
 region_of_attraction:
   description: >-
