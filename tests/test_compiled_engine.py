@@ -164,10 +164,13 @@ def test_ground_laws_autodiff_path_matches_the_compiled_values(small_angle):
     layout = StateLayout(n, quad_attitudes=True)
     x = layout.pack(random_state(rng, n))
     fast, slow = ground_kernel.compiled(), ground_kernel.python()
-    e_f, e_s = np.empty(6 + 4 * (n - 1)), np.empty(6 + 4 * (n - 1), dtype=object)
-    fast["follower_errors"](x, n, e_f, np.empty(6))
-    slow["follower_errors"](_autodiff(x), n, e_s, np.empty(6, dtype=object))
-    np.testing.assert_allclose(ExtractValue(e_s).ravel(), e_f, rtol=0, atol=1e-12)
+    # The plain errors (no axis) and the spin-invariant ones about a random axis.
+    axis = rng.normal(size=3)
+    for a in (np.zeros(3), axis / np.linalg.norm(axis)):
+        e_f, e_s = np.empty(6 + 4 * (n - 1)), np.empty(6 + 4 * (n - 1), dtype=object)
+        fast["follower_errors"](x, n, a, e_f, np.empty(15))
+        slow["follower_errors"](_autodiff(x), n, a, e_s, np.empty(15, dtype=object))
+        np.testing.assert_allclose(ExtractValue(e_s).ravel(), e_f, rtol=0, atol=1e-12)
     # Thrust vectors from level to past the tilt limit, and one with no direction.
     u = np.concatenate([rng.normal(scale=0.5, size=9), [0.0, 0.0, 0.0]])
     m = 4
