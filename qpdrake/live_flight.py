@@ -19,14 +19,23 @@ import sys
 import numpy as np
 from pydrake.systems.framework import EventStatus, LeafSystem
 
+from .control.envelope import LIMITS
 from .sim.metrics import performance
 from .model.state import StateLayout
+
+
+def envelope_text(active):
+    """The readout's envelope field: 'envelope ok', or the limits acting ('envelope: SPEED
+    LEAN'), so a pilot pushing against the envelope sees which limit holds them."""
+    acting = [name.upper() for name, a in zip(LIMITS, active) if a > 0.5]
+    return "envelope: " + " ".join(acting) if acting else "envelope ok"
 
 
 class LiveView(LeafSystem):
     """Meshcat poses at 30 Hz and a terminal readout at 2 Hz of the flight as it happens."""
 
-    def __init__(self, params, meshcat=None, stream=sys.stderr, health_names=None):
+    def __init__(self, params, meshcat=None, stream=sys.stderr, health_names=None,
+                 envelope=False):
         super().__init__()
         self.params, self.meshcat, self.stream = params, meshcat, stream
         self._p = params.arrays()
@@ -36,6 +45,9 @@ class LiveView(LeafSystem):
         self.DeclareVectorInputPort("cable_tensions", params.n)
         if health_names:
             self.DeclareVectorInputPort("link_health", len(health_names))
+        # Which envelope limits act on the pilot's commands (control/envelope.py LIMITS).
+        self._envelope = self.DeclareVectorInputPort("envelope", len(LIMITS)) if envelope \
+            else None
         if meshcat is not None:
             from .sim.replay import add_geometry
             add_geometry(meshcat, params)
@@ -62,6 +74,8 @@ class LiveView(LeafSystem):
             age = max(v for k, v in h.items() if k.endswith("frame_age_s"))
             bad = sum(v for k, v in h.items() if k.startswith("rejected_"))
             line += f" | pose age {age * 1e3:.0f} ms, rejected {bad:.0f}"
+        if self._envelope is not None:
+            line += f" | {envelope_text(self._envelope.Eval(context))}"
         self.stream.write(line + "   ")
         self.stream.flush()
 
@@ -114,11 +128,16 @@ def fly_live(scenario, input_kind, output_dir, replay_file=None, profile=None, d
                                                                      scenario.compute_delay_s))
         builder.Connect(human_system.GetOutputPort("commands"), rec.get_input_port(0))
         names = vehicles.health_names() if scenario.vehicles == "hardware" else None
-        lv = builder.AddNamedSystem("live_view", LiveView(params, view, readout, names))
+        enveloped = builder.HasSubsystemNamed("envelope")
+        lv = builder.AddNamedSystem("live_view", LiveView(params, view, readout, names,
+                                                          envelope=enveloped))
         builder.Connect(vehicles.GetOutputPort("true_state"), lv.get_input_port(0))
         builder.Connect(vehicles.GetOutputPort("cable_tensions"), lv.get_input_port(1))
         if names:
             builder.Connect(vehicles.GetOutputPort("link_health"), lv.get_input_port(2))
+        if enveloped:
+            builder.Connect(builder.GetSubsystemByName("envelope").GetOutputPort("active"),
+                            lv.GetInputPort("envelope"))
         parts["recorder"] = rec
 
     flight = build_diagram(scenario, gains, human=human, extras=extras)

@@ -22,6 +22,7 @@ from pydrake.systems.analysis import GetIntegrationSchemes, SimulatorConfig
 from .control.phases import PhaseSettings
 from .design.gains import FollowerGains, GainDesignSettings, LeaderModel
 from .model.floor import FloorContact
+from .control.envelope import EnvelopeSettings
 from .model.truth import TruthSettings
 from .model.hover import HoverInfeasibleError, hover_equilibrium
 from .pilot.human_input import Waypoint, waypoint_trajectory
@@ -165,6 +166,8 @@ class Scenario:
     follower_errors: str = "spin_invariant"
     # The person on the leader.
     pilot: PilotInput = field(default_factory=PilotInput)
+    # Limits on what the pilot may ask of the leader (control/envelope.py, docs/envelope.md).
+    envelope: EnvelopeSettings = field(default_factory=EnvelopeSettings)
     # Motion capture (rate, latency, noise).
     mocap: MocapSettings = field(default_factory=MocapSettings)
     # Rate at which the ground station sends attitude commands to every drone, Hz.
@@ -230,6 +233,10 @@ class Scenario:
         if self.thrust_map not in ("small_angle", "exact"):
             raise ScenarioError(f"thrust_map: expected 'small_angle' or 'exact', got "
                                 f"{self.thrust_map!r}")
+        try:
+            self.envelope.check("envelope")
+        except ValueError as e:
+            raise ScenarioError(str(e)) from None
         if self.follower_errors not in ("spin_invariant", "plain"):
             raise ScenarioError(f"follower_errors: expected 'spin_invariant' or 'plain', got "
                                 f"{self.follower_errors!r}")

@@ -6,6 +6,7 @@ zero when cable i hangs straight and the payload is level, 2 and 2 at worst.
 
 import numpy as np
 
+from ..control.envelope import LIMITS
 from ..control.phases import FLIGHT, PHASE_NAMES
 from ..model import dynamics
 from ..model.switches import JERK_FIELDS
@@ -79,8 +80,20 @@ def flight_metrics(layout, params, logs, info, floor_z=0.0):
             f"the payload's spin about its axis {np.round(axis, 6).tolist()} is "
             "uncontrollable (collinear attachment points) and excluded: Psi_R0 = 1 - a . R0 a"),
         **cable_metrics(t, modes, logs.get("cable_jerks")),
+        **envelope_metrics(logs.get("envelope")),
         **ground,
     )
+
+
+def envelope_metrics(log):
+    """envelope_active_s: {limit: seconds the envelope limited the leader's command by it}
+    (control/envelope.py), from its ``active`` log; None without an envelope."""
+    if log is None:
+        return dict(envelope_active_s=None)
+    t, flags = log
+    dt = np.diff(t, append=t[-1]) if len(t) else np.zeros(0)
+    return dict(envelope_active_s={name: float(np.sum(dt[flags[:, k] > 0.5]))
+                                   for k, name in enumerate(LIMITS)})
 
 
 def cable_metrics(t, modes, jerks):

@@ -18,6 +18,7 @@ from pydrake.systems.primitives import LogVectorOutput, Multiplexer, ZeroOrderHo
 
 from ..control.loop import connect_followers
 from ..control.phases import FlightPhases, floor_start_state
+from ..control.envelope import Envelope
 from ..pilot.human_input import make_human_input, pilot_land_time
 from .monitors import CrashMonitor
 from .progress import Progress
@@ -57,7 +58,20 @@ def assemble_flight(scenario, params, gains, vehicles, hardware=False, human=Non
     mux = builder.AddNamedSystem("commands", Multiplexer([4] * n))
     human = builder.AddSystem(human or make_human_input(scenario, params))
     builder.Connect(vehicles.GetOutputPort("measured_state"), human.GetInputPort("measured_state"))
-    builder.Connect(human.GetOutputPort("commands"), mux.get_input_port(0))
+    envelope = None
+    if scenario.envelope.enabled:
+        # Between the pilot and the leader, remembering what was sent at the instants the
+        # link samples (compiled vehicles: at the frame; else compute_delay_s after it).
+        compiled = vehicles.HasOutputPort("applied_commands")
+        envelope = builder.AddNamedSystem("envelope", Envelope(
+            params, scenario.envelope, 1.0 / scenario.command_rate_hz,
+            0.0 if compiled else scenario.compute_delay_s))
+        builder.Connect(human.GetOutputPort("commands"), envelope.GetInputPort("commands"))
+        builder.Connect(vehicles.GetOutputPort("measured_state"),
+                        envelope.GetInputPort("measured_state"))
+        builder.Connect(envelope.GetOutputPort("commands"), mux.get_input_port(0))
+    else:
+        builder.Connect(human.GetOutputPort("commands"), mux.get_input_port(0))
     connect_followers(builder, params, gains, vehicles.GetOutputPort("measured_state"), mux,
                       scenario.thrust_map, scenario.pac_cac)
     commands = mux
@@ -73,6 +87,8 @@ def assemble_flight(scenario, params, gains, vehicles, hardware=False, human=Non
                         phases.GetInputPort("measured_state"))
         builder.Connect(vehicles.GetOutputPort("cable_stretch"), phases.GetInputPort("cable_stretch"))
         builder.Connect(mux.get_output_port(), phases.GetInputPort("flight_commands"))
+        if envelope is not None:
+            builder.Connect(phases.GetOutputPort("phase"), envelope.GetInputPort("phase"))
         if human.HasInputPort("pilot_clock"):
             builder.Connect(phases.GetOutputPort("pilot_clock"), human.GetInputPort("pilot_clock"))
         if human.HasOutputPort("phase_request"):          # a person's buttons or keys
@@ -106,6 +122,8 @@ def assemble_flight(scenario, params, gains, vehicles, hardware=False, human=Non
     )
     if phases is not None:
         loggers["phase"] = LogVectorOutput(phases.GetOutputPort("phase"), builder, period)
+    if envelope is not None:
+        loggers["envelope"] = LogVectorOutput(envelope.GetOutputPort("active"), builder, period)
     # Cable modes and jerks, where the vehicles have them (hybrid cables).
     for name in ("cable_taut", "cable_jerks"):
         if vehicles.HasOutputPort(name):

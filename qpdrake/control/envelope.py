@@ -1,0 +1,210 @@
+"""Envelope protection: limits on what the person (or the pilot model) may ask of the leader.
+
+The leader's command [roll_d, pitch_d, yaw_d (rad), thrust_d (N)] passes through
+``Envelope`` on its way to the drones, whoever made it (gamepad, keyboard, pilot model,
+a recorded flight). Inside the envelope it passes untouched, bit for bit; outside, it is
+limited continuously, so a person pushing against a limit feels it fade rather than hit a
+wall (docs/envelope.md gives the limits and the analysis behind them):
+
+- lean: the thrust axis's tilt asked, at most ``max_lean_deg`` and at most the lean of
+  ``max_accel_mps2`` (atan(a / g)); the lean vector is scaled, its direction kept;
+- lean rate: at most ``max_lean_rate_deg_s`` between two commands (a stick slammed from
+  one side to the other is spread over a few frames);
+- speed: above ``fade_from`` of ``max_speed_mps`` (the horizontal speed of the whole
+  mechanism's centre of mass, from the measured state: the payload's own speed swings with
+  its cables, and feeding that swing back to the leader would excite it) the part of the
+  lean that would speed it up fades, to nothing at the limit; beyond it the envelope leans
+  back, asking ``brake_rate`` times the excess as a deceleration;
+- climb and sink: the same on the vertical thrust, against ``max_climb_mps`` and
+  ``max_sink_mps``.
+
+The output is fed through (the command of this frame, limited against the last one sent,
+kept in discrete state), so protection adds no delay.
+"""
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from pydrake.systems.framework import BasicVector, LeafSystem
+
+from ..model import dynamics
+from ..model.hover import hover_equilibrium
+from ..model.state import StateLayout
+from .phases import FLIGHT
+
+# Which limit acted on a command (the ``active`` output's entries).
+LIMITS = ("lean", "lean_rate", "speed", "climb")
+
+
+@dataclass
+class EnvelopeSettings:
+    """Limits on the leader's commands (docs/envelope.md); inside them commands pass as they
+    are."""
+
+    # False: no protection, the pilot's commands reach the leader as they are.
+    enabled: bool = True
+    # Largest lean (tilt of the thrust axis) the leader is asked for, deg.
+    max_lean_deg: float = 8.0
+    # Fastest change of the lean asked between commands, deg/s.
+    max_lean_rate_deg_s: float = 300.0
+    # Largest horizontal acceleration asked, m/s^2 (caps the lean at atan(a / g)).
+    max_accel_mps2: float = 1.5
+    # Largest horizontal speed of the payload, m/s.
+    max_speed_mps: float = 1.2
+    # Largest climb and sink rates of the payload, m/s.
+    max_climb_mps: float = 0.6
+    max_sink_mps: float = 0.6
+    # Where the fading starts, as a fraction of each speed limit, in (0, 1).
+    fade_from: float = 0.8
+    # Beyond a speed limit, the deceleration asked per m/s of excess, 1/s.
+    brake_rate: float = 2.0
+
+    def check(self, where="envelope"):
+        """Raise ValueError naming the field when a value is out of range; returns self."""
+        for name in ("max_lean_deg", "max_lean_rate_deg_s", "max_accel_mps2", "max_speed_mps",
+                     "max_climb_mps", "max_sink_mps", "brake_rate"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ValueError(f"{where}.{name}: must be a positive number, got {v!r}")
+        if not 0 < self.max_lean_deg < 45:
+            raise ValueError(f"{where}.max_lean_deg: must be in (0, 45) deg, got "
+                             f"{self.max_lean_deg!r}")
+        if not 0 < self.fade_from < 1:
+            raise ValueError(f"{where}.fade_from: must be in (0, 1), got {self.fade_from!r}")
+        return self
+
+    def lean_limit(self, g=9.81):
+        """The lean actually allowed, rad: the smaller of max_lean_deg and atan(a_max / g)."""
+        return min(math.radians(self.max_lean_deg), math.atan(self.max_accel_mps2 / g))
+
+
+def _fade(speed, limit, fade_from):
+    """1 below fade_from x limit, falling linearly to 0 at the limit, 0 beyond."""
+    start = fade_from * limit
+    if speed <= start:
+        return 1.0
+    return max(0.0, (limit - speed) / (limit - start))
+
+
+def limit_command(cmd, previous, v, settings, hover_thrust, dt, g=9.81):
+    """(limited [roll, pitch, yaw, thrust], which LIMITS acted (4 floats, 0 or 1)) for the
+    leader's command ``cmd`` given the last command sent ``previous`` and the mechanism's
+    centre-of-mass velocity v (m/s, world); hover_thrust (N) the leader's, dt (s) the command period.
+    A command inside every limit comes back as the same floats."""
+    roll, pitch, yaw, thrust = (float(c) for c in cmd)
+    active = [0.0, 0.0, 0.0, 0.0]
+    new_roll, new_pitch, new_thrust = roll, pitch, thrust
+    # Speed: the horizontal acceleration asked, in the command's yaw frame, is about
+    # g (pitch, -roll); its part along the payload's motion fades near the limit.
+    c, s = math.cos(yaw), math.sin(yaw)
+    vx, vy = c * v[0] + s * v[1], -s * v[0] + c * v[1]
+    speed = math.hypot(vx, vy)
+    limit = settings.max_speed_mps
+    if speed > settings.fade_from * limit:
+        ux, uy = vx / speed, vy / speed
+        ax, ay = g * pitch, -g * roll
+        along = ax * ux + ay * uy
+        target = along * _fade(speed, limit, settings.fade_from) if along > 0 else along
+        if speed > limit:
+            target -= settings.brake_rate * (speed - limit)
+        if target != along:
+            ax, ay = ax + (target - along) * ux, ay + (target - along) * uy
+            new_roll, new_pitch = -ay / g, ax / g
+            active[2] = 1.0
+    # Lean: scaled, direction kept.
+    lean = math.hypot(new_roll, new_pitch)
+    most = settings.lean_limit(g)
+    if lean > most:
+        new_roll, new_pitch = new_roll * most / lean, new_pitch * most / lean
+        active[0] = 1.0
+    # Lean rate against the last command sent.
+    if previous is not None:
+        dr, dp = new_roll - previous[0], new_pitch - previous[1]
+        step = math.hypot(dr, dp)
+        most = math.radians(settings.max_lean_rate_deg_s) * dt
+        if step > most:
+            new_roll, new_pitch = previous[0] + dr * most / step, previous[1] + dp * most / step
+            active[1] = 1.0
+    # Climb and sink: the vertical thrust above (below) hover fades near the limits.
+    tilt = math.cos(roll) * math.cos(pitch)
+    excess = thrust * tilt - hover_thrust
+    vz = float(v[2])
+    target = excess
+    if vz > settings.fade_from * settings.max_climb_mps:
+        if excess > 0:
+            target = excess * _fade(vz, settings.max_climb_mps, settings.fade_from)
+        if vz > settings.max_climb_mps:
+            target -= hover_thrust / g * settings.brake_rate * (vz - settings.max_climb_mps)
+    elif -vz > settings.fade_from * settings.max_sink_mps:
+        if excess < 0:
+            target = excess * _fade(-vz, settings.max_sink_mps, settings.fade_from)
+        if -vz > settings.max_sink_mps:
+            target += hover_thrust / g * settings.brake_rate * (-vz - settings.max_sink_mps)
+    if target != excess:
+        new_thrust = thrust + (target - excess) / tilt
+        active[3] = 1.0
+    if not any(active):
+        return (roll, pitch, yaw, thrust), active
+    return (new_roll, new_pitch, yaw, new_thrust), active
+
+
+class Envelope(LeafSystem):
+    """The leader's command limited to the envelope (module docstring).
+
+    Input ``commands`` (4): [roll_d, pitch_d, yaw_d (rad), thrust_d (N)] from the pilot;
+    input ``measured_state`` (plant layout, quad attitudes): the centre of mass's velocity
+    is read from it.
+    Optional input ``phase`` (1, control.phases): outside the flight phase FlightPhases flies
+    the leader itself and the pilot's command goes nowhere, so it passes unlimited and
+    nothing is reported acting. Output ``commands`` (4): the same, limited; output
+    ``active`` (4, LIMITS order): 1 where that limit acted on the last command sent, for the
+    live readout and the metrics.
+    ``period`` (s) and ``offset`` (s): when the drones' link samples the commands, so the
+    last command sent is remembered at exactly those instants.
+    """
+
+    def __init__(self, params, settings, period, offset=0.0):
+        super().__init__()
+        self.settings = settings.check()
+        self.period = float(period)
+        self.hover = float(hover_equilibrium(params, check_thrust_limits=False).thrusts[0])
+        self.layout = StateLayout(params.n, quad_attitudes=True)
+        layout = self.layout
+        self._p = params.arrays()
+        self._mass = self._p["m0"] + self._p["m"].sum()
+        self._cmd = self.DeclareVectorInputPort("commands", 4)
+        self._state = self.DeclareVectorInputPort("measured_state", layout.size)
+        self._phase = self.DeclareVectorInputPort("phase", 1).get_index()
+        # The last command sent (4) and whether it was limited (1: 0 none yet, 1 since).
+        self._sent = self.DeclareDiscreteState(BasicVector(np.zeros(4)))
+        self._started = self.DeclareDiscreteState(BasicVector(np.zeros(1)))
+        self._flags = self.DeclareDiscreteState(BasicVector(np.zeros(len(LIMITS))))
+        self.DeclarePeriodicDiscreteUpdateEvent(self.period, float(offset), self._update)
+        self.DeclareVectorOutputPort("commands", 4, self._calc_commands)
+        self.DeclareStateOutputPort("active", self._flags)
+
+    def velocity(self, x):
+        """The centre of mass's velocity (m/s, world, 3) of the mechanism in state x."""
+        st = self.layout.unpack(np.asarray(x, float))
+        vq = dynamics.quad_velocities(self._p, st)
+        return (self._p["m0"] * st.v0 + self._p["m"] @ vq) / self._mass
+
+    def _limited(self, context):
+        phase = self.EvalVectorInput(context, self._phase)
+        if phase is not None and round(phase.GetAtIndex(0)) != FLIGHT:
+            return tuple(float(c) for c in self._cmd.Eval(context)), [0.0] * len(LIMITS)
+        started = context.get_discrete_state(self._started).GetAtIndex(0) > 0.5
+        previous = context.get_discrete_state(self._sent).get_value() if started else None
+        v = self.velocity(self._state.Eval(context))
+        return limit_command(self._cmd.Eval(context), previous, v, self.settings, self.hover,
+                             self.period)
+
+    def _calc_commands(self, context, output):
+        output.SetFromVector(np.asarray(self._limited(context)[0], float))
+
+    def _update(self, context, discrete_state):
+        cmd, active = self._limited(context)
+        discrete_state.get_mutable_vector(self._sent).SetFromVector(np.asarray(cmd, float))
+        discrete_state.get_mutable_vector(self._started).SetFromVector([1.0])
+        discrete_state.get_mutable_vector(self._flags).SetFromVector(np.asarray(active))
