@@ -52,9 +52,11 @@ def _dask(spec, out, workers):
 
 
 def throughput(samples):
+    from qpdrake.scenario import load_scenario
     spec = load_sweep(DEFAULT_SWEEP_FILE, "rod_robustness", f"{{samples: {samples}}}")
-    print(f"rod_robustness, {spec.size} flights of {SCENARIO} (20 s each), "
-          f"{os.cpu_count()} CPUs")
+    duration = load_scenario(DEFAULT_SCENARIO_FILE, SCENARIO).simulation.duration
+    print(f"rod_robustness, {spec.size} flights of {SCENARIO} ({duration:g} s each), "
+          f"{os.cpu_count()} CPUs; Dask's times include starting its cluster")
     results = {}
     with tempfile.TemporaryDirectory() as tmp:
         wall, serial_rows = _serial(spec, os.path.join(tmp, "serial"))
