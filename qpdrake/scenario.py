@@ -24,6 +24,7 @@ from .design.gains import FollowerGains, GainDesignSettings, LeaderModel
 from .model.floor import FloorContact
 from .control.envelope import EnvelopeSettings
 from .model.truth import TruthSettings
+from .model.yaml_files import check_fields
 from .model.hover import HoverInfeasibleError, hover_equilibrium
 from .pilot.human_input import Waypoint, waypoint_trajectory
 from .link.mavwire import LinkConfigError
@@ -367,54 +368,6 @@ def _yaml_error(e, where):
     return ScenarioError(f"{where}: {e}")
 
 
-def check_fields(data, schema, path=""):
-    """Walk raw YAML data against a dataclass schema; raise ScenarioError naming the field.
-
-    Drake's typed loader reports an unknown field or a bad number without saying
-    where it sits; this finds it first and says e.g. ``leader.dampin``.
-    """
-    if data is None:
-        return
-    origin = typing.get_origin(schema)
-    args = typing.get_args(schema)
-    if origin is typing.Union:   # Optional[X]
-        inner = [a for a in args if a is not type(None)]
-        return check_fields(data, inner[0], path)
-    if dataclasses.is_dataclass(schema) or hasattr(schema, "__fields__"):
-        if not isinstance(data, dict):
-            raise ScenarioError(f"{path or 'scenario'}: expected a mapping of fields, got {data!r}")
-        # Drake's own config structs (SimulatorConfig) list their fields in __fields__.
-        hints = (typing.get_type_hints(schema) if dataclasses.is_dataclass(schema)
-                 else {f.name: f.type for f in schema.__fields__})
-        for key, value in data.items():
-            where = f"{path}.{key}" if path else str(key)
-            if key not in hints:
-                raise ScenarioError(f"{where}: unknown field (known: {', '.join(hints)})")
-            check_fields(value, hints[key], where)
-        return
-    if origin is list:
-        if not isinstance(data, list):
-            raise ScenarioError(f"{path}: expected a list, got {data!r}")
-        for k, item in enumerate(data):
-            check_fields(item, args[0] if args else typing.Any, f"{path}[{k}]")
-        return
-    if schema is float or schema is int:
-        if isinstance(data, str):
-            # YAML 1.1 reads "1e-5" (no decimal point) as text; Drake's loader accepts it.
-            try:
-                data = float(data)
-            except ValueError:
-                raise ScenarioError(f"{path}: expected a number, got {data!r}") from None
-        if isinstance(data, bool) or not isinstance(data, (int, float)):
-            raise ScenarioError(f"{path}: expected a number, got {data!r}")
-        if schema is int and isinstance(data, float) and not data.is_integer():
-            raise ScenarioError(f"{path}: expected a whole number, got {data!r}")
-    elif schema is bool and not isinstance(data, bool):
-        raise ScenarioError(f"{path}: expected true or false, got {data!r}")
-    elif schema is str and not isinstance(data, str):
-        raise ScenarioError(f"{path}: expected text, got {data!r}")
-
-
 def load_scenario(scenario_file=None, scenario_name=None, scenario_text=None):
     """Load a named scenario, apply YAML overrides, validate; errors say where. A name
     without a file names one of the shipped scenarios (DEFAULT_SCENARIO_FILE)."""
@@ -436,7 +389,7 @@ def load_scenario(scenario_file=None, scenario_name=None, scenario_text=None):
                 raise ScenarioError(f"--scenario_name: {scenario_name!r} is not in "
                                     f"{scenario_file} (it has {', '.join(names) or 'none'})")
             raw = raw[scenario_name]
-        check_fields(raw, Scenario, "")
+        check_fields(raw, Scenario, "", ScenarioError)
         try:
             scenario = yaml_load_typed(schema=Scenario, filename=scenario_file,
                                        child_name=scenario_name, defaults=scenario)
@@ -448,7 +401,7 @@ def load_scenario(scenario_file=None, scenario_name=None, scenario_text=None):
         except RuntimeError as e:
             raise ScenarioError(f"--scenario_text: not valid YAML: {e}") from None
         try:
-            check_fields(raw, Scenario, "")
+            check_fields(raw, Scenario, "", ScenarioError)
         except ScenarioError as e:
             raise ScenarioError(f"--scenario_text: {e}") from None
         try:

@@ -145,7 +145,7 @@ def _roll_rate(logs, layout):
     return t, X[:, layout["Omega0"].start]
 
 
-@pytest.mark.parametrize("drag_scale", [0.0, 1.0])
+@pytest.mark.parametrize("drag_scale", [pytest.param(0.0, marks=pytest.mark.slow), 1.0])
 def test_rod_hovers_ten_minutes_after_its_square_spinning(drag_scale):
     """The square, then 9.5 minutes of hover, the rod started spinning at 0.6 deg/s about
     its axis (the rate the issue saw after a square): it never crashes. The square's
@@ -175,6 +175,7 @@ def test_rod_hovers_ten_minutes_after_its_square_spinning(drag_scale):
             assert rate[k] == pytest.approx(w40 * np.exp(-(t[k] - 40.0) / tau), rel=0.05)
 
 
+@pytest.mark.slow
 def test_plain_errors_lose_the_spinning_rod():
     """The same ten minutes on the paper's plain errors, in a vacuum: once the spin has
     turned the rod far enough, it reaches the follower and the loop diverges (the issue's
