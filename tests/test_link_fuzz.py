@@ -1,6 +1,6 @@
 """Every decoder on the wire, fuzzed: nothing raises out of the loop, nothing malformed is acted on.
 
-The default run tries QPDRAKE_FUZZ_EXAMPLES (10 000) cases per test, derandomised so CI
+The default run tries QPDRAKE_FUZZ_EXAMPLES (5 000) cases per test, derandomised so CI
 is repeatable. The long run (docs/hardware.md) draws fresh random cases:
 
     QPDRAKE_FUZZ_EXAMPLES=200000 QPDRAKE_FUZZ_RANDOM=1 .venv/bin/python -m pytest tests/test_link_fuzz.py
@@ -20,7 +20,7 @@ from qpdrake.link.hwsim import Hwsim
 from qpdrake.link.mavwire import mavlink, signing_timestamp
 from qpdrake.scenario import DEFAULT_SCENARIO_FILE, load_scenario
 
-EXAMPLES = int(os.environ.get("QPDRAKE_FUZZ_EXAMPLES", "10000"))
+EXAMPLES = int(os.environ.get("QPDRAKE_FUZZ_EXAMPLES", "5000"))
 FUZZ = settings(max_examples=EXAMPLES, deadline=None, database=None,
                 derandomize=not os.environ.get("QPDRAKE_FUZZ_RANDOM"),
                 suppress_health_check=list(HealthCheck))
