@@ -215,3 +215,23 @@ def test_the_live_readout_names_the_limits_acting():
     from pydrake.systems.analysis import Simulator
     Simulator(view, context).AdvanceTo(0.6)           # readouts at 0 and 0.5 s
     assert stream.getvalue().count("envelope: SPEED CLIMB") == 2
+
+
+def test_the_centre_of_mass_velocity_is_the_plants_own_kinematics():
+    """Envelope.velocity (a compiled scalar loop over the state vector) against the
+    momentum summed from dynamics.quad_velocities, at random states of n = 2, 3, 5."""
+    from helpers import hoverable_asymmetric_system, random_state
+    from qpdrake.control.envelope import Envelope
+    from qpdrake.model import dynamics
+    rng = np.random.default_rng(4)
+    for n in (2, 3, 5):
+        params = hoverable_asymmetric_system(n, seed=n)
+        env = Envelope(params, S, 0.01)
+        p = params.arrays()
+        for _ in range(5):
+            st = random_state(rng, n)
+            x = env.layout.pack(st)
+            st = env.layout.unpack(x)
+            want = (p["m0"] * st.v0 + p["m"] @ dynamics.quad_velocities(p, st)) / (
+                p["m0"] + p["m"].sum())
+            np.testing.assert_allclose(env.velocity(x), want, rtol=0, atol=1e-12)

@@ -28,7 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 from pydrake.systems.framework import BasicVector, LeafSystem
 
-from ..model import dynamics
+from ..model import jit
 from ..model.hover import hover_equilibrium
 from ..model.state import StateLayout
 from .phases import FLIGHT
@@ -149,6 +149,36 @@ def limit_command(cmd, previous, v, settings, hover_thrust, dt, g=9.81):
     return (new_roll, new_pitch, yaw, new_thrust), active
 
 
+def com_velocity(x, n, m0, quad_mass, m_l, m_rho, out):
+    """out (3) = the centre of mass's velocity (m/s, world) of the mechanism in state x
+    (StateLayout with quad attitudes): its momentum over its mass, with sum m_i x_i' =
+    M_q v0 + R0 (Omega0 x sum m_i rho_i) - sum m_i l_i omega_i x q_i (as
+    dynamics.quad_velocities, summed). m_l (n): m_i l_i; m_rho (3): sum m_i rho_i. A scalar
+    loop, compiled (it runs every frame)."""
+    iq0, iv0 = 3 + 3 * n, 7 + 7 * n
+    w, a, b, c = x[iq0], x[iq0 + 1], x[iq0 + 2], x[iq0 + 3]
+    inv = 1.0 / math.sqrt(w * w + a * a + b * b + c * c)
+    w, a, b, c = w * inv, a * inv, b * inv, c * inv
+    Wx, Wy, Wz = x[iv0 + 3], x[iv0 + 4], x[iv0 + 5]
+    tx = Wy * m_rho[2] - Wz * m_rho[1]
+    ty = Wz * m_rho[0] - Wx * m_rho[2]
+    tz = Wx * m_rho[1] - Wy * m_rho[0]
+    px = (1 - 2 * (b * b + c * c)) * tx + 2 * (a * b - w * c) * ty + 2 * (a * c + w * b) * tz
+    py = 2 * (a * b + w * c) * tx + (1 - 2 * (a * a + c * c)) * ty + 2 * (b * c - w * a) * tz
+    pz = 2 * (a * c - w * b) * tx + 2 * (b * c + w * a) * ty + (1 - 2 * (a * a + b * b)) * tz
+    total = m0 + quad_mass
+    px, py, pz = px + total * x[iv0], py + total * x[iv0 + 1], pz + total * x[iv0 + 2]
+    for i in range(n):
+        qx, qy, qz = x[3 + 3 * i], x[4 + 3 * i], x[5 + 3 * i]
+        k = m_l[i] / math.sqrt(qx * qx + qy * qy + qz * qz)
+        j = iv0 + 6 + 3 * i
+        ox, oy, oz = x[j], x[j + 1], x[j + 2]
+        px -= k * (oy * qz - oz * qy)
+        py -= k * (oz * qx - ox * qz)
+        pz -= k * (ox * qy - oy * qx)
+    out[0], out[1], out[2] = px / total, py / total, pz / total
+
+
 class Envelope(LeafSystem):
     """The leader's command limited to the envelope (module docstring).
 
@@ -171,8 +201,17 @@ class Envelope(LeafSystem):
         self.hover = float(hover_equilibrium(params, check_thrust_limits=False).thrusts[0])
         self.layout = StateLayout(params.n, quad_attitudes=True)
         layout = self.layout
-        self._p = params.arrays()
-        self._mass = self._p["m0"] + self._p["m"].sum()
+        p = params.arrays()
+        self._p = p
+        self._mass = p["m0"] + p["m"].sum()
+        # For the centre of mass's velocity straight from the state vector (velocity()),
+        # compiled now, never in the first frame of a realtime flight.
+        self.n = params.n
+        self._com_args = (float(p["m0"]), float(p["m"].sum()),
+                          np.ascontiguousarray(p["m"] * p["l"]),
+                          np.ascontiguousarray(p["m"] @ p["rho"]))
+        self._com = jit.compiled(com_velocity)
+        self._memo = (None, None)     # (key, result): the output's value reused by the update
         self._cmd = self.DeclareVectorInputPort("commands", 4)
         self._state = self.DeclareVectorInputPort("measured_state", layout.size)
         self._phase = self.DeclareVectorInputPort("phase", 1).get_index()
@@ -186,19 +225,26 @@ class Envelope(LeafSystem):
 
     def velocity(self, x):
         """The centre of mass's velocity (m/s, world, 3) of the mechanism in state x."""
-        st = self.layout.unpack(np.asarray(x, float))
-        vq = dynamics.quad_velocities(self._p, st)
-        return (self._p["m0"] * st.v0 + self._p["m"] @ vq) / self._mass
+        out = np.empty(3)
+        self._com(np.ascontiguousarray(x, float), self.n, *self._com_args, out)
+        return out
 
     def _limited(self, context):
         phase = self.EvalVectorInput(context, self._phase)
+        cmd = self._cmd.Eval(context)
         if phase is not None and round(phase.GetAtIndex(0)) != FLIGHT:
-            return tuple(float(c) for c in self._cmd.Eval(context)), [0.0] * len(LIMITS)
+            return tuple(float(c) for c in cmd), [0.0] * len(LIMITS)
         started = context.get_discrete_state(self._started).GetAtIndex(0) > 0.5
         previous = context.get_discrete_state(self._sent).get_value() if started else None
-        v = self.velocity(self._state.Eval(context))
-        return limit_command(self._cmd.Eval(context), previous, v, self.settings, self.hover,
-                             self.period)
+        x = self._state.Eval(context)
+        # The link reads the output and the update remembers it at the same instant, from
+        # the same inputs: compute it once.
+        key = (context.get_time(), cmd.tobytes(), x.tobytes(),
+               None if previous is None else previous.tobytes())
+        if self._memo[0] != key:
+            self._memo = (key, limit_command(cmd, previous, self.velocity(x), self.settings,
+                                             self.hover, self.period))
+        return self._memo[1]
 
     def _calc_commands(self, context, output):
         output.SetFromVector(np.asarray(self._limited(context)[0], float))
