@@ -202,8 +202,6 @@ class Envelope(LeafSystem):
         self.layout = StateLayout(params.n, quad_attitudes=True)
         layout = self.layout
         p = params.arrays()
-        self._p = p
-        self._mass = p["m0"] + p["m"].sum()
         # For the centre of mass's velocity straight from the state vector (velocity()),
         # compiled now, never in the first frame of a realtime flight.
         self.n = params.n
