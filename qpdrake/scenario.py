@@ -236,6 +236,7 @@ class Scenario:
                                 f"{self.thrust_map!r}")
         try:
             self.envelope.check("envelope")
+            self.gain_design.check("gain_design")
         except ValueError as e:
             raise ScenarioError(str(e)) from None
         if self.follower_errors not in ("spin_invariant", "plain"):

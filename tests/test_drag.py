@@ -87,18 +87,23 @@ def test_bad_wind_fields_are_named(field, value, named):
         load_scenario(scenario_name="two_quad_rod_airborne", scenario_text=text)
 
 
-def _cable_tilt_y(flight_states, layout, n):
-    """Mean over the samples of the cables' lean towards +y (rad), from the true state."""
+def _cable_tilt_y(flight_states, layout, n, tensions=None):
+    """Mean over the samples of the cables' lean towards +y (rad), from the true state; with
+    ``tensions`` (samples x n, N), the lean of the cables' resultant pull on the payload."""
     q = flight_states[:, layout["q"]].reshape(len(flight_states), n, 3)
-    return np.mean(np.arctan2(q[:, :, 1], -q[:, :, 2]))
+    if tensions is None:
+        return np.mean(np.arctan2(q[:, :, 1], -q[:, :, 2]))
+    pull = np.einsum("ki,kij->kj", tensions, q)
+    return np.mean(np.arctan2(pull[:, 1], -pull[:, 2]))
 
 
 @pytest.mark.parametrize("engine", ["compiled", "drake"])
 def test_steady_wind_leans_the_cables_by_the_payloads_drag(engine):
     """A steady 1.5 m/s side wind on the hovering rod: once still, the cables carry the
-    payload's weight and its drag, so they lean downwind by atan(F_drag / m0 g), with
-    F_drag = (c_lin + c_quad w) w from the payload's own coefficients. The design, and so
-    the gains, are the same as in still air."""
+    payload's weight and its drag, so their resultant pull leans downwind by
+    atan(F_drag / m0 g), with F_drag = (c_lin + c_quad w) w from the payload's own
+    coefficients (each cable's own lean depends on how the gains share the load). The
+    design, and so the gains, are the same as in still air."""
     from qpdrake.flight import build_diagram, fly
     wind = 1.5
     text = (f"{{simulation: {{duration: 25.0, engine: {engine}}}, pilot: {{waypoints: []}}, "
@@ -114,7 +119,19 @@ def test_steady_wind_leans_the_cables_by_the_payloads_drag(engine):
     late = X[t > 20.0]
     layout, p = flight.layout, scenario.system.build()
     c = np.array(p.payload.drag.vector()).reshape(4, 3)
-    force = (c[0, 1] + c[1, 1] * wind) * wind
-    want = np.arctan2(force, p.payload.mass * p.gravity)
+    # The payload's drag by the law, per body axis, on its true attitude (the gains let the
+    # strip turn a little in the wind, which changes what it shows the air).
+    air = np.array([0.0, -wind, 0.0])                   # the air's velocity past the payload
+    force = []
+    for x in late:
+        R0 = layout.unpack(x).R0
+        b = R0.T @ air
+        force.append(R0 @ (-(c[0] + c[1] * np.abs(b)) * b))
+    force = np.mean(force, axis=0)
+    want = np.arctan2(force[1], p.payload.mass * p.gravity - force[2])
     assert np.degrees(want) > 1.0                       # a lean worth measuring
-    assert _cable_tilt_y(late, layout, 2) == pytest.approx(want, rel=0.1)
+    nominal = (c[0, 1] + c[1, 1] * wind) * wind          # the strip square to the wind
+    assert force[1] == pytest.approx(nominal, rel=0.2)
+    t_tension, tension = logs["tension"]
+    assert len(t_tension) == len(t)
+    assert _cable_tilt_y(late, layout, 2, tension[t > 20.0]) == pytest.approx(want, rel=0.02)

@@ -158,19 +158,20 @@ def test_the_aggressive_square_flies(tmp_path, engine):
 
 
 def test_full_stick_crashes_without_the_envelope_and_flies_with_it(tmp_path):
-    """Full stick for 1.2 s a side (10 deg of lean): the payload reaches 2.3 m/s and the
-    follower loses it; with the envelope the lean stays within 8 deg and the speed of the
-    centre of mass within 30 % of its 1.2 m/s limit, and the square flies."""
+    """Full stick for 1.2 s a side (10 deg of lean): the mechanism reaches 2.3 m/s and the
+    follower loses it; with the rod's envelope (paper.yaml) the lean stays within its limit
+    and the speed of the centre of mass within 30 % of its limit, and the square flies."""
+    limits = load_scenario(scenario_name="two_quad_rod_airborne").envelope
     path = _stick_square(str(tmp_path / "full.csv"), 1.0)
     flight, logs, info = _fly_sticks(path, False, "drake")
     assert info["crashed"]
     flight, logs, info = _fly_sticks(path, True, "drake")
     assert not info["crashed"], info["crash_reason"]
     # It overshoots (measured 1.46 m/s): the followers keep pushing the payload on for a
-    # moment after the leader eases off; still below the 1.8 m/s flown unprotected.
-    assert _com_speed(flight, logs).max() < 1.3 * S.max_speed_mps
+    # moment after the leader eases off; still below the 1.66 m/s flown unprotected.
+    assert _com_speed(flight, logs).max() < 1.3 * limits.max_speed_mps
     lean = np.hypot(logs["commands"][1][:, 0], logs["commands"][1][:, 1])
-    assert lean.max() <= S.lean_limit() + 1e-12
+    assert lean.max() <= limits.lean_limit() + 1e-12
     active = logs["envelope"][1]
     assert active[:, 0].any() and active[:, 2].any()    # lean and speed both acted
 
@@ -183,7 +184,7 @@ def test_the_pilot_model_is_protected_too():
     scenario = load_scenario(scenario_name="two_quad_rod_airborne", scenario_text=text)
     flight, logs, info = fly(scenario, progress=False)
     assert not info["crashed"], info["crash_reason"]
-    assert _com_speed(flight, logs).max() < 1.1 * S.max_speed_mps
+    assert _com_speed(flight, logs).max() < 1.1 * scenario.envelope.max_speed_mps
     assert logs["envelope"][1][:, 2].any()
     from qpdrake.sim.metrics import flight_metrics
     for name in ("two_quad_rod_airborne", "three_quad_triangle_airborne", "two_quad_rod",

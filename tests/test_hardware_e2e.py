@@ -107,11 +107,11 @@ def test_takes_off_from_the_floor_and_lands_on_it(tmp_path):
 # Slow (~25 s of realtime flight on a lossy link): run with -m slow before resolving.
 @pytest.mark.slow
 def test_twenty_percent_loss_and_50ms_jitter(tmp_path):
-    """Refined for a 90 ms delay (what this link adds), the loop does not crash; the loss is
-    on the health port; if the 100 ms pose watchdog fires (a run of four or five lost frames
-    on top of the jitter does it), the landing is controlled."""
-    text = link_text(str(tmp_path), PLAN_S, hwsim="loss: 0.2, jitter_s: 0.05",
-                     top="gain_design: {design_delay_s: 0.09}")
+    """With the default (robust) gains the loop does not crash; the loss is on the health
+    port; if the 100 ms pose watchdog fires (a run of four or five lost frames on top of the
+    jitter does it), the landing is controlled. The single-model gains refined for 30 ms
+    went unstable on this link."""
+    text = link_text(str(tmp_path), PLAN_S, hwsim="loss: 0.2, jitter_s: 0.05")
     f = fly(str(tmp_path), "two_quad_rod_airborne", text)
     assert not f.metrics["crashed"] and not f.hwsim["crashed"], f.hwsim["crash_reason"]
     assert f.hwsim["faults"]["dropped_out"] > 0.15 * f.metrics["link"]["datagrams_received"]

@@ -137,7 +137,7 @@ def test_short_flight_alike_on_both_engines():
         assert [p for _, p in seen[engine]] == list(PHASE_NAMES[1:]), (engine, seen[engine])
         landed[engine] = _bodies(flight, logs, -1)[1]
     for (ta, _), (tb, _) in zip(seen["compiled"], seen["drake"]):
-        assert abs(ta - tb) <= 0.05, seen
+        assert round(abs(ta - tb) / 0.01) <= 5, seen          # within five 10 ms frames
     np.testing.assert_allclose(landed["compiled"], landed["drake"], atol=0.01)
 
 

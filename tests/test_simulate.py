@@ -48,13 +48,15 @@ def triangle(tmp_path_factory):
 def test_in_air_the_errors_settle_to_a_small_lag_on_each_leg(name, tmp_path_factory):
     """With the air's drag (the default), a payload moving at a steady speed is pushed back
     by it, so between corners the errors settle to a small steady lag instead of to
-    nothing: still peaking at the corners, then below 20 % of the peak and 1 mrad."""
+    nothing: still peaking at the corners, then below 20 % of the peak and Psi_R 1.5e-3
+    (a 3 deg lag; the rod's, measured 1.1e-3, is the larger: the delay-robust default gains
+    hold its attitude more softly than the single-model design's 0.4e-3)."""
     run = _flown(name, tmp_path_factory)
     assert not run["metrics"]["crashed"]
     _check_corners(run, fraction=0.2)
     t, corners = run["t"], run["corners"]
     for c, end in zip(corners, corners[1:] + [t[-1]]):
-        assert run["psi_R"][(t >= c + 4.0) & (t < end)].max() < 1e-3
+        assert run["psi_R"][(t >= c + 4.0) & (t < end)].max() < 1.5e-3
 
 
 def _check_corners(run, fraction=0.1, peak_window=3.0, settle=4.0):
@@ -80,7 +82,9 @@ def test_two_quad_rod_flies_like_the_paper(rod):
     # (the leader holds the +e1 end, so follower minus leader is -0.60 m in e1).
     np.testing.assert_allclose(m["leader_follower_offset_m"][0], [-0.60, 0.0, 0.0], atol=0.05)
     assert "uncontrollable" in m["payload_error_note"]
-    _check_corners(rod)
+    # The strip settles to 10 % of each corner's peak in 4.0 s with the default (delay-robust)
+    # gains, 3.6 s with the single-model design; test_robust_gains.py holds the ratio to 1.25.
+    _check_corners(rod, settle=4.5)
     for name in ("metrics.json", "trajectory.npz", "positions.png", "errors.png",
                  "attitudes.png", "path3d.png", "tensions.png", "diagram.dot",
                  "scenario.yaml"):

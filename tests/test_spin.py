@@ -124,7 +124,8 @@ def test_the_closed_loop_stays_hurwitz_however_far_the_rod_has_spun():
     """Linearized about hover with the rod spun by 0..180 deg: with the spin-invariant
     errors every mode but the spin's own pair (its angle, neutral, and its rate, which the
     air alone damps) decays faster than e^(-0.1 t), with the level hover's eigenvalues to
-    0.1 %; with the plain errors the loop is unstable by 60 deg. (The stored
+    0.1 %; with the plain errors the loop is unstable by 90 deg (60 deg with
+    the single-model gains). (The stored
     quaternion's and cable vectors' normal directions decay at the stabilisation rate.)"""
     scenario, params, gains = _rod()
     level = np.sort_complex(_eigenvalues_at(scenario, params, gains, 0.0))
@@ -136,8 +137,8 @@ def test_the_closed_loop_stays_hurwitz_however_far_the_rod_has_spun():
         assert len(slow) == 2 and np.all(np.abs(slow) < 0.01), slow      # the spin's pair
         assert np.max(ev[ev.real <= -0.05].real) < -0.1
     plain = _rod("plain")
-    ev = _eigenvalues_at(*plain, np.radians(60.0))
-    assert np.max(ev.real) > 0.01, np.max(ev.real)
+    ev = _eigenvalues_at(*plain, np.radians(90.0))
+    assert np.max(ev.real) > 0.1, np.max(ev.real)
 
 
 def _roll_rate(logs, layout):
@@ -145,34 +146,51 @@ def _roll_rate(logs, layout):
     return t, X[:, layout["Omega0"].start]
 
 
+def _square_then_spinning_hover(errors, drag_scale, hover_s, spin_deg_s=0.6):
+    """The paper's square, then ``hover_s`` of hover from where it ended with the rod's spin
+    about its axis set to spin_deg_s (the rate the issue saw after a square). The spin is set
+    after the square because the square's gyroscopic coupling (the strip's J_yy - J_zz is as
+    large as its J_xx) changes any spin it starts with, differently for different gains.
+    The hover restarts the controllers' own state (PID integrals) from zero.
+    Returns (flight, logs, info) of the hover, and the rod's axis-direction error Psi_R at
+    the square's end (how level the hover starts)."""
+    text = f", truth: {{drag_scale: {drag_scale}}}"
+    scenario, params, gains = _rod(errors, text=text)
+    flight, logs, info = fly(scenario, gains=gains, progress=False)
+    assert not info["crashed"], info["crash_reason"]
+    st = flight.layout.unpack(logs["true_state"][1][-1])
+    st.Omega0 = st.Omega0 + np.array([np.radians(spin_deg_s), 0.0, 0.0])
+    hover, params, gains = _rod(errors, text=text + f", pilot: {{waypoints: []}}, "
+                                f"simulation: {{duration: {hover_s}}}")
+    np.testing.assert_allclose(hover.target, scenario.pilot.waypoints[-1].position)
+    return fly(hover, gains=gains, initial_state=st, progress=False), params
+
+
 @pytest.mark.parametrize("drag_scale", [pytest.param(0.0, marks=pytest.mark.slow), 1.0])
 def test_rod_hovers_ten_minutes_after_its_square_spinning(drag_scale):
-    """The square, then 9.5 minutes of hover, the rod started spinning at 0.6 deg/s about
-    its axis (the rate the issue saw after a square): it never crashes. The square's
-    gyroscopic coupling (the strip's J_yy - J_zz is as large as its J_xx) changes the spin,
-    so it is judged from the hover after it (t > 40 s): in a vacuum it goes on unchanged and
-    turns the rod past the 60 deg that used to lose it; in air it decays as the closed form
-    says, W(t) = W(40) e^(-(t - 40)/tau), tau = J_xx / c_rot (the quadratic term is
-    negligible at these rates)."""
-    scenario, params, gains = _rod(text=f", simulation: {{duration: 600.0}}, "
-                                   f"truth: {{drag_scale: {drag_scale}}}")
-    plant, st = _spun_hover(params, 0.0, spin_rate=np.radians(0.6))
-    st.x0 = np.asarray(scenario.target, float)
-    flight, logs, info = fly(scenario, gains=gains, initial_state=st, progress=False)
+    """The 32 s square, then 568 s of hover with the rod spinning at 0.6 deg/s about its
+    axis: it never crashes. In a vacuum the spin goes on unchanged and turns the rod far past
+    the 60 deg that used to lose it; in air it decays as the closed form says,
+    W(t) = W(0) e^(-t/tau), tau = J_xx / c_rot (the quadratic term is negligible at these
+    rates), judged from 10 s into the hover (the restart's transient)."""
+    (flight, logs, info), params = _square_then_spinning_hover("spin_invariant", drag_scale,
+                                                               568.0)
     assert not info["crashed"], info["crash_reason"]
-    assert info["duration_s"] == pytest.approx(600.0)
+    assert info["duration_s"] == pytest.approx(568.0)
     t, rate = _roll_rate(logs, flight.layout)
-    start, end = np.searchsorted(t, 40.0), len(t) - 1
-    w40 = rate[start]
-    assert abs(w40) > np.radians(0.1)                    # still spinning after the square
-    turned = np.trapezoid(rate[start:], t[start:])
+    start, end = np.searchsorted(t, 10.0), len(t) - 1
+    w10 = rate[start]
+    assert abs(w10) > np.radians(0.5)                    # still spinning after the restart
+    turned = np.trapezoid(rate, t)
+    print(f"drag x{drag_scale}: spin {np.degrees(w10):.3f} deg/s at 10 s, "
+          f"{np.degrees(rate[end]):.4f} deg/s at {t[end]:.0f} s, turned {np.degrees(turned):.0f} deg")
     if drag_scale == 0.0:
-        assert rate[end] == pytest.approx(w40, rel=0.02)
-        assert abs(np.degrees(turned)) > 90.0
+        assert rate[end] == pytest.approx(w10, rel=0.02)
+        assert abs(np.degrees(turned)) > 300.0
     else:
         tau = np.array(params.payload.inertia)[0, 0] / params.payload.drag.rotational_linear[0]
         for k in (np.searchsorted(t, 200.0), end):
-            assert rate[k] == pytest.approx(w40 * np.exp(-(t[k] - 40.0) / tau), rel=0.05)
+            assert rate[k] == pytest.approx(w10 * np.exp(-(t[k] - t[start]) / tau), rel=0.05)
 
 
 @pytest.mark.slow
@@ -180,9 +198,5 @@ def test_plain_errors_lose_the_spinning_rod():
     """The same ten minutes on the paper's plain errors, in a vacuum: once the spin has
     turned the rod far enough, it reaches the follower and the loop diverges (the issue's
     crash, 'cable slack')."""
-    scenario, params, gains = _rod("plain", text=", simulation: {duration: 600.0}, "
-                                   "truth: {drag_scale: 0.0}")
-    plant, st = _spun_hover(params, 0.0, spin_rate=np.radians(0.6))
-    st.x0 = np.asarray(scenario.target, float)
-    flight, logs, info = fly(scenario, gains=gains, initial_state=st, progress=False)
+    (flight, logs, info), _ = _square_then_spinning_hover("plain", 0.0, 568.0)
     assert info["crashed"] and "slack" in info["crash_reason"], info

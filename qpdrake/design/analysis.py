@@ -6,6 +6,7 @@ Drake at hover, removes the named uncontrollable modes (found on the vehicles al
 feedback can move them) and reports the rest.
 """
 
+import copy
 import dataclasses
 
 import numpy as np
@@ -17,6 +18,7 @@ from .full_loop import describe_modes, full_loop_names, linearize_closed_loop, l
 from .gains import FollowerGains, baseline_follower_gains, design_follower_gains
 from .linearize import analytic_design_model
 from .loop_design import design_on_full_loop
+from .robust_design import robust_design
 
 
 def _pairs(eigs):
@@ -31,6 +33,11 @@ def uncontrollable_spin_axis(params):
     return uncontrollable_rotation_axis(dec, dm.names)
 
 
+# Designs already made in this process, by everything they depend on: the robust design
+# takes 2-3 s, and a test run or a session of flights asks for the same gains many times.
+_DESIGNED = {}
+
+
 def resolve_gains(scenario, params):
     """The scenario's saved gains, or freshly designed ones, with the axis whose spin their
     errors leave out (FollowerGains.invariant_axis) taken from the mechanism.
@@ -38,7 +45,13 @@ def resolve_gains(scenario, params):
     Returns (gains, report): report is None for saved or baseline gains, else a
     dict with the design-model result and, when refined, the full-loop result.
     """
-    gains, report = _resolve_gains(scenario, params)
+    key = repr((params, scenario.gains, scenario.pac_cac, scenario.gain_design,
+                scenario.leader, scenario.thrust_map, list(scenario.target)))
+    if key not in _DESIGNED:
+        _DESIGNED[key] = _resolve_gains(scenario, params)
+        while len(_DESIGNED) > 32:
+            _DESIGNED.pop(next(iter(_DESIGNED)))
+    gains, report = copy.deepcopy(_DESIGNED[key])
     axis = (uncontrollable_spin_axis(params) if scenario.follower_errors == "spin_invariant"
             else np.zeros(3))
     return dataclasses.replace(gains, invariant_axis=axis.tolist()), report
@@ -50,19 +63,18 @@ def _resolve_gains(scenario, params):
     if params.n < 2 or not scenario.pac_cac:
         zero = np.zeros((3 * max(params.n - 1, 0), MinimalLayout(params.n).size))
         return FollowerGains.from_matrix(zero, params.n), None
-    settings = scenario.gain_design
+    settings = scenario.gain_design.check()
     if settings.method == "baseline":
         return baseline_follower_gains(params, settings), None
-    if settings.method != "structured_lqr":
-        raise ValueError("gain_design.method: expected 'structured_lqr' or 'baseline', got "
-                         f"{settings.method!r}")
     result = design_follower_gains(params, scenario.leader, settings)
     report = dict(design_model=dict(
         cost=result.cost, initial_cost=result.initial_cost, initialisation=result.initialisation,
         iterations=result.iterations, decay_rate=result.decay_rate,
         spectral_abscissa=result.spectral_abscissa))
     gains = result.gains
-    if settings.refine_on_full_loop:
+    if settings.refine_on_full_loop and settings.models == "robust":
+        gains, report["robust"] = robust_design(scenario, gains, params, settings)
+    elif settings.refine_on_full_loop:
         gains, report["full_loop"] = design_on_full_loop(scenario, gains, params, settings)
     return gains, report
 

@@ -81,18 +81,44 @@ class GainDesignSettings:
     # (Anderson & Moore's prescribed degree of stability), so every controllable
     # mode decays at least this fast.
     decay_rate: float = 0.3
-    # Measurement-to-command delay the full-loop refinement must tolerate, s (0: none).
-    # Delay the followers' gains are refined to tolerate, s: a first-order Pade model of
-    # it sits on every error they read. Mocap sampling, differenced rates, computation and
-    # the command link add about 15 ms at 100 Hz; a real link adds its latency and jitter
-    # on top. Measured on two_quad_rod (pure simulation, mocap latency in 10 ms frames):
-    # refined for 0.03 s it flies 30 ms of latency and crashes at 50 ms; refined for
-    # 0.09 s it flies 70 ms, but the payload settles about twice as slowly. So 0.03 for
-    # a good link, 0.09 for a lossy, jittery one (docs/hardware.md).
+    # Delay the single-model refinement (models: single) designs for, s (0: none): a
+    # first-order Pade model of it sits on every error the followers read. Mocap sampling,
+    # differenced rates, computation and the command link add about 15 ms at 100 Hz; a real
+    # link adds its latency and jitter on top. On two_quad_rod, refined for 0.03 s the rod
+    # flies 40 ms of mocap latency and crashes at 50 ms; the robust design (the default)
+    # flies 0 to 70 ms (docs/linearization.md, section 7).
     design_delay_s: float = 0.03
+    # "robust": refine on every delay of robust_delays_s at once, each with the nominal
+    # mechanism and with the payload mass and the cable lengths off by robust_spread
+    # (design/robust_design.py); "single": on the nominal model with design_delay_s only,
+    # the design before the lab's link was designed for.
+    models: str = "robust"
+    # Delays the robust design holds on, s (a Pade model of each on every error).
+    robust_delays_s: list[float] = field(default_factory=lambda: [0.0, 0.04, 0.08])
+    # Relative spread of payload mass and cable length the robust design holds on (0.2: +-20 %).
+    robust_spread: float = 0.2
     # Optimiser iteration limits: design model, and the (costlier) full-loop refinement.
     max_iterations: int = 2000
     refine_iterations: int = 150
+
+    def check(self, where="gain_design"):
+        """Raise ValueError naming the field when a setting is unusable; returns self."""
+        if self.method not in ("structured_lqr", "baseline"):
+            raise ValueError(f"{where}.method: expected 'structured_lqr' or 'baseline', got "
+                             f"{self.method!r}")
+        if self.models not in ("robust", "single"):
+            raise ValueError(f"{where}.models: expected 'robust' or 'single', got "
+                             f"{self.models!r}")
+        delays = self.robust_delays_s
+        if (not isinstance(delays, list) or not delays or not all(
+                isinstance(d, (int, float)) and np.isfinite(d) and 0 <= d <= 0.5 for d in delays)):
+            raise ValueError(f"{where}.robust_delays_s: expected a non-empty list of delays in "
+                             f"[0, 0.5] s, got {delays!r}")
+        for name, low, high in (("robust_spread", 0.0, 0.9), ("design_delay_s", 0.0, 0.5)):
+            v = getattr(self, name)
+            if not np.isfinite(v) or not low <= v <= high:
+                raise ValueError(f"{where}.{name}: must be in [{low:g}, {high:g}], got {v!r}")
+        return self
 
 
 @dataclass
@@ -323,40 +349,6 @@ def _lbfgs(fun, x0, max_iterations, memory=10, gtol=1e-8, precondition=None, sto
         if settle and len(history) > 5 and history[-6] - f <= settle * abs(f):
             break
     return x, f, it
-
-
-def _lyapunov_tri(T, F, transpose):
-    """Symmetric X with T^T X + X T = F (transpose) or T X + X T^T = F; T in real Schur form.
-
-    Halving T (recursive blocking, Jonsson & Kagstrom) leaves trsyl the diagonal blocks
-    and the off-diagonal Sylvester pieces and does the rest as matrix products; with the
-    symmetry, 1.6 (150 states) to 3 (290) times faster than one trsyl call, measured.
-    Only F's diagonal blocks and upper off-diagonal block are read.
-    """
-    n = T.shape[0]
-    if n <= 64:
-        trans = ("T", "N") if transpose else ("N", "T")
-        X, scale, info = _trsyl(T, T, F, trana=trans[0], tranb=trans[1])
-        if info < 0:
-            raise np.linalg.LinAlgError(f"trsyl: illegal argument {-info}")
-        return X / scale
-    k = n // 2 + (1 if T[n // 2, n // 2 - 1] != 0.0 else 0)    # never cut a 2x2 block
-    T11, T12, T22 = T[:k, :k], T[:k, k:], T[k:, k:]
-    X = np.empty_like(F)
-    first, last = (slice(0, k), slice(k, n)) if transpose else (slice(k, n), slice(0, k))
-    X[first, first] = _lyapunov_tri(T[first, first], F[first, first], transpose)
-    if transpose:       # T11^T X12 + X12 T22 = F12 - X11 T12
-        rhs, trans = F[:k, k:] - X[:k, :k] @ T12, ("T", "N")
-    else:               # T11 X12 + X12 T22^T = F12 - T12 X22
-        rhs, trans = F[:k, k:] - T12 @ X[k:, k:], ("N", "T")
-    X12, scale, info = _trsyl(T11, T22, rhs, trana=trans[0], tranb=trans[1])
-    if info < 0:
-        raise np.linalg.LinAlgError(f"trsyl: illegal argument {-info}")
-    X[:k, k:] = X12 / scale
-    X[k:, :k] = X[:k, k:].T
-    W = T12.T @ X[:k, k:] if transpose else T12 @ X[k:, :k]
-    X[last, last] = _lyapunov_tri(T[last, last], F[last, last] - W - W.T, transpose)
-    return X
 
 
 def structured_lqr(A, B, C, Q, R, mask, starts, decay_rate, margin=0.05, max_iterations=2000,

@@ -29,6 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg
+from scipy.linalg.lapack import dtrsyl as _trsyl
 from pydrake.systems.primitives import Linearize
 from threadpoolctl import threadpool_limits
 
@@ -37,7 +38,7 @@ from .coordinates import MinimalLayout
 from .full_loop import full_loop_names, linearize_vehicles
 from ..control.follower import ErrorLayout, FollowerErrors, error_gain
 from ..control.leader import make_leader_pilot
-from .gains import FollowerGains, _cost_and_grad, _lbfgs, _lyapunov_tri, structured_lqr
+from .gains import FollowerGains, _cost_and_grad, _lbfgs, structured_lqr
 from ..model.hover import hover_equilibrium
 from ..model.plant import PayloadQuadsPlant
 from ..control.thrust_map import ThrustToAttitude
@@ -161,6 +162,40 @@ def _invariant_flag(A, B, C, tol=1e-6):
     W123 = np.hstack([W1, W2, W3])
     W4 = scipy.linalg.null_space(W123.T) if W123.shape[1] < N else np.zeros((N, 0))
     return [W1, W2, W3, W4]
+
+
+def _lyapunov_tri(T, F, transpose):
+    """Symmetric X with T^T X + X T = F (transpose) or T X + X T^T = F; T in real Schur form.
+
+    Halving T (recursive blocking, Jonsson & Kagstrom) leaves trsyl the diagonal blocks
+    and the off-diagonal Sylvester pieces and does the rest as matrix products; with the
+    symmetry, 1.6 (150 states) to 3 (290) times faster than one trsyl call, measured.
+    Only F's diagonal blocks and upper off-diagonal block are read.
+    """
+    n = T.shape[0]
+    if n <= 64:
+        trans = ("T", "N") if transpose else ("N", "T")
+        X, scale, info = _trsyl(T, T, F, trana=trans[0], tranb=trans[1])
+        if info < 0:
+            raise np.linalg.LinAlgError(f"trsyl: illegal argument {-info}")
+        return X / scale
+    k = n // 2 + (1 if T[n // 2, n // 2 - 1] != 0.0 else 0)    # never cut a 2x2 block
+    T11, T12, T22 = T[:k, :k], T[:k, k:], T[k:, k:]
+    X = np.empty_like(F)
+    first, last = (slice(0, k), slice(k, n)) if transpose else (slice(k, n), slice(0, k))
+    X[first, first] = _lyapunov_tri(T[first, first], F[first, first], transpose)
+    if transpose:       # T11^T X12 + X12 T22 = F12 - X11 T12
+        rhs, trans = F[:k, k:] - X[:k, :k] @ T12, ("T", "N")
+    else:               # T11 X12 + X12 T22^T = F12 - T12 X22
+        rhs, trans = F[:k, k:] - T12 @ X[k:, k:], ("N", "T")
+    X12, scale, info = _trsyl(T11, T22, rhs, trana=trans[0], tranb=trans[1])
+    if info < 0:
+        raise np.linalg.LinAlgError(f"trsyl: illegal argument {-info}")
+    X[:k, k:] = X12 / scale
+    X[k:, :k] = X[:k, k:].T
+    W = T12.T @ X[:k, k:] if transpose else T12 @ X[k:, :k]
+    X[last, last] = _lyapunov_tri(T[last, last], F[last, last] - W - W.T, transpose)
+    return X
 
 
 class _FlagLoop:

@@ -31,7 +31,7 @@ two_quad_rod:
   # lift, fly, set the strip down and land beside it.
   phases: {enabled: true, land_after_s: 2.0}
   simulation: {duration: 50.0, cables: hybrid, floor_contact: {enabled: true}}
-  # Envelope protection (docs/envelope.md): flown unprotected to 1.7 m/s, lost at 2.1 m/s.
+  # Envelope protection (docs/envelope.md): flown unprotected to 1.7 m/s, lost at 1.9 m/s.
   envelope: {max_lean_deg: 8.0, max_lean_rate_deg_s: 300.0, max_accel_mps2: 1.5, max_speed_mps: 1.2, max_climb_mps: 0.6, max_sink_mps: 0.6}
 
 two_quad_rod_uncontrolled:
@@ -76,6 +76,8 @@ two_quad_rod_airborne:
       - {time: 20.0, position: [0.0, 2.0, 1.0]}
       - {time: 26.0, position: [0.0, 0.0, 1.0]}
   simulation: {duration: 32.0}
+  # Envelope protection (docs/envelope.md): as two_quad_rod's.
+  envelope: {max_lean_deg: 8.0, max_lean_rate_deg_s: 300.0, max_accel_mps2: 1.5, max_speed_mps: 1.2, max_climb_mps: 0.6, max_sink_mps: 0.6}
 
 three_quad_triangle:
   description: >-
@@ -101,7 +103,7 @@ three_quad_triangle:
   # Starts on the floor at O as the paper does, and lands there 4 s after the square.
   phases: {enabled: true, land_after_s: 4.0}
   simulation: {duration: 52.0, cables: hybrid, floor_contact: {enabled: true}}
-  # Envelope protection (docs/envelope.md): flown unprotected to 1.3 m/s, lost at 1.8 m/s.
+  # Envelope protection (docs/envelope.md): flown unprotected to 1.8 m/s, lost at 1.9 m/s.
   envelope: {max_lean_deg: 8.0, max_lean_rate_deg_s: 300.0, max_accel_mps2: 1.5, max_speed_mps: 1.2, max_climb_mps: 0.6, max_sink_mps: 0.6}
 
 three_quad_triangle_airborne:
@@ -124,6 +126,8 @@ three_quad_triangle_airborne:
       - {time: 22.0, position: [0.0, 2.0, 1.2]}
       - {time: 28.0, position: [0.0, 0.0, 1.2]}
   simulation: {duration: 38.0}
+  # Envelope protection (docs/envelope.md): as three_quad_triangle's.
+  envelope: {max_lean_deg: 8.0, max_lean_rate_deg_s: 300.0, max_accel_mps2: 1.5, max_speed_mps: 1.2, max_climb_mps: 0.6, max_sink_mps: 0.6}
 
 six_quad_hexagon:
   description: >-
