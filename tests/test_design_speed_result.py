@@ -11,9 +11,9 @@ import scipy.linalg
 from qpdrake.control.follower import error_gain
 from qpdrake.control.loop import build_closed_loop
 from qpdrake.design.full_loop import linearize_closed_loop, linearize_vehicles
-from qpdrake.design.gains import _cost_and_grad, _lyapunov_tri, design_follower_gains
-from qpdrake.design.loop_design import (_FlagLoop, design_on_full_loop, refine_structured_lqr,
-                                        refinement_problem)
+from qpdrake.design.gains import _cost_and_grad, design_follower_gains
+from qpdrake.design.loop_design import (_FlagLoop, _lyapunov_tri, design_on_full_loop,
+                                        refine_structured_lqr, refinement_problem)
 from qpdrake.scenario import Scenario, SystemSpec
 
 # The plain iteration (gains.structured_lqr, what the refinement ran before) on the n = 8
