@@ -14,9 +14,11 @@ import numpy as np
 import pytest
 
 from qpdrake.cli import main
-from qpdrake.scenario import DEFAULT_SCENARIO_FILE
+from qpdrake.scenario import DEFAULT_SCENARIO_FILE, load_scenario
 from qpdrake.sweep.main import DEFAULT_SWEEP_FILE
-from qpdrake.sweep.run import run_sample, run_sweep
+from qpdrake.flight import fly
+from qpdrake.sim.metrics import flight_metrics
+from qpdrake.sweep.run import run_sample, run_sweep, sample_text
 from qpdrake.sweep.spec import SweepError, load_sweep, nest
 
 SCENARIO = "two_quad_rod_airborne"
@@ -130,10 +132,17 @@ def test_local_cluster_runs_every_sample_once_as_one_by_one(local):
     nominal = os.path.join(out, "nominal.yaml")
     for k in (0, spec.size - 1):                             # the same flight, alone, here
         assert _same(run_sample(nominal, SCENARIO, spec, k), rows[k])
-    # the swept values are in the row; latency 3 frames flies worse than none
+    # the swept values are in the row, and reached the flight: sample 3 flown here with its
+    # 3 frames of latency taken out flies otherwise (the delay-robust gains make 30 ms no
+    # worse on the whole, so which way is not the point)
     assert table[3]["mocap.latency_frames"] == 3
-    assert max(r["max_cable_error"] for r in table[3:]) > max(r["max_cable_error"]
-                                                              for r in table[:3])
+    text = sample_text(spec, 3)
+    assert "latency_frames: 3" in text
+    scenario = load_scenario(nominal, SCENARIO, text.replace("latency_frames: 3",
+                                                             "latency_frames: 0"))
+    flight, logs, info = fly(scenario, progress=False)
+    without = flight_metrics(flight.layout, flight.params, logs, info)["max_cable_error"]
+    assert abs(without - table[3]["max_cable_error"]) > 1e-3 * without
 
 
 def test_rerun_skips_finished_samples_and_finishes_an_interrupted_one(local, sweep_file,
