@@ -26,7 +26,8 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from pydrake.systems.framework import BasicVector, LeafSystem
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
 
 from ..model import jit
 from ..model.hover import hover_equilibrium
@@ -209,7 +210,6 @@ class Envelope(LeafSystem):
                           np.ascontiguousarray(p["m"] * p["l"]),
                           np.ascontiguousarray(p["m"] @ p["rho"]))
         self._com = jit.compiled(com_velocity)
-        self._memo = (None, None)     # (key, result): the output's value reused by the update
         self._cmd = self.DeclareVectorInputPort("commands", 4)
         self._state = self.DeclareVectorInputPort("measured_state", layout.size)
         self._phase = self.DeclareVectorInputPort("phase", 1).get_index()
@@ -217,6 +217,12 @@ class Envelope(LeafSystem):
         self._sent = self.DeclareDiscreteState(BasicVector(np.zeros(4)))
         self._started = self.DeclareDiscreteState(BasicVector(np.zeros(1)))
         self._flags = self.DeclareDiscreteState(BasicVector(np.zeros(len(LIMITS))))
+        # The link reads the output and the update remembers it at the same instant, from the
+        # same context: Drake's cache computes it once for both (it depends on everything).
+        self._result = self.DeclareCacheEntry(
+            "the limited command and the limits acting", ValueProducer(
+                allocate=lambda: AbstractValue.Make(((0.0,) * 4, [0.0] * len(LIMITS))),
+                calc=lambda context, value: value.set_value(self._limit(context))))
         self.DeclarePeriodicDiscreteUpdateEvent(self.period, float(offset), self._update)
         self.DeclareVectorOutputPort("commands", 4, self._calc_commands)
         self.DeclareStateOutputPort("active", self._flags)
@@ -227,28 +233,22 @@ class Envelope(LeafSystem):
         self._com(np.ascontiguousarray(x, float), self.n, *self._com_args, out)
         return out
 
-    def _limited(self, context):
+    def _limit(self, context):
+        """(limited command, limits acting) for the inputs and state in ``context``."""
         phase = self.EvalVectorInput(context, self._phase)
         cmd = self._cmd.Eval(context)
         if phase is not None and round(phase.GetAtIndex(0)) != FLIGHT:
             return tuple(float(c) for c in cmd), [0.0] * len(LIMITS)
         started = context.get_discrete_state(self._started).GetAtIndex(0) > 0.5
         previous = context.get_discrete_state(self._sent).get_value() if started else None
-        x = self._state.Eval(context)
-        # The link reads the output and the update remembers it at the same instant, from
-        # the same inputs: compute it once.
-        key = (context.get_time(), cmd.tobytes(), x.tobytes(),
-               None if previous is None else previous.tobytes())
-        if self._memo[0] != key:
-            self._memo = (key, limit_command(cmd, previous, self.velocity(x), self.settings,
-                                             self.hover, self.period))
-        return self._memo[1]
+        return limit_command(cmd, previous, self.velocity(self._state.Eval(context)),
+                             self.settings, self.hover, self.period)
 
     def _calc_commands(self, context, output):
-        output.SetFromVector(np.asarray(self._limited(context)[0], float))
+        output.SetFromVector(np.asarray(self._result.Eval(context)[0], float))
 
     def _update(self, context, discrete_state):
-        cmd, active = self._limited(context)
+        cmd, active = self._result.Eval(context)
         discrete_state.get_mutable_vector(self._sent).SetFromVector(np.asarray(cmd, float))
         discrete_state.get_mutable_vector(self._started).SetFromVector([1.0])
         discrete_state.get_mutable_vector(self._flags).SetFromVector(np.asarray(active))
