@@ -176,6 +176,15 @@ def _print_report(report):
     if slow:
         print(f"slowest oscillatory mode: {slow['eigenvalue'][0]:.4g} +- {slow['eigenvalue'][1]:.4g}j,"
               f" damping ratio {slow['damping_ratio']:.3f}")
+    robust = report.get("design", {}).get("robust")
+    if robust:
+        delays = sorted({m["delay_s"] for m in robust["models"]})
+        worst = max(robust["models"], key=lambda m: m["spectral_abscissa"])
+        print(f"designed on {len(robust['models'])} models at once (delays "
+              f"{', '.join(f'{1000 * d:g}' for d in delays)} ms, each with the payload mass "
+              f"and the cable lengths off by +-{100 * robust['robust_spread']:g} %): every one "
+              f"Hurwitz, the slowest "
+              f"{worst['spectral_abscissa']:.4g} 1/s ({worst['label']})")
     for m in report["uncontrollable_modes"]:
         print(f"uncontrollable (excluded): {eigs(m['eigenvalues'])} in "
               f"{', '.join(m['coordinates'])}: {m['reason']}")

@@ -163,3 +163,17 @@ def test_designs_are_remembered_by_what_they_depend_on():
     assert again.K_xi[0][0][0] == pytest.approx(first.K_xi[0][0][0] - 1.0)
     heavier, _ = _gains(ROD, "{system: {preset: paper_rod, cable_length: 0.6}}")
     assert not np.allclose(heavier.K_xi, again.K_xi)
+
+
+def test_linearize_prints_the_design_points(capsys):
+    """`qpdrake linearize` says the gains were designed on 15 models and the slowest one's
+    decay, which the report's own models agree with; the single design says nothing of it."""
+    from qpdrake.cli import main
+    assert main(["linearize", "--scenario_name", ROD]) == 0
+    out = capsys.readouterr().out
+    line = next(x for x in out.splitlines() if x.startswith("designed on"))
+    assert "15 models" in line and "delays 0, 40, 80 ms" in line and "+-20 %" in line
+    worst = max(m["spectral_abscissa"] for m in _gains(ROD)[1]["robust"]["models"])
+    assert f"the slowest {worst:.4g} 1/s" in line and worst < -0.05
+    assert main(["linearize", "--scenario_name", ROD, "--scenario_text", SINGLE]) == 0
+    assert "designed on" not in capsys.readouterr().out

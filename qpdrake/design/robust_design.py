@@ -163,6 +163,7 @@ def robust_design(scenario, start_gains, params=None, settings=None, margin=0.05
     report = dict(
         start=dict(delay_s=longest, **start_report),
         cost=float(total), iterations=iterations, rounds=rounds,
+        robust_spread=float(settings.robust_spread),
         decay_rate=beta,
         models=[dict(label=p.label, delay_s=p.delay_s, start_spectral_abscissa=a0,
                      spectral_abscissa=a)
