@@ -36,6 +36,8 @@ from .phases import FLIGHT
 
 # Which limit acted on a command (the ``active`` output's entries).
 LIMITS = ("lean", "lean_rate", "speed", "climb")
+# The gravity the limits are stated in (a lean of atan(a / G) gives an acceleration a), m/s^2.
+G = 9.81
 
 
 @dataclass
@@ -75,7 +77,7 @@ class EnvelopeSettings:
             raise ValueError(f"{where}.fade_from: must be in (0, 1), got {self.fade_from!r}")
         return self
 
-    def lean_limit(self, g=9.81):
+    def lean_limit(self, g=G):
         """The lean actually allowed, rad: the smaller of max_lean_deg and atan(a_max / g)."""
         return min(math.radians(self.max_lean_deg), math.atan(self.max_accel_mps2 / g))
 
@@ -88,66 +90,93 @@ def _fade(speed, limit, fade_from):
     return max(0.0, (limit - speed) / (limit - start))
 
 
-def limit_command(cmd, previous, v, settings, hover_thrust, dt, g=9.81):
+# limit_kernel's limits vector: envelope_limits(settings, dt) packs it.
+_SPEED, _FADE, _BRAKE, _LEAN, _LEAN_STEP, _CLIMB, _SINK = range(7)
+
+
+def envelope_limits(settings, dt, g=G):
+    """The settings as limit_kernel reads them: [max speed (m/s), fade_from, brake_rate
+    (1/s), lean allowed (rad), lean step allowed per command (rad), max climb, max sink
+    (m/s)]; dt (s) the command period."""
+    return np.array([settings.max_speed_mps, settings.fade_from, settings.brake_rate,
+                     settings.lean_limit(g), math.radians(settings.max_lean_rate_deg_s) * dt,
+                     settings.max_climb_mps, settings.max_sink_mps])
+
+
+def limit_command(cmd, previous, v, settings, hover_thrust, dt, g=G):
     """(limited [roll, pitch, yaw, thrust], which LIMITS acted (4 floats, 0 or 1)) for the
-    leader's command ``cmd`` given the last command sent ``previous`` and the mechanism's
-    centre-of-mass velocity v (m/s, world); hover_thrust (N) the leader's, dt (s) the command period.
-    A command inside every limit comes back as the same floats."""
-    roll, pitch, yaw, thrust = (float(c) for c in cmd)
-    active = [0.0, 0.0, 0.0, 0.0]
+    leader's command ``cmd`` given the last command sent ``previous`` (None: none yet) and
+    the mechanism's centre-of-mass velocity v (m/s, world); hover_thrust (N) the leader's,
+    dt (s) the command period. A command inside every limit comes back as the same floats.
+    limit_kernel in plain Python: the Envelope runs the same source compiled."""
+    out = np.empty(8)
+    limit_kernel(np.asarray(cmd, float), np.zeros(4) if previous is None else
+                 np.asarray(previous, float), previous is not None, np.asarray(v, float),
+                 envelope_limits(settings, dt, g), float(hover_thrust), g, out)
+    return tuple(float(c) for c in out[:4]), [float(a) for a in out[4:]]
+
+
+def limit_kernel(cmd, previous, has_previous, v, lim, hover_thrust, g, out):
+    """out[0:4] = the command ``cmd`` limited (limit_command), out[4:8] = which LIMITS acted;
+    lim from envelope_limits. A scalar loop, compiled for the Envelope (it runs every frame)."""
+    roll, pitch, yaw, thrust = cmd[0], cmd[1], cmd[2], cmd[3]
+    a_lean, a_rate, a_speed, a_climb = 0.0, 0.0, 0.0, 0.0
     new_roll, new_pitch, new_thrust = roll, pitch, thrust
     # Speed: the horizontal acceleration asked, in the command's yaw frame, is about
     # g (pitch, -roll); its part along the payload's motion fades near the limit.
     c, s = math.cos(yaw), math.sin(yaw)
     vx, vy = c * v[0] + s * v[1], -s * v[0] + c * v[1]
     speed = math.hypot(vx, vy)
-    limit = settings.max_speed_mps
-    if speed > settings.fade_from * limit:
+    limit, fade_from = lim[_SPEED], lim[_FADE]
+    if speed > fade_from * limit:
         ux, uy = vx / speed, vy / speed
         ax, ay = g * pitch, -g * roll
         along = ax * ux + ay * uy
-        target = along * _fade(speed, limit, settings.fade_from) if along > 0 else along
+        target = along * _fade(speed, limit, fade_from) if along > 0 else along
         if speed > limit:
-            target -= settings.brake_rate * (speed - limit)
+            target -= lim[_BRAKE] * (speed - limit)
         if target != along:
             ax, ay = ax + (target - along) * ux, ay + (target - along) * uy
             new_roll, new_pitch = -ay / g, ax / g
-            active[2] = 1.0
+            a_speed = 1.0
     # Lean: scaled, direction kept.
     lean = math.hypot(new_roll, new_pitch)
-    most = settings.lean_limit(g)
+    most = lim[_LEAN]
     if lean > most:
         new_roll, new_pitch = new_roll * most / lean, new_pitch * most / lean
-        active[0] = 1.0
+        a_lean = 1.0
     # Lean rate against the last command sent.
-    if previous is not None:
+    if has_previous:
         dr, dp = new_roll - previous[0], new_pitch - previous[1]
         step = math.hypot(dr, dp)
-        most = math.radians(settings.max_lean_rate_deg_s) * dt
+        most = lim[_LEAN_STEP]
         if step > most:
             new_roll, new_pitch = previous[0] + dr * most / step, previous[1] + dp * most / step
-            active[1] = 1.0
+            a_rate = 1.0
     # Climb and sink: the vertical thrust above (below) hover fades near the limits.
     tilt = math.cos(roll) * math.cos(pitch)
     excess = thrust * tilt - hover_thrust
-    vz = float(v[2])
+    vz = v[2]
+    climb, sink = lim[_CLIMB], lim[_SINK]
     target = excess
-    if vz > settings.fade_from * settings.max_climb_mps:
+    if vz > fade_from * climb:
         if excess > 0:
-            target = excess * _fade(vz, settings.max_climb_mps, settings.fade_from)
-        if vz > settings.max_climb_mps:
-            target -= hover_thrust / g * settings.brake_rate * (vz - settings.max_climb_mps)
-    elif -vz > settings.fade_from * settings.max_sink_mps:
+            target = excess * _fade(vz, climb, fade_from)
+        if vz > climb:
+            target -= hover_thrust / g * lim[_BRAKE] * (vz - climb)
+    elif -vz > fade_from * sink:
         if excess < 0:
-            target = excess * _fade(-vz, settings.max_sink_mps, settings.fade_from)
-        if -vz > settings.max_sink_mps:
-            target += hover_thrust / g * settings.brake_rate * (-vz - settings.max_sink_mps)
+            target = excess * _fade(-vz, sink, fade_from)
+        if -vz > sink:
+            target += hover_thrust / g * lim[_BRAKE] * (-vz - sink)
     if target != excess:
         new_thrust = thrust + (target - excess) / tilt
-        active[3] = 1.0
-    if not any(active):
-        return (roll, pitch, yaw, thrust), active
-    return (new_roll, new_pitch, yaw, new_thrust), active
+        a_climb = 1.0
+    out[4], out[5], out[6], out[7] = a_lean, a_rate, a_speed, a_climb
+    if a_lean + a_rate + a_speed + a_climb == 0.0:
+        out[0], out[1], out[2], out[3] = roll, pitch, yaw, thrust
+    else:
+        out[0], out[1], out[2], out[3] = new_roll, new_pitch, yaw, new_thrust
 
 
 def com_velocity(x, n, m0, quad_mass, m_l, m_rho, out):
@@ -180,6 +209,15 @@ def com_velocity(x, n, m0, quad_mass, m_l, m_rho, out):
     out[0], out[1], out[2] = px / total, py / total, pz / total
 
 
+def envelope_step(x, n, m0, quad_mass, m_l, m_rho, cmd, previous, has_previous, lim,
+                  hover_thrust, g, out):
+    """limit_kernel on the centre of mass's velocity in state x (com_velocity): the
+    Envelope's whole frame in one compiled call; out (8) as limit_kernel's."""
+    v = np.empty(3)
+    com_velocity(x, n, m0, quad_mass, m_l, m_rho, v)
+    limit_kernel(cmd, previous, has_previous, v, lim, hover_thrust, g, out)
+
+
 class Envelope(LeafSystem):
     """The leader's command limited to the envelope (module docstring).
 
@@ -210,22 +248,26 @@ class Envelope(LeafSystem):
                           np.ascontiguousarray(p["m"] * p["l"]),
                           np.ascontiguousarray(p["m"] @ p["rho"]))
         self._com = jit.compiled(com_velocity)
+        self._step = jit.compiled(envelope_step, helpers=(com_velocity, limit_kernel, _fade))
+        self._lim = envelope_limits(self.settings, self.period, G)
+        self._out = np.empty(8)
         self._cmd = self.DeclareVectorInputPort("commands", 4)
         self._state = self.DeclareVectorInputPort("measured_state", layout.size)
         self._phase = self.DeclareVectorInputPort("phase", 1).get_index()
-        # The last command sent (4) and whether it was limited (1: 0 none yet, 1 since).
-        self._sent = self.DeclareDiscreteState(BasicVector(np.zeros(4)))
-        self._started = self.DeclareDiscreteState(BasicVector(np.zeros(1)))
-        self._flags = self.DeclareDiscreteState(BasicVector(np.zeros(len(LIMITS))))
+        # What the update remembers, one group (one copy per frame): the last command sent
+        # (4), whether one was (1: 0 none yet, 1 since), which limits acted on it (4).
+        self._memory = self.DeclareDiscreteState(BasicVector(np.zeros(9)))
         # The link reads the output and the update remembers it at the same instant, from the
         # same context: Drake's cache computes it once for both (it depends on everything).
         self._result = self.DeclareCacheEntry(
-            "the limited command and the limits acting", ValueProducer(
-                allocate=lambda: AbstractValue.Make(((0.0,) * 4, [0.0] * len(LIMITS))),
-                calc=lambda context, value: value.set_value(self._limit(context))))
+            "the memory after this command: [limited command, 1, limits acting]",
+            ValueProducer(allocate=lambda: AbstractValue.Make(np.zeros(9)),
+                          calc=lambda context, value: value.set_value(self._limit(context))))
         self.DeclarePeriodicDiscreteUpdateEvent(self.period, float(offset), self._update)
         self.DeclareVectorOutputPort("commands", 4, self._calc_commands)
-        self.DeclareStateOutputPort("active", self._flags)
+        self.DeclareVectorOutputPort(
+            "active", len(LIMITS), self._calc_active,
+            prerequisites_of_calc={self.discrete_state_ticket(self._memory)})
 
     def velocity(self, x):
         """The centre of mass's velocity (m/s, world, 3) of the mechanism in state x."""
@@ -234,21 +276,27 @@ class Envelope(LeafSystem):
         return out
 
     def _limit(self, context):
-        """(limited command, limits acting) for the inputs and state in ``context``."""
+        """The memory after the command in ``context`` is sent (see _memory), a new array."""
         phase = self.EvalVectorInput(context, self._phase)
         cmd = self._cmd.Eval(context)
+        out = np.zeros(9)
+        out[4] = 1.0
         if phase is not None and round(phase.GetAtIndex(0)) != FLIGHT:
-            return tuple(float(c) for c in cmd), [0.0] * len(LIMITS)
-        started = context.get_discrete_state(self._started).GetAtIndex(0) > 0.5
-        previous = context.get_discrete_state(self._sent).get_value() if started else None
-        return limit_command(cmd, previous, self.velocity(self._state.Eval(context)),
-                             self.settings, self.hover, self.period)
+            out[:4] = cmd
+            return out
+        memory = context.get_discrete_state(self._memory).get_value()
+        limited = self._out
+        self._step(np.ascontiguousarray(self._state.Eval(context), float), self.n,
+                   *self._com_args, np.ascontiguousarray(cmd, float), memory[:4],
+                   memory[4] > 0.5, self._lim, self.hover, G, limited)
+        out[:4], out[5:] = limited[:4], limited[4:]
+        return out
 
     def _calc_commands(self, context, output):
-        output.SetFromVector(np.asarray(self._result.Eval(context)[0], float))
+        output.SetFromVector(self._result.Eval(context)[:4])
+
+    def _calc_active(self, context, output):
+        output.SetFromVector(context.get_discrete_state(self._memory).get_value()[5:])
 
     def _update(self, context, discrete_state):
-        cmd, active = self._result.Eval(context)
-        discrete_state.get_mutable_vector(self._sent).SetFromVector(np.asarray(cmd, float))
-        discrete_state.get_mutable_vector(self._started).SetFromVector([1.0])
-        discrete_state.get_mutable_vector(self._flags).SetFromVector(np.asarray(active))
+        discrete_state.get_mutable_vector(self._memory).SetFromVector(self._result.Eval(context))
