@@ -111,7 +111,7 @@ def test_shipped_sweeps_give_valid_scenarios(name, scenario):
             if path != "pilot.waypoints":
                 assert np.allclose(got, value), (path, got, value)
     if name == "delay_margin":
-        assert spec.size == 7 * 4 * 36 and len(spec.grids) == 2
+        assert spec.size == 11 * 4 * 36 and len(spec.grids) == 2
 
 
 @pytest.fixture(scope="module")

@@ -1,7 +1,7 @@
 """PAC/CAC gains refined on several loops at once, so one design holds on the lab's link.
 
 A single-model refinement (loop_design.design_on_full_loop) tolerates the delay it was
-designed for and little more: on two_quad_rod, refined for 30 ms the rod flies 30 ms of
+designed for and little more: on two_quad_rod, refined for 30 ms the rod flies 40 ms of
 mocap latency and crashes at 50 ms; refined for 90 ms it flies 70 ms but settles about
 twice as slowly at zero latency. Which works depends on the lab's WiFi.
 
@@ -17,9 +17,12 @@ zero-delay model keeps the gains fast where the link is good, the long delays ke
 stable where it is not, the perturbations keep them stable with a payload that is not
 quite the one on file. Normalising by the start's cost gives each model the same say.
 
-It starts from the single-model design at the longest delay (stable on every model so
-far; checked, and a clear error if not), and every model must end Hurwitz with the
-design margin: ``robust_design`` verifies that and reports each model's spectral abscissa.
+It starts from the single-model design at the longest delay. Where that start is not
+stable on a model (at 80 ms, the short cables), rounds shift each model's cost just past
+its own slowest mode until every model is stable (refine_structured_lqr's rounds, for all
+at once; a clear error names the models if 30 rounds do not do it). Every model must end
+Hurwitz with the design margin: ``robust_design`` verifies that and reports each model's
+spectral abscissa. docs/linearization.md section 7 gives what it measured.
 """
 
 import copy
@@ -38,7 +41,7 @@ from .loop_design import (_FlagLoop, _single_threaded_blas, design_on_full_loop,
 class DesignPoint:
     """One model the robust design holds on."""
 
-    label: str        # e.g. "delay 30 ms, payload mass x1.2"
+    label: str        # e.g. "delay 40 ms, payload mass x1.2"
     params: object    # the SystemParams of the mechanism, perturbed
     delay_s: float    # the Pade-modelled delay on every error, s
 

@@ -44,7 +44,7 @@ delay_margin:
   samples: 36
   seed: 3
   parameters:
-    mocap.latency_frames: {grid: [0, 1, 2, 3, 4, 5, 6]}
+    mocap.latency_frames: {grid: [0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10]}
     leader.natural_frequency: {grid: [[0.5, 0.5, 0.75], [1.0, 1.0, 1.5], [1.5, 1.5, 2.25], [2.0, 2.0, 3.0]]}
     truth.payload_mass_scale: {uniform: [0.9, 1.1]}
     truth.command_jitter_s: {uniform: [0.0, 0.005]}
