@@ -259,3 +259,15 @@ def test_grids_must_be_parameters(tmp_path):
     with pytest.raises(ValueError, match="not among parameters"):
         write_report(write_runs(tmp_path / "runs.parquet", []), tmp_path / "out", [GAIN],
                      grids=[LATENCY])
+
+
+def test_a_grid_of_many_values_is_reported_per_value(tmp_path):
+    """An 11-value latency grid (delay_margin's) keeps one row per cell, each with its own
+    rate; the same values as a plain numeric parameter are binned."""
+    rows = [_row(k, **{LATENCY: k % 11}, crashed=k % 11 >= 7) for k in range(110)]
+    runs = write_runs(tmp_path / "runs.parquet", rows)
+    table = write_report(runs, tmp_path / "grid", [LATENCY], grids=[LATENCY])["by_parameter"]
+    assert [(g["label"], g["ran"], g["succeeded"]) for g in table[LATENCY]] == \
+        [(str(v), 10, 10 if v < 7 else 0) for v in range(11)]
+    binned = write_report(runs, tmp_path / "plain", [LATENCY])["by_parameter"][LATENCY]
+    assert len(binned) == 5

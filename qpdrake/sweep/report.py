@@ -77,14 +77,16 @@ def _filename(name):
     return re.sub(r"[^A-Za-z0-9_]", "_", name)
 
 
-def _grouping(values):
+def _grouping(values, per_value=False):
     """(labels, each value's group index, bin edges or None): per distinct value, or
     BINS equal-count bins (quantile edges) for a numeric parameter with more than
-    MAX_DISTINCT distinct values; null values form a last group "null"."""
+    MAX_DISTINCT distinct values unless ``per_value`` (a grid: its values are the cells);
+    null values form a last group "null"."""
     present = [v for v in values if not _is_null(v)]
     distinct = sorted(set(present), key=_order)
     edges = None
-    if present and all(_is_number(v) for v in present) and len(distinct) > MAX_DISTINCT:
+    if (not per_value and present and all(_is_number(v) for v in present)
+            and len(distinct) > MAX_DISTINCT):
         # Ties can merge quantiles; fewer, wider bins then, never empty ones.
         edges = np.unique(np.quantile(np.asarray(present, float), np.linspace(0, 1, BINS + 1)))
         last = len(edges) - 2
@@ -234,7 +236,7 @@ def write_report(runs_path, output_dir, parameters, grids=(), rerun_command=None
           "## Success rate against each parameter", ""]
     by_parameter, groupings = {}, {}
     for p in parameters:
-        labels, index, edges = _grouping([rows[i].get(p) for i in ran])
+        labels, index, edges = _grouping([rows[i].get(p) for i in ran], p in grids)
         groups = _rates(labels, index, ok)
         by_parameter[p], groupings[p] = groups, (labels, index, edges)
         md += [f"### {_code(p)}" + (" (grid)" if p in grids else ""), ""]
