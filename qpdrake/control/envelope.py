@@ -241,8 +241,6 @@ class Envelope(LeafSystem):
         self.layout = StateLayout(params.n, quad_attitudes=True)
         layout = self.layout
         p = params.arrays()
-        # For the centre of mass's velocity straight from the state vector (velocity()),
-        # compiled now, never in the first frame of a realtime flight.
         self.n = params.n
         self._com_args = (float(p["m0"]), float(p["m"].sum()),
                           np.ascontiguousarray(p["m"] * p["l"]),
@@ -251,6 +249,14 @@ class Envelope(LeafSystem):
         self._step = jit.compiled(envelope_step, helpers=(com_velocity, limit_kernel, _fade))
         self._lim = envelope_limits(self.settings, self.period, G)
         self._out = np.empty(8)
+        # Both compiled (or loaded from the disk cache) now, never in the first frame of a
+        # realtime flight: one call each on a level state with hanging cables.
+        x = np.zeros(layout.size)
+        x[layout["quat0"].start] = 1.0
+        x[layout["q"].start + 2:layout["q"].stop:3] = -1.0
+        self.velocity(x)
+        self._step(x, self.n, *self._com_args, np.zeros(4), np.zeros(4), False, self._lim,
+                   self.hover, G, self._out)
         self._cmd = self.DeclareVectorInputPort("commands", 4)
         self._state = self.DeclareVectorInputPort("measured_state", layout.size)
         self._phase = self.DeclareVectorInputPort("phase", 1).get_index()

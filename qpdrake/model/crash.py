@@ -8,7 +8,29 @@ floor, a quad is tilted past its limit (plus a margin), or a cable has been slac
 
 import numpy as np
 
-from . import poses
+from . import jit, kernel, poses
+from .poses import FRAME_PER_BODY, measure
+
+
+def crash_screen(x, rho, length, n, frame, floor_limit, cos_max_tilt):
+    """True when state x may break a rule CrashRules.check_state judges: a non-finite
+    entry, a body below floor_limit (m, world z; -inf: no floor rule), a quad whose thrust
+    axis' vertical component is below cos_max_tilt[i] (-2: no tilt rule). The same
+    arithmetic as check_state's, as a scalar loop compiled once: a flight's every logged
+    step passes through it, and check_state only words the reason when it says True."""
+    for k in range(x.shape[0]):
+        if not (abs(x[k]) < np.inf):
+            return True
+    measure(x, rho, length, n, frame)
+    for b in range(n + 1):
+        if frame[FRAME_PER_BODY * b + 2] < floor_limit:
+            return True
+    for i in range(n):
+        k = FRAME_PER_BODY * (i + 1) + 3
+        w, a, b, c = frame[k], frame[k + 1], frame[k + 2], frame[k + 3]
+        if 1.0 - 2.0 * (a * a + b * b) / (w * w + a * a + b * b + c * c) < cos_max_tilt[i]:
+            return True
+    return False
 
 
 class CrashRules:
@@ -37,12 +59,23 @@ class CrashRules:
             [q.max_tilt_deg + tilt_margin_deg for q in params.quads]))
         self.max_slack_s = float(max_slack_s)
         self._slack_since = {}
+        self._screen = jit.compiled(crash_screen, (poses.measure, poses.rotation),
+                                    sources=(kernel.__file__, poses.__file__))
+        self._screen_args = (
+            -np.inf if floor_z is None else float(floor_z) - self.floor_depth,
+            np.full(self.n, -2.0) if self._cos_max_tilt is None else
+            np.ascontiguousarray(self._cos_max_tilt, float))
+        if layout.quad_attitudes:      # compiled (or loaded) now, not at a flight's first step
+            self._screen(np.zeros(layout.size), self._rho, self._l, self.n, self._frame,
+                         *self._screen_args)
 
     def check_state(self, x):
         """Why the state vector ``x`` is a crash (a sentence), or None."""
         if not self.layout.quad_attitudes:
             raise ValueError("CrashRules.check_state: needs states with quad attitudes")
         x = np.ascontiguousarray(x, float)
+        if not self._screen(x, self._rho, self._l, self.n, self._frame, *self._screen_args):
+            return None
         if not np.isfinite(x).all():
             return "non-finite state"
         # Every body's pose in one compiled call: this runs at every logged step.
