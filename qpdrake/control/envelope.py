@@ -22,6 +22,7 @@ The output is fed through (the command of this frame, limited against the last o
 kept in discrete state), so protection adds no delay.
 """
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -218,6 +219,14 @@ def envelope_step(x, n, m0, quad_mass, m_l, m_rho, cmd, previous, has_previous, 
     limit_kernel(cmd, previous, has_previous, v, lim, hover_thrust, g, out)
 
 
+@functools.cache
+def _compiled():
+    """(com_velocity, envelope_step) compiled by numba (first call: compile, or load the
+    disk cache)."""
+    return (jit.compiled(com_velocity),
+            jit.compiled(envelope_step, helpers=(com_velocity, limit_kernel, _fade)))
+
+
 class Envelope(LeafSystem):
     """The leader's command limited to the envelope (module docstring).
 
@@ -245,8 +254,7 @@ class Envelope(LeafSystem):
         self._com_args = (float(p["m0"]), float(p["m"].sum()),
                           np.ascontiguousarray(p["m"] * p["l"]),
                           np.ascontiguousarray(p["m"] @ p["rho"]))
-        self._com = jit.compiled(com_velocity)
-        self._step = jit.compiled(envelope_step, helpers=(com_velocity, limit_kernel, _fade))
+        self._com, self._step = _compiled()
         self._lim = envelope_limits(self.settings, self.period, G)
         self._out = np.empty(8)
         # Both compiled (or loaded from the disk cache) now, never in the first frame of a

@@ -34,7 +34,7 @@ def uncontrollable_spin_axis(params):
 
 
 # Designs already made in this process, by everything they depend on: the robust design
-# takes 2-3 s, and a test run or a session of flights asks for the same gains many times.
+# takes 1.5-3 s, and a test run or a session of flights asks for the same gains many times.
 _DESIGNED = {}
 
 
@@ -46,15 +46,16 @@ def resolve_gains(scenario, params):
     dict with the design-model result and, when refined, the full-loop result.
     """
     key = repr((params, scenario.gains, scenario.pac_cac, scenario.gain_design,
-                scenario.leader, scenario.thrust_map, list(scenario.target)))
+                scenario.leader, scenario.thrust_map, list(scenario.target),
+                scenario.follower_errors))
     if key not in _DESIGNED:
-        _DESIGNED[key] = _resolve_gains(scenario, params)
+        gains, report = _resolve_gains(scenario, params)
+        axis = (uncontrollable_spin_axis(params) if scenario.follower_errors == "spin_invariant"
+                else np.zeros(3))
+        _DESIGNED[key] = dataclasses.replace(gains, invariant_axis=axis.tolist()), report
         while len(_DESIGNED) > 32:
             _DESIGNED.pop(next(iter(_DESIGNED)))
-    gains, report = copy.deepcopy(_DESIGNED[key])
-    axis = (uncontrollable_spin_axis(params) if scenario.follower_errors == "spin_invariant"
-            else np.zeros(3))
-    return dataclasses.replace(gains, invariant_axis=axis.tolist()), report
+    return copy.deepcopy(_DESIGNED[key])
 
 
 def _resolve_gains(scenario, params):

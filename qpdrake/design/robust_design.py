@@ -25,16 +25,15 @@ Hurwitz with the design margin: ``robust_design`` verifies that and reports each
 spectral abscissa. docs/linearization.md section 7 gives what it measured.
 """
 
-import copy
 import dataclasses
 
 import numpy as np
-import scipy.linalg
 
 from ..control.follower import error_gain
 from .gains import _lbfgs
-from .loop_design import (_FlagLoop, _single_threaded_blas, design_on_full_loop,
-                          gains_from_error_gain, refinement_problem)
+from ..model.truth import TruthSettings
+from .loop_design import (_FlagLoop, _gauss_newton_preconditioner, _single_threaded_blas,
+                          design_on_full_loop, gains_from_error_gain, refinement_problem)
 
 
 @dataclasses.dataclass
@@ -53,25 +52,21 @@ def design_points(params, settings):
     mechanisms = [("nominal", params)]
     if spread > 0:
         for s in (1.0 - spread, 1.0 + spread):
-            heavy = copy.deepcopy(params)
-            heavy.payload.mass *= s
-            heavy.payload.inertia = (np.asarray(heavy.payload.inertia, float) * s).tolist()
-            mechanisms.append((f"payload mass x{s:g}", heavy))
-            long = copy.deepcopy(params)
-            for cable in long.cables:
-                cable.length *= s
-            mechanisms.append((f"cable length x{s:g}", long))
+            mechanisms += [
+                (f"payload mass x{s:g}",
+                 TruthSettings(payload_mass_scale=s, payload_inertia_scale=s).apply(params)),
+                (f"cable length x{s:g}", TruthSettings(cable_length_scale=s).apply(params))]
     return [DesignPoint(f"delay {1000 * d:g} ms, {label}", p, float(d))
             for d in settings.robust_delays_s for label, p in mechanisms]
 
 
 class _Sum:
-    """sum_i w_i J_i(K) on the PAC/CAC pattern, its gradient, and the summed curvature."""
+    """sum_i w_i J_i(K) on the PAC/CAC pattern and its gradient; info carries the weighted
+    sum of the models' C L C^T (for loop_design's Gauss-Newton preconditioner) and each
+    model's spectral abscissa."""
 
-    def __init__(self, loops, sigmas, weights, R, mask):
+    def __init__(self, loops, sigmas, weights, mask):
         self.loops, self.sigmas, self.weights, self.mask = loops, sigmas, weights, mask
-        rows, self.cols = np.nonzero(mask)
-        self.R_pattern = R[np.ix_(rows, rows)]
 
     def full(self, theta):
         """K on every follower row from the pattern entries theta."""
@@ -82,26 +77,16 @@ class _Sum:
     def __call__(self, theta):
         """(cost, gradient, info): cost inf (gradient None) if any model is not stable."""
         K = self.full(theta)
-        total, grad, curvature, abscissas = 0.0, np.zeros(self.mask.shape), 0.0, []
+        total, grad, M, abscissas = 0.0, np.zeros(self.mask.shape), 0.0, []
         for loop, sigma, w in zip(self.loops, self.sigmas, self.weights):
             J, g, info = loop(K, sigma)
             if not np.isfinite(J):
                 return np.inf, None, {}
             total += w * J
             grad += w * g
-            curvature = curvature + w * info["M"][np.ix_(self.cols, self.cols)]
+            M = M + w * info["M"]
             abscissas.append(info["abscissa"])
-        return total, grad[self.mask], dict(curvature=curvature, abscissas=abscissas)
-
-    def precondition(self, info):
-        """Inverse of the summed Gauss-Newton curvature (gains.py's, one per model)."""
-        if "curvature" not in info:
-            return None
-        try:
-            factor = scipy.linalg.cho_factor(2.0 * self.R_pattern * info["curvature"])
-        except np.linalg.LinAlgError:
-            return None
-        return lambda v: scipy.linalg.cho_solve(factor, v)
+        return total, grad[self.mask], dict(M=M, abscissas=abscissas)
 
 
 def robust_design(scenario, start_gains, params=None, settings=None, margin=0.05):
@@ -125,6 +110,8 @@ def robust_design(scenario, start_gains, params=None, settings=None, margin=0.05
                                                                      design_delay_s=p.delay_s))
             loops.append(_FlagLoop(A, B, C, Q, R, np.identity(A.shape[0])))
         K0 = error_gain(start, params.n)
+        # The summed curvature of every model: each's Anderson-Moore curvature, weighted.
+        precondition = _gauss_newton_preconditioner(R, mask)
         fixed = max(loop.fixed_abscissa for loop in loops)
         beta = min(float(settings.decay_rate), -fixed - margin)
         start_abscissa = [loop.movable_abscissa(K0) for loop in loops]
@@ -147,10 +134,10 @@ def robust_design(scenario, start_gains, params=None, settings=None, margin=0.05
             if final:       # a finite cost then keeps every model inside the margin
                 sigmas = [min(s, -margin) for s in sigmas]
             objective = _Sum(loops, sigmas, [1.0 / loop(K, s)[0] for loop, s in
-                                             zip(loops, sigmas)], R, mask)
+                                             zip(loops, sigmas)], mask)
             theta, total, it = _lbfgs(
                 objective, K[mask], settings.refine_iterations if final else 100,
-                precondition=objective.precondition, settle=1e-7 if final else 0.0,
+                precondition=precondition, settle=1e-7 if final else 0.0,
                 stop=None if final else lambda J, info: max(info["abscissas"]) < -margin)
             iterations += it
             K = objective.full(theta)

@@ -6,6 +6,8 @@ floor, a quad is tilted past its limit (plus a margin), or a cable has been slac
 (tension < 0, where the taut-cable model stops being valid) for longer than allowed.
 """
 
+import functools
+
 import numpy as np
 
 from . import jit, kernel, poses
@@ -31,6 +33,13 @@ def crash_screen(x, rho, length, n, frame, floor_limit, cos_max_tilt):
         if 1.0 - 2.0 * (a * a + b * b) / (w * w + a * a + b * b + c * c) < cos_max_tilt[i]:
             return True
     return False
+
+
+@functools.cache
+def _compiled_screen():
+    """crash_screen compiled by numba (first call: compile, or load the disk cache)."""
+    return jit.compiled(crash_screen, (measure, poses.rotation),
+                        sources=(kernel.__file__, poses.__file__))
 
 
 class CrashRules:
@@ -59,8 +68,7 @@ class CrashRules:
             [q.max_tilt_deg + tilt_margin_deg for q in params.quads]))
         self.max_slack_s = float(max_slack_s)
         self._slack_since = {}
-        self._screen = jit.compiled(crash_screen, (poses.measure, poses.rotation),
-                                    sources=(kernel.__file__, poses.__file__))
+        self._screen = _compiled_screen()
         self._screen_args = (
             -np.inf if floor_z is None else float(floor_z) - self.floor_depth,
             np.full(self.n, -2.0) if self._cos_max_tilt is None else
