@@ -181,7 +181,12 @@ def _fly_once(folder, scenario_name, text, hwsim_args, during, stdin, timeout, b
         for log in logs:
             log.close()
     assert ground.returncode == 0, open(os.path.join(folder, "ground.log")).read()[-3000:]
-    return Flight(folder)
+    flight = Flight(folder)
+    # Every kernel compiled (or loaded) before the loops started, none in a frame
+    # (model/jit.py): a compilation is a stall of up to 2 s, on a fresh clone's first flight.
+    assert flight.metrics["kernels_compiled_in_flight"] == 0, flight.metrics
+    assert flight.hwsim["kernels_compiled_in_flight"] == 0, flight.hwsim
+    return flight
 
 
 

@@ -313,6 +313,8 @@ def test_keyboard_flight_through_a_pty(tmp_path):
     assert proc.returncode == 0, stderr[-2000:]
     metrics = json.loads(stdout[stdout.index("{"):])
     assert metrics["stopped_by"] == "key 'q'" and not metrics["crashed"]
+    with open(os.path.join(out, "metrics.json")) as f:      # a realtime loop never compiles
+        assert json.load(f)["kernels_compiled_in_flight"] == 0     # (model/jit.py)
     log = np.load(os.path.join(out, "trajectory.npz"))
     assert 1.0 < log["true_state"][-1, 0] < 2.2                    # ~5 s at 0.3 m/s forward
     events = json.load(open(os.path.join(out, "input_events.json")))

@@ -4,6 +4,8 @@ The case that once ran stale: the entry calls a helper in an unchanged file, whi
 function from an edited file; numba keys the helper's cache on its own file only.
 """
 
+import json
+import os
 import subprocess
 import sys
 import textwrap
@@ -53,3 +55,44 @@ def test_an_edit_two_calls_down_is_not_served_from_a_stale_cache(tmp_path):
             return K * x
         """)
     assert _run(tmp_path) == 60.0                             # the edit, not the cache
+
+
+
+FLIGHTS = """
+import json
+from qpdrake.flight import fly
+from qpdrake.scenario import DEFAULT_SCENARIO_FILE, load_scenario
+short = ("pilot: {waypoints: [{time: 0, position: [0, 0, 0]}, {time: 1, position: [0, 0, 0.2]}]}, "
+         "phases: {land_after_s: 0.5}, simulation: {duration: 14, engine: ENGINE}")
+out = {}
+for name, text in (("two_quad_rod", short.replace("ENGINE", "compiled")),
+                   ("two_quad_rod", short.replace("ENGINE", "drake") + ", mocap: {rate_hz: 100}"),
+                   ("three_quad_triangle_airborne", "simulation: {duration: 2}")):
+    scenario = load_scenario(DEFAULT_SCENARIO_FILE, name, "{" + text + "}")
+    _, _, info = fly(scenario, progress=False)
+    out[f"{name} {scenario.simulation.engine}"] = dict(
+        compiled_in_flight=info["kernels_compiled_in_flight"], crashed=info["crashed"],
+        phases=[e["phase"] for e in info.get("phase_events", [])])
+print(json.dumps(out))
+"""
+
+
+def test_nothing_compiles_in_flight_from_a_cold_cache(tmp_path):
+    """A fresh install (numba's cache empty): every kernel a flight calls compiles before
+    the flight, none in it (model/jit.py). Seen before: the ground compiled the Envelope's
+    frame again for a read-only array at the engage instant of a realtime flight (a 1.7 s
+    stall), and the pose watchdog landed it. Flown: take-off to landing on both engines
+    (the hybrid cables and the floor, the phases, the mocap), and the triangle in the air
+    (the envelope, the followers). The link's ground and hwsim report the same count
+    (tests/link_helpers.py checks theirs)."""
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "numba"))
+    out = subprocess.run([sys.executable, "-c", FLIGHTS], capture_output=True, text=True,
+                         timeout=900, env=env)
+    assert out.returncode == 0, out.stderr[-3000:]
+    flights = json.loads(out.stdout.strip().splitlines()[-1])
+    assert list((tmp_path / "numba").rglob("*.nbi")), "the cache was not the cold one"
+    assert len(flights) == 3, flights
+    for name, f in flights.items():
+        assert f["compiled_in_flight"] == 0 and not f["crashed"], (name, f)
+    for name in ("two_quad_rod compiled", "two_quad_rod drake"):
+        assert flights[name]["phases"][-1] == "landed", flights[name]

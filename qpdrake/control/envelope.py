@@ -223,8 +223,9 @@ def envelope_step(x, n, m0, quad_mass, m_l, m_rho, cmd, previous, has_previous, 
 def _compiled():
     """(com_velocity, envelope_step) compiled by numba (first call: compile, or load the
     disk cache)."""
-    return (jit.compiled(com_velocity),
-            jit.compiled(envelope_step, helpers=(com_velocity, limit_kernel, _fade)))
+    return (jit.compiled(com_velocity, signature=jit.signature("void", "ro i8 f8 f8 ro ro rw")),
+            jit.compiled(envelope_step, helpers=(com_velocity, limit_kernel, _fade),
+                         signature=jit.signature("void", "ro i8 f8 f8 ro ro ro ro b1 ro f8 f8 rw")))
 
 
 class Envelope(LeafSystem):
@@ -254,17 +255,9 @@ class Envelope(LeafSystem):
         self._com_args = (float(p["m0"]), float(p["m"].sum()),
                           np.ascontiguousarray(p["m"] * p["l"]),
                           np.ascontiguousarray(p["m"] @ p["rho"]))
-        self._com, self._step = _compiled()
+        self._com, self._step = _compiled()     # compiled or loaded now, never in a frame
         self._lim = envelope_limits(self.settings, self.period, G)
         self._out = np.empty(8)
-        # Both compiled (or loaded from the disk cache) now, never in the first frame of a
-        # realtime flight: one call each on a level state with hanging cables.
-        x = np.zeros(layout.size)
-        x[layout["quat0"].start] = 1.0
-        x[layout["q"].start + 2:layout["q"].stop:3] = -1.0
-        self.velocity(x)
-        self._step(x, self.n, *self._com_args, np.zeros(4), np.zeros(4), False, self._lim,
-                   self.hover, G, self._out)
         self._cmd = self.DeclareVectorInputPort("commands", 4)
         self._state = self.DeclareVectorInputPort("measured_state", layout.size)
         self._phase = self.DeclareVectorInputPort("phase", 1).get_index()

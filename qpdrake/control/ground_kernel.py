@@ -191,15 +191,21 @@ def follower_commands(x, n, axis, K, u_hover, hover_thrusts, yaw_d, cos_tilt, si
 
 # The callees the laws share (compiled or rebound alongside each of them).
 _HELPERS = (rotation, _cable, follower_errors, attitude_commands)
-_LAWS = ("follower_errors", "leader_thrust", "attitude_commands", "follower_commands")
+# Each law called from Python, with its signature (model/jit.py's kinds, the arguments in
+# the order of its definition above).
+_LAWS = {"follower_errors": ("void", "ro i8 ro rw rw"),
+         "leader_thrust": ("void", "ro i8 ro ro f8 ro ro ro b1 rw rw"),
+         "attitude_commands": ("void", "ro i8 ro ro ro ro ro b1 rw"),
+         "follower_commands": ("void", "ro i8 ro ro2 ro ro ro ro ro ro b1 rw rw rw rw")}
 
 
 @functools.cache
 def compiled():
     """{name: numba-compiled law} for float64 arrays (first call: compile, or load the disk
     cache; dropped when kernel.py, whose rotation it compiles in, changes)."""
-    return {name: jit.compiled(globals()[name], _HELPERS, sources=(kernel.__file__,))
-            for name in _LAWS}
+    return {name: jit.compiled(globals()[name], _HELPERS, sources=(kernel.__file__,),
+                               signature=jit.signature(*sig))
+            for name, sig in _LAWS.items()}
 
 
 @functools.cache

@@ -20,7 +20,8 @@ from pydrake.systems.framework import EventStatus
 
 from ..control.phases import LANDED
 from ..pilot.keyboard import Keyboard
-from ..sim.monitors import CrashMonitor
+from ..model import jit
+from ..sim.monitors import CrashMonitor, report_compilations
 from ..sim.progress import Progress
 from .hardware_vehicles import LinkError
 from .safety import Mode
@@ -162,6 +163,7 @@ def fly_hardware(flight, scenario, progress=True, confirm=None, keyboard=None, m
         preflight_s = time.perf_counter() - wall
         wall = time.perf_counter()
         hv.start_clock()        # Drake's realtime pacing takes its reference in Initialize
+        compiled_before = jit.compilations()
         simulator.Initialize()
         with keyboard:
             simulator.AdvanceTo(duration)
@@ -178,7 +180,8 @@ def fly_hardware(flight, scenario, progress=True, confirm=None, keyboard=None, m
         if bar:
             bar.close()
         info.update(crashed=crash.reason is not None, crash_reason=crash.reason,
-                    crash_time_s=crash.time)
+                    crash_time_s=crash.time,
+                    kernels_compiled_in_flight=report_compilations(compiled_before))
     finally:
         # Whatever happened, leave every drone disarmed and say so on the wire a few times
         # (UDP may drop one).

@@ -28,6 +28,7 @@ import time
 import numpy as np
 from pydrake.systems.framework import LeafSystem
 
+from ..model import poses
 from ..model.hover import hover_equilibrium
 from ..sim.mocap import estimate_vector
 from ..model.state import StateLayout
@@ -124,6 +125,7 @@ class HardwareVehicles(LeafSystem):
         hw.check(n)
         self.settings, self.params, self.clock = hw, params, clock
         self._p = params.arrays()
+        poses.compiled()            # estimate_vector's kernel, compiled or loaded now
         self.layout = StateLayout(n, quad_attitudes=True)
         self.period = 1.0 / rates.command_rate_hz
         self.mocap_rate = rates.mocap_rate_hz

@@ -37,7 +37,8 @@ import time
 import numpy as np
 from pydrake.math import RollPitchYaw, RotationMatrix
 
-from ..model import dynamics
+from ..model import dynamics, jit
+from ..sim.monitors import report_compilations
 from . import messages as msgs
 from .hwsim_faults import Attacker, FaultyPipe, LinkCut, LinkCuts, parse_cut
 from .hwsim_firmware import make_firmware
@@ -95,6 +96,7 @@ class Hwsim:
         self.physics = HwsimPhysics(scenario, params)
         self.misses = 0
         self.max_lateness = 0.0
+        self.compiled_in_flight = None         # set when run() ends
         self.lateness = []              # per tick, s
         self.log_t, self.log_x = [], []
         self._stop = False
@@ -224,6 +226,7 @@ class Hwsim:
         hb_every = max(1, round(self.s.io_rate_hz / 2.0))
         attack_every = round(self.s.io_rate_hz / self.attacks_hz) if self.attacks_hz else 0
         log_every = max(1, round(self.s.io_rate_hz / 100.0))
+        compiled_before = jit.compilations()
         if ready:
             ready()
         physics_dt = 1.0 / self.s.physics_rate_hz
@@ -283,6 +286,7 @@ class Hwsim:
                 ended_at = now
             if ended_at is not None and now - ended_at > 1.0:
                 break          # keep answering a second more, so the ground sees the end
+        self.compiled_in_flight = report_compilations(compiled_before)
 
     def summary(self):
         return dict(
@@ -302,6 +306,8 @@ class Hwsim:
             io_rate_hz=self.s.io_rate_hz,
             deadline_misses=self.misses,
             max_lateness_s=self.max_lateness,
+            # Kernel versions compiled while it served (model/jit.py): should be 0.
+            kernels_compiled_in_flight=self.compiled_in_flight,
             lateness_p99_s=float(np.percentile(self.lateness, 99)) if self.lateness else None,
             physics_s=self.physics.physics_s,
             physics_max_s=self.physics.physics_max_s,

@@ -39,7 +39,8 @@ def crash_screen(x, rho, length, n, frame, floor_limit, cos_max_tilt):
 def _compiled_screen():
     """crash_screen compiled by numba (first call: compile, or load the disk cache)."""
     return jit.compiled(crash_screen, (measure, poses.rotation),
-                        sources=(kernel.__file__, poses.__file__))
+                        sources=(kernel.__file__, poses.__file__),
+                        signature=jit.signature("b1", "ro ro ro i8 rw f8 ro"))
 
 
 class CrashRules:

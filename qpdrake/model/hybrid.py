@@ -40,6 +40,7 @@ class HybridCables:
         self._tension_witness, self._length_witness = [], []
         if not plant._is_float:
             return          # AutoDiffXd copies linearize one mode; they never switch
+        switches.compiled()     # compiled or loaded now, not at the first switch in flight
         # The output port's cache: one kernel call serves every cable's tension witness.
         tensions = plant.GetOutputPort("cable_tensions")
         for i in range(n):

@@ -10,6 +10,13 @@ file of the function compiled only, yet a compiled function holds the code of ev
 calls. So every compiled copy of a kernel (its entry and each helper) is dropped before it
 loads whenever any file behind the kernel changed: the entry's, its helpers', and the
 ``sources`` it names. A stale copy of an edited equation can never run.
+
+Every kernel called from Python is compiled for one explicit ``signature`` when it is first
+asked for (its module's ``compiled()``, which the systems call in their constructors), with
+compilation then disabled: a realtime loop never compiles, or loads from disk, in a frame.
+Left to numba, the first call with a new mix of array flags (a read-only view of a Drake
+buffer where the warm-up passed a writable array) compiled silently, for up to 2 s, in the
+middle of a flight started from a fresh install, and the pose watchdog landed it.
 """
 
 import functools
@@ -30,10 +37,41 @@ def _rebind(functions, names, wrap):
     return out
 
 
+# The argument kinds of ``signature``: float64 arrays C-contiguous throughout; inputs read-only
+# (numba converts a writable array to it, so a caller may pass either, copy-free).
+_KINDS = {
+    "ro": ("Array", "float64", 1, True),     # an input vector
+    "rw": ("Array", "float64", 1, False),    # an output or scratch vector
+    "ro2": ("Array", "float64", 2, True),    # an input matrix
+    "flags": ("Array", "boolean", 1, True),  # an input vector of bools
+    "i8": "int64", "f8": "float64", "b1": "boolean", "void": "none",
+}
+
+
+def signature(returns, args):
+    """The numba signature ``returns(args)`` written in the kinds above, e.g.
+    ``signature("b1", "ro ro i8 rw")``: returns a bool of (input vector, input vector,
+    int, output vector)."""
+    from numba import types as nt
+
+    def kind(name):
+        k = _KINDS[name]
+        if isinstance(k, str):
+            return getattr(nt, k)
+        _, dtype, ndim, readonly = k
+        return nt.Array(getattr(nt, dtype), ndim, "C", readonly=readonly)
+
+    return kind(returns)(*(kind(a) for a in args.split()))
+
+
 def compiled(entry, helpers=(), sources=(), signature=None):
     """``entry`` compiled by numba (cache on disk, numpy's error model: 1/0 gives inf as it
     does for AutoDiffXd), calling numba-compiled copies of ``helpers`` (functions, in any
-    order); ``sources``: other files whose code ends up in the compiled entry."""
+    order); ``sources``: other files whose code ends up in the compiled entry.
+
+    ``signature`` (from ``signature()``): compiled now, for those types only. Every entry
+    called from Python passes one (module docstring); helpers need none, they compile
+    inside their entry."""
     import numba
     names = dict(entry.__globals__)
     for h in helpers:
@@ -47,10 +85,22 @@ def compiled(entry, helpers=(), sources=(), signature=None):
                     *(h.__code__.co_filename for h in helpers)})
     for d in (*compiled_helpers, dispatcher):
         _drop_stale_cache(d, files, tag=entry.__name__)
+    _DISPATCHERS.extend((*compiled_helpers, dispatcher))
     if signature is not None:
         dispatcher.compile(signature)
         dispatcher.disable_compile()    # no caller can trigger a second, silent compilation
     return dispatcher
+
+
+# Every dispatcher ``compiled`` made in this process (entries and helpers).
+_DISPATCHERS = []
+
+
+def compilations():
+    """How many machine-code versions numba holds for the kernels of this process (compiled
+    or loaded from its disk cache): a realtime loop reads it before and after its flight,
+    and any difference is a compilation that happened in a frame."""
+    return sum(len(d.signatures) for d in _DISPATCHERS)
 
 
 def _drop_stale_cache(dispatcher, files, tag):

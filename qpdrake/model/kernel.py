@@ -396,12 +396,9 @@ def eom_hybrid(x, u, taut, env, prm, n, quad_attitudes, k_stab, xdot, tension, w
 def compiled():
     """eom compiled by numba for float64 arrays (first call: compile, or load the disk cache).
 
-    One explicit signature: inputs read-only (so views of Drake's buffers pass without a
-    copy, and writable arrays convert to it), outputs writable, C-contiguous throughout."""
-    from numba import types as nt
-    ro, rw = nt.Array(nt.float64, 1, "C", readonly=True), nt.Array(nt.float64, 1, "C")
-    signature = nt.void(ro, ro, ro, nt.int64, nt.boolean, nt.float64, rw, rw, rw)
-    return jit.compiled(eom, HELPERS, signature=signature)
+    One explicit signature (model/jit.py): inputs read-only, so views of Drake's buffers
+    pass without a copy."""
+    return jit.compiled(eom, HELPERS, signature=jit.signature("void", "ro ro ro i8 b1 f8 rw rw rw"))
 
 
 # What eom calls.
@@ -410,8 +407,10 @@ HELPERS = (rotation, _floor_force, _drag, has_drag, eom_hybrid)
 
 @functools.cache
 def compiled_hybrid():
-    """eom_hybrid compiled by numba for float64 arrays."""
-    return jit.compiled(eom_hybrid, HELPERS)
+    """eom_hybrid compiled by numba for float64 arrays (first call: compile, or load the disk
+    cache)."""
+    return jit.compiled(eom_hybrid, HELPERS,
+                        signature=jit.signature("void", "ro ro ro ro ro i8 b1 f8 rw rw rw"))
 
 
 @functools.cache

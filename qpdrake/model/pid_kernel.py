@@ -81,10 +81,7 @@ def pid(x, cmd, integ, pp, n, iquat, iOm, tm, dinteg):
 @functools.cache
 def compiled_pid():
     """pid compiled by numba for float64 arrays (first call: compile, or load the disk cache)."""
-    from numba import types as nt
-    ro, rw = nt.Array(nt.float64, 1, "C", readonly=True), nt.Array(nt.float64, 1, "C")
-    return jit.compiled(pid, signature=nt.void(ro, ro, ro, ro, nt.int64, nt.int64, nt.int64,
-                                               rw, rw))
+    return jit.compiled(pid, signature=jit.signature("void", "ro ro ro ro i8 i8 i8 rw rw"))
 
 
 @functools.cache

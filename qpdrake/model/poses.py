@@ -129,5 +129,7 @@ def estimate(t1, t2, f1, f2, rho, length, n, x, stretch):
 def compiled():
     """(measure, estimate) compiled by numba for float64 arrays (first call: compile, or
     load the disk cache)."""
-    return tuple(jit.compiled(f, (rotation,), sources=(kernel.__file__,))
-                 for f in (measure, estimate))
+    return (jit.compiled(measure, (rotation,), sources=(kernel.__file__,),
+                         signature=jit.signature("void", "ro ro ro i8 rw")),
+            jit.compiled(estimate, (rotation,), sources=(kernel.__file__,),
+                         signature=jit.signature("void", "ro ro ro ro ro ro i8 rw rw")))

@@ -181,5 +181,9 @@ def compiled_step():
                switches.settle, switches.switch,
                pid_kernel.pid, _rates,
                _rk4, _fired, _switch, _fly, kernel.work_size)
+    # x, integ, cmd_old, cmd_new, t_switch, period, h_max, motors, taut, env, prm, pp, n,
+    # k_stab, hybrid, slack, jerks, t0, tension
     return jit.compiled(step_vehicles, helpers,
-                        sources=(kernel.__file__, pid_kernel.__file__, switches.__file__))
+                        sources=(kernel.__file__, pid_kernel.__file__, switches.__file__),
+                        signature=jit.signature(
+                            "void", "rw rw ro ro f8 f8 f8 ro rw ro ro ro i8 f8 b1 rw rw f8 rw"))

@@ -200,10 +200,19 @@ def retension(x, taut, prm, n, quad_attitudes, i, sweeps):
 
 @functools.cache
 def compiled():
-    """{"slacken", "retension", "settle", "switch"}: numba-compiled, for float64 arrays."""
+    """{"slacken", "retension", "settle", "switch"}: numba-compiled, for float64 arrays (first
+    call: compile, or load the disk cache)."""
     helpers = (*kernel.HELPERS, _slots, slacken, retension, settle)
-    return {f.__name__: jit.compiled(f, helpers, sources=(kernel.__file__,))
-            for f in (slacken, retension, settle, switch)}
+    signatures = {slacken: ("void", "rw i8 i8 b1"),              # x, i, n, quad_attitudes
+                  # x, taut, prm, n, quad_attitudes, i, sweeps
+                  retension: ("f8", "rw rw ro i8 b1 i8 i8"),
+                  # x, u, taut, env, prm, n, quad_attitudes, k_stab, xdot, tension, work
+                  settle: ("void", "rw ro rw ro ro i8 b1 f8 rw rw rw"),
+                  # ... and fired, t, jerks between k_stab and xdot
+                  switch: ("void", "rw ro rw ro ro i8 b1 f8 flags f8 rw rw rw rw")}
+    return {f.__name__: jit.compiled(f, helpers, sources=(kernel.__file__,),
+                                     signature=jit.signature(*sig))
+            for f, sig in signatures.items()}
 
 
 def settle(x, u, taut, env, prm, n, quad_attitudes, k_stab, xdot, tension, work):

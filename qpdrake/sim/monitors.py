@@ -1,12 +1,28 @@
 """Simulator monitors that end a run at the first crash (model.crash's rules).
 
 ``CrashMonitor`` judges a whole flight (the Vehicles block's true state and tensions) at
-the log rate; ``SlackCableMonitor`` watches a bare plant's cable tensions at every step.
+the log rate; ``SlackCableMonitor`` watches a bare plant's cable tensions at every step;
+``report_compilations`` says whether a kernel compiled while a flight ran.
 """
+
+import sys
 
 from pydrake.systems.framework import EventStatus
 
+from ..model import jit
 from ..model.crash import CrashRules
+
+
+def report_compilations(before):
+    """How many kernel versions were compiled (or loaded) since ``jit.compilations()`` was
+    ``before``, at a flight's start: it should be 0 (model/jit.py). Any is said on stderr,
+    because in a realtime flight each one is a stall of up to seconds."""
+    count = jit.compilations() - before
+    if count:
+        print(f"qpdrake: {count} compiled kernel version(s) were made during the flight, each "
+              "a stall of up to seconds in a realtime loop; a kernel was called with argument "
+              "types its signature does not have (model/jit.py)", file=sys.stderr)
+    return count
 
 
 class CrashMonitor:

@@ -127,7 +127,8 @@ def write_outputs(folder, scenario_name, flight, logs, info, replay=True):
     metrics = flight_metrics(layout, flight.params, logs, info, flight.floor_z)
     metrics["scenario"] = scenario_name
     # phase_events: take-off and landing; the rest: hardware only
-    for key in ("phase_events", "preflight_wall_s", "link", "safety_events", "safety_log"):
+    for key in ("phase_events", "preflight_wall_s", "link", "safety_events", "safety_log",
+                "kernels_compiled_in_flight"):
         if key in info:
             metrics[key] = info[key]
     t, X = logs["true_state"]

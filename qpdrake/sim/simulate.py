@@ -19,8 +19,9 @@ from pydrake.systems.primitives import LogVectorOutput, Multiplexer, ZeroOrderHo
 from ..control.loop import connect_followers
 from ..control.phases import FlightPhases, floor_start_state
 from ..control.envelope import Envelope
+from ..model import jit
 from ..pilot.human_input import make_human_input, pilot_land_time
-from .monitors import CrashMonitor
+from .monitors import CrashMonitor, report_compilations
 from .progress import Progress
 
 
@@ -197,6 +198,7 @@ def run_simulation(flight, scenario, progress=True, initial_state=None, realtime
         initial = flight.mux.get_output_port(0).Eval(mux_context)
         flight.link.GetMyMutableContextFromRoot(context).SetDiscreteState(initial)
     wall = time.perf_counter()
+    compiled_before = jit.compilations()
     simulator.Initialize()
     simulator.AdvanceTo(sim_settings.duration)
     wall = time.perf_counter() - wall
@@ -208,7 +210,8 @@ def run_simulation(flight, scenario, progress=True, initial_state=None, realtime
         logs[name] = (log.sample_times().copy(), log.data().T.copy())
     info = dict(duration_s=float(context.get_time()), wall_s=wall,
                 crashed=monitor.reason is not None, crash_reason=monitor.reason,
-                crash_time_s=monitor.time)
+                crash_time_s=monitor.time,
+                kernels_compiled_in_flight=report_compilations(compiled_before))
     if flight.phases is not None:
         info["phase_events"] = [dict(t=t, phase=name, why=why)
                                 for t, name, why in flight.phases.events]
