@@ -275,7 +275,10 @@ class Hwsim:
             self._send_due(now)
             if self.released_at is not None and k % log_every == 0:
                 self.log_t.append(self.flight_t)
-                self.log_x.append(self.layout.pack(self.state()))
+                # The integrator's own state, as the simulated engines log theirs. Packed from
+                # a PlantState it was validated again (to 1e-9), and a slack cable at its
+                # length, |r_i| past 1 by under 1e-6, stopped hwsim mid-flight.
+                self.log_x.append(self.physics.x.copy())
             armed = any(f.armed for f in self.firmware)
             flown = flown or armed
             # The flight ends when every drone that flew is disarmed again (on the floor,
