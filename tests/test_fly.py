@@ -285,6 +285,28 @@ def test_keyboard_takes_off_and_lands_on_t_and_l(tmp_path):
 # --- the keyboard, through a pseudo-terminal ------------------------------------------
 
 
+def test_keys_pressed_before_the_flight_are_kept():
+    """A key typed while the flight is still starting (the terminal not yet in cbreak mode)
+    is read once it is: switching modes must not flush it. On a fresh clone's slow start
+    the pilot's first 'w' was dropped that way."""
+    from qpdrake.pilot.keyboard import Keyboard
+    master, slave = pty.openpty()
+    try:
+        with os.fdopen(os.dup(slave), "r") as stream:
+            os.write(master, b"w")
+            time.sleep(0.05)
+            keyboard = Keyboard(stream)
+            assert keyboard.tty
+            with keyboard:
+                os.write(master, b"c")
+                time.sleep(0.05)
+                assert keyboard.keys() == "wc"
+                assert keyboard.keys() == ""                  # each key read once
+    finally:
+        os.close(master)
+        os.close(slave)
+
+
 def test_keyboard_flight_through_a_pty(tmp_path):
     out = str(tmp_path / "kb")
     master, slave = pty.openpty()

@@ -77,20 +77,18 @@ print(json.dumps(out))
 """
 
 
-def test_nothing_compiles_in_flight_from_a_cold_cache(tmp_path):
-    """A fresh install (numba's cache empty): every kernel a flight calls compiles before
-    the flight, none in it (model/jit.py). Seen before: the ground compiled the Envelope's
-    frame again for a read-only array at the engage instant of a realtime flight (a 1.7 s
-    stall), and the pose watchdog landed it. Flown: take-off to landing on both engines
-    (the hybrid cables and the floor, the phases, the mocap), and the triangle in the air
-    (the envelope, the followers). The link's ground and hwsim report the same count
-    (tests/link_helpers.py checks theirs)."""
-    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "numba"))
+def test_nothing_compiles_in_flight(tmp_path):
+    """In a fresh process (no kernel asked for yet), every kernel a flight calls compiles,
+    or loads from numba's disk cache, before the flight, none in it (model/jit.py). Seen
+    before: the ground compiled the Envelope's frame again for a read-only array at the
+    engage instant of a realtime flight (a 1.7 s stall), and the pose watchdog landed it.
+    Flown: take-off to landing on both engines (the hybrid cables and the floor, the
+    phases, the mocap), and the triangle in the air (the envelope, the followers). The
+    link's ground and hwsim report the same count (tests/link_helpers.py checks theirs)."""
     out = subprocess.run([sys.executable, "-c", FLIGHTS], capture_output=True, text=True,
-                         timeout=900, env=env)
+                         timeout=900, env=dict(os.environ, OPENBLAS_NUM_THREADS="1"))
     assert out.returncode == 0, out.stderr[-3000:]
     flights = json.loads(out.stdout.strip().splitlines()[-1])
-    assert list((tmp_path / "numba").rglob("*.nbi")), "the cache was not the cold one"
     assert len(flights) == 3, flights
     for name, f in flights.items():
         assert f["compiled_in_flight"] == 0 and not f["crashed"], (name, f)

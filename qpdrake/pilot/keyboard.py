@@ -21,7 +21,10 @@ class Keyboard:
             import termios
             import tty
             self._saved = termios.tcgetattr(self.stream)
-            tty.setcbreak(self.stream)
+            # TCSANOW, not setcbreak's default TCSAFLUSH: a key pressed while the flight was
+            # still starting (gain design, compiling) is read in its first frame, not
+            # silently dropped (a pilot's first 'w' was, on a slow start).
+            tty.setcbreak(self.stream, termios.TCSANOW)
         return self
 
     def __exit__(self, *exc):
