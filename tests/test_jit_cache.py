@@ -1,4 +1,5 @@
-"""model/jit.py's disk caches: an edit in any file behind a compiled kernel is seen at once.
+"""model/jit.py: an edit in any file behind a compiled kernel is seen at once (its disk
+caches), and no kernel compiles while a flight runs (its signatures).
 
 The case that once ran stale: the entry calls a helper in an unchanged file, which calls a
 function from an edited file; numba keys the helper's cache on its own file only.
