@@ -28,11 +28,13 @@ A take-off that does not get every cable taut within ``timeout_s`` goes back dow
 """
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from pydrake.systems.framework import BasicVector, LeafSystem
 
 from ..model.hover import hover_equilibrium
+from ..model.linalg import rotation_from_quaternion
 from ..model.plant import PayloadQuadsPlant
 from ..model.state import PlantState, StateLayout
 from . import ground_kernel
@@ -111,6 +113,14 @@ class PhaseSettings:
         return self
 
 
+class _Payload(NamedTuple):
+    """The payload as measured: position (3, m, world), rotation (3, 3, body to world),
+    velocity (3, m/s, world)."""
+    x0: np.ndarray
+    R0: np.ndarray
+    v0: np.ndarray
+
+
 def _outward(rho):
     """Horizontal unit vectors (n, 3), payload frame, from the payload's centre out through
     each attachment point (evenly spread where an attachment sits at the centre)."""
@@ -180,7 +190,8 @@ class FlightPhases(LeafSystem):
         self._attitude = ground_kernel.functions(True)["attitude_commands"]
         self._leader = LeaderPd(params, leader, thrust_map)
         self.layout = StateLayout(n, quad_attitudes=True)
-        self._x0 = self.layout["x0"]
+        self._x0, self._v0 = self.layout["x0"], self.layout["v0"]
+        self._quat0, self._q = self.layout["quat0"], self.layout["q"]
         self.events = []                       # (time s, phase name, why)
         # State: [phase, phase start s, engage s, disarmed (n), previous quad positions (3n),
         # path start (3n), path end (3n), cable directions at the slots (3n, attachment ->
@@ -214,13 +225,19 @@ class FlightPhases(LeafSystem):
         return v[self._slices[name]]
 
     def _bodies(self, context):
-        """(state vector, PlantState, quad positions (n, 3), cable stretch (n)) measured."""
+        """(state vector, _Payload, quad positions (n, 3), cable stretch (n)) measured.
+
+        Only what the phases use is read off the state, not a whole PlantState: this runs
+        twice a frame outside the flight phase (the unpack was a fifth of a take-off's
+        wall time)."""
         x = self._x.Eval(context)
-        st = self.layout.unpack(x)
+        R0 = rotation_from_quaternion(x[self._quat0])
+        payload = _Payload(x[self._x0], R0, x[self._v0])
+        s = x[self._q].reshape(self.n, 3)
+        q = s / np.sqrt(np.sum(s * s, axis=1))[:, None]
         stretch = self._stretch.Eval(context)
-        attach = st.x0 + self._rho @ st.R0.T
-        q = st.q / np.linalg.norm(st.q, axis=1)[:, None]
-        return x, st, attach - (np.clip(stretch, 0.0, 1.0) * self._l)[:, None] * q, stretch
+        attach = payload.x0 + self._rho @ R0.T
+        return x, payload, attach - (np.clip(stretch, 0.0, 1.0) * self._l)[:, None] * q, stretch
 
     def _requested(self, context):
         if not self._request.HasValue(context):
