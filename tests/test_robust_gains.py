@@ -154,6 +154,22 @@ def test_bad_gain_design_settings_are_named(text, message):
         _scenario(ROD, text)
 
 
+def test_a_delay_no_gain_holds_is_a_clear_error(monkeypatch):
+    """Asked to hold 300 ms of latency (it cannot: the short cables' model stays unstable,
+    0.08 1/s after 30 rounds), the design stops with an error that names each model left
+    unstable and the fields to change, and remembers nothing. Two rounds (30 take 14 s)
+    show it, with more models still unstable by then."""
+    from qpdrake.design import analysis, robust_design
+    monkeypatch.setattr(robust_design, "MAX_ROUNDS", 2)
+    remembered = len(analysis._DESIGNED)
+    scenario = _scenario(ROD, "{gain_design: {robust_delays_s: [0, 0.3]}}")
+    with pytest.raises(RuntimeError, match=r"could not stabilise every model: .*delay 300 ms, "
+                       r"cable length x0\.8 \(-?[0-9.e-]+ 1/s\); "
+                       r"narrow gain_design\.robust_delays_s or robust_spread$"):
+        resolve_gains(scenario, scenario.system.build())
+    assert len(analysis._DESIGNED) == remembered
+
+
 def test_designs_are_remembered_by_what_they_depend_on():
     """A second resolve of the same scenario returns equal gains without designing again
     (a copy: changing it changes nothing held); another mechanism gets its own design."""

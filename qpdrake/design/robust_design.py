@@ -45,6 +45,10 @@ class DesignPoint:
     delay_s: float    # the Pade-modelled delay on every error, s
 
 
+# Rounds of shifted costs before the design gives up on stabilising every model.
+MAX_ROUNDS = 30
+
+
 def design_points(params, settings):
     """Every delay of ``settings.robust_delays_s`` with the nominal mechanism and with the
     payload mass and the cable lengths each scaled by 1 -+ settings.robust_spread."""
@@ -119,7 +123,7 @@ def robust_design(scenario, start_gains, params=None, settings=None, margin=0.05
         while True:
             abscissa = [loop.movable_abscissa(K) for loop in loops]
             final = all(a < -margin for a in abscissa)
-            if not final and rounds >= 30:
+            if not final and rounds >= MAX_ROUNDS:
                 raise RuntimeError(
                     "robust gain design: could not stabilise every model: " + "; ".join(
                         f"{p.label} ({a:.3g} 1/s)" for p, a in zip(points, abscissa)
