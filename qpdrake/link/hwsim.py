@@ -213,7 +213,7 @@ class Hwsim:
     # --- the loop -------------------------------------------------------------------
 
     def start_meshcat(self):
-        self._view = HwsimView(self.params)
+        self._view = HwsimView(self.physics.params)      # the true mechanism, as flown
 
     def stop(self, *_):
         self._stop = True

@@ -45,7 +45,7 @@ class HwsimPhysics:
         """params: the designed SystemParams; the physics flies the scenario's true world,
         ``truth.apply(params)`` (masses, inertias, cables, attachments, drag, onboard PIDs),
         as a simulated flight's vehicles do, and its wind."""
-        params = scenario.truth.apply(params)
+        self.params = params = scenario.truth.apply(params)
         self.scenario, self.n = scenario, params.n
         plant = PayloadQuadsPlant(params)       # layout, hover state and parameters
         self.plant = plant
