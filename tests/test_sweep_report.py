@@ -271,3 +271,17 @@ def test_a_grid_of_many_values_is_reported_per_value(tmp_path):
         [(str(v), 10, 10 if v < 7 else 0) for v in range(11)]
     binned = write_report(runs, tmp_path / "plain", [LATENCY])["by_parameter"][LATENCY]
     assert len(binned) == 5
+
+
+def test_a_choice_of_many_values_is_reported_per_value(tmp_path):
+    """A choice of 12 options (the latency here; a wind seed in rod_robustness) is tabled
+    per option, the crashing one standing out, not cut into ranges of options; a choice
+    not among the parameters is refused."""
+    rows = [_row(k, **{LATENCY: k % 12}, crashed=k % 12 == 5) for k in range(120)]
+    runs = write_runs(tmp_path / "runs.parquet", rows)
+    table = write_report(runs, tmp_path / "out", [LATENCY],
+                         choices=[LATENCY])["by_parameter"][LATENCY]
+    assert [(g["label"], g["ran"], g["succeeded"]) for g in table] == \
+        [(str(v), 10, 0 if v == 5 else 10) for v in range(12)]
+    with pytest.raises(ValueError, match="choices"):
+        write_report(runs, tmp_path / "bad", [GAIN], choices=[LATENCY])

@@ -36,6 +36,7 @@ def sweep_command(args):
         summary = write_report(os.path.join(args.output_dir, "runs.parquet"), args.output_dir,
                                [p.path for p in spec.parameters],
                                grids=[p.path for p in spec.grids],
+                               choices=[p.path for p in spec.parameters if p.kind == "choice"],
                                rerun_command=lambda row: rerun_command(
                                    args.output_dir, args.scenario_name, spec, row["sample"]),
                                title=f"sweep {spec.name} of {args.scenario_name}")

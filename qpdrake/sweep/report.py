@@ -194,13 +194,15 @@ def _swept(row, parameters):
 
 
 def write_report(runs_path, output_dir, parameters, grids=(), rerun_command=None,
-                 title="sweep"):
+                 title="sweep", choices=()):
     """Write report.md, success_<param>.png per parameter and, with two or more grid
     parameters, heatmap_<a>__<b>.png for the first two, into output_dir (created).
 
     runs_path: runs.parquet, one row per sample (columns: sample, the swept field
     paths, crashed, crash_reason, error, metrics in SI units: s, N, deg). parameters: the
-    swept field paths in order; grids: those of them that are grid parameters;
+    swept field paths in order; grids: those of them that are grid parameters; choices:
+    those that are choice parameters (like grids, tabled per value however many: their
+    values are options, a wind seed say, and a range of them means nothing);
     rerun_command(row dict) -> the shell command rerunning that sample alone, or None.
     Returns a dict: samples, succeeded, crashed, errored (counts), success_rate (fraction
     of the samples that ran without error; nan if none did), success_interval (its 95 %
@@ -211,10 +213,11 @@ def write_report(runs_path, output_dir, parameters, grids=(), rerun_command=None
     matplotlib.use("Agg")     # files only: no display, and safe off the main thread
     import matplotlib.pyplot as plt
 
-    parameters, grids = list(parameters), list(grids)
-    unknown = [g for g in grids if g not in parameters]
-    if unknown:
-        raise ValueError(f"write_report: grids {unknown} are not among parameters")
+    parameters, grids, choices = list(parameters), list(grids), list(choices)
+    for name, given in (("grids", grids), ("choices", choices)):
+        unknown = [g for g in given if g not in parameters]
+        if unknown:
+            raise ValueError(f"write_report: {name} {unknown} are not among parameters")
     os.makedirs(output_dir, exist_ok=True)
     rows = pq.read_table(runs_path).to_pylist()
     outcome = ["errored" if not _is_null(r.get("error"))
@@ -236,7 +239,8 @@ def write_report(runs_path, output_dir, parameters, grids=(), rerun_command=None
           "## Success rate against each parameter", ""]
     by_parameter, groupings = {}, {}
     for p in parameters:
-        labels, index, edges = _grouping([rows[i].get(p) for i in ran], p in grids)
+        labels, index, edges = _grouping([rows[i].get(p) for i in ran],
+                                         p in grids or p in choices)
         groups = _rates(labels, index, ok)
         by_parameter[p], groupings[p] = groups, (labels, index, edges)
         md += [f"### {_code(p)}" + (" (grid)" if p in grids else ""), ""]
