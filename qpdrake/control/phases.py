@@ -228,8 +228,8 @@ class FlightPhases(LeafSystem):
         """(state vector, _Payload, quad positions (n, 3), cable stretch (n)) measured.
 
         Only what the phases use is read off the state, not a whole PlantState: this runs
-        twice a frame outside the flight phase (the unpack was a fifth of a take-off's
-        wall time)."""
+        twice a frame outside the flight phase (under the profiler the unpack was a fifth of a
+        take-off's time)."""
         x = self._x.Eval(context)
         R0 = rotation_from_quaternion(x[self._quat0])
         payload = _Payload(x[self._x0], R0, x[self._v0])

@@ -74,9 +74,6 @@ class CrashRules:
             -np.inf if floor_z is None else float(floor_z) - self.floor_depth,
             np.full(self.n, -2.0) if self._cos_max_tilt is None else
             np.ascontiguousarray(self._cos_max_tilt, float))
-        if layout.quad_attitudes:      # compiled (or loaded) now, not at a flight's first step
-            self._screen(np.zeros(layout.size), self._rho, self._l, self.n, self._frame,
-                         *self._screen_args)
 
     def check_state(self, x):
         """Why the state vector ``x`` is a crash (a sentence), or None."""

@@ -20,8 +20,9 @@ def report_compilations(before):
     count = jit.compilations() - before
     if count:
         print(f"qpdrake: {count} compiled kernel version(s) were made during the flight, each "
-              "a stall of up to seconds in a realtime loop; a kernel was called with argument "
-              "types its signature does not have (model/jit.py)", file=sys.stderr)
+              "a stall of up to seconds in a realtime loop: a kernel's compiled() was first "
+              "asked for in a frame, not in its system's constructor (model/jit.py)",
+              file=sys.stderr)
     return count
 
 

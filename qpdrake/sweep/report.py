@@ -80,7 +80,8 @@ def _filename(name):
 def _grouping(values, per_value=False):
     """(labels, each value's group index, bin edges or None): per distinct value, or
     BINS equal-count bins (quantile edges) for a numeric parameter with more than
-    MAX_DISTINCT distinct values unless ``per_value`` (a grid: its values are the cells);
+    MAX_DISTINCT distinct values unless ``per_value`` (a grid's values are its cells, a
+    choice's its options);
     null values form a last group "null"."""
     present = [v for v in values if not _is_null(v)]
     distinct = sorted(set(present), key=_order)
