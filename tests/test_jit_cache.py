@@ -59,6 +59,58 @@ def test_an_edit_two_calls_down_is_not_served_from_a_stale_cache(tmp_path):
 
 
 
+SHARED = """
+import json, sys
+sys.path.insert(0, {folder!r})
+from qpdrake.model import jit
+import leaf, middle, top
+f8 = jit.signature("f8", "f8")          # compiled (and saved) at once, as every kernel is
+a = jit.compiled(middle.helper, signature=f8)    # an entry, and a helper of b's
+b = jit.compiled(top.b, helpers=(middle.helper, leaf.scale), signature=f8)
+values = [a(1.0), b(1.0)]
+misses = sum(sum(d.stats.cache_misses.values()) for d in jit._DISPATCHERS)
+print(json.dumps(dict(values=values, misses=misses)))
+"""
+
+
+def test_a_kernel_that_is_another_kernels_helper_stays_cached(tmp_path):
+    """A function that is a kernel and a helper of another (eom_hybrid, in the stepper) has
+    one disk cache for both: the second kernel's first look must not flush what the first
+    has just saved (every second start of a fresh install compiled six kernels again, 5 s
+    before its flight), and an edit behind only one of them is still seen."""
+    _write(tmp_path, "leaf.py", """
+        K = 2.0
+        def scale(x):
+            return K * x
+        """)
+    _write(tmp_path, "middle.py", """
+        def helper(x):
+            return x + 1.0
+        """)
+    _write(tmp_path, "top.py", """
+        def b(x):
+            return scale(helper(x)) + helper(1)    # an int: b's own version of helper
+        """)
+
+    def run():
+        out = subprocess.run([sys.executable, "-c", SHARED.format(folder=str(tmp_path))],
+                             capture_output=True, text=True, timeout=300)
+        assert out.returncode == 0, out.stderr[-2000:]
+        return json.loads(out.stdout.strip().splitlines()[-1])
+
+    first = run()
+    assert first["values"] == [2.0, 6.0] and first["misses"] > 0
+    assert run() == dict(values=[2.0, 6.0], misses=0)       # all of it from the cache
+    _write(tmp_path, "leaf.py", """
+        K = 5.0
+        def scale(x):
+            return K * x
+        """)
+    edited = run()
+    assert edited["values"] == [2.0, 12.0] and edited["misses"] > 0
+    assert run() == dict(values=[2.0, 12.0], misses=0)
+
+
 FLIGHTS = """
 import json
 from qpdrake.flight import fly

@@ -21,6 +21,7 @@ middle of a flight started from a fresh install, and the pose watchdog landed it
 
 import functools
 import hashlib
+import json
 import math
 import types
 from pathlib import Path
@@ -104,21 +105,45 @@ def compilations():
 
 
 def _drop_stale_cache(dispatcher, files, tag):
-    """Flush the dispatcher's disk cache when the files it was compiled from changed since
-    the kernel ``tag`` last looked (a helper shared by two kernels keeps a stamp for each)."""
+    """Flush the dispatcher's disk cache unless every kernel that left code in it saw its
+    files unchanged since (a stamp per kernel ``tag``: its files and their digest).
+
+    A helper shared by two kernels (``rotation`` in eom and eom_hybrid, pid in the stepper)
+    has one cache on disk for both. The second kernel's first look must not flush what the
+    first has just saved, or every second start of a fresh install compiles six kernels
+    again (5 s before a flight): a kernel new to the cache flushes it only if some other
+    kernel's stamp is stale, or there is no stamp at all."""
     cache = getattr(dispatcher, "_cache", None)
     if cache is None or not hasattr(cache, "flush"):
         return
-    digest = hashlib.sha256(b"".join(Path(f).read_bytes() for f in files)).hexdigest()
-    stamp = Path(cache.cache_path) / f"{dispatcher.py_func.__name__}.{tag}.sources"
+    folder = Path(cache.cache_path)
+    name = dispatcher.py_func.__name__
     try:
-        if stamp.exists() and stamp.read_text() == digest:
+        stamps = {p: _stamp_fresh(p) for p in folder.glob(f"{name}.*.sources")}
+        mine = folder / f"{name}.{tag}.sources"
+        if mine in stamps and stamps[mine] and all(stamps.values()):
             return
-        cache.flush()
-        stamp.parent.mkdir(parents=True, exist_ok=True)
-        stamp.write_text(digest)
+        if not stamps or not all(stamps.values()):
+            cache.flush()
+            for p in stamps:
+                p.unlink()
+        folder.mkdir(parents=True, exist_ok=True)
+        mine.write_text(json.dumps(dict(files=files, digest=_digest(files))))
     except OSError:
         cache.flush()       # a read-only install: recompile rather than trust the cache
+
+
+def _digest(files):
+    return hashlib.sha256(b"".join(Path(f).read_bytes() for f in files)).hexdigest()
+
+
+def _stamp_fresh(path):
+    """Whether the files a stamp names still hold what they held when it was written."""
+    try:
+        stamp = json.loads(path.read_text())
+        return stamp["digest"] == _digest(stamp["files"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return False        # unreadable, of an older format, or a file gone
 
 
 def python(entry, helpers=()):
