@@ -6,6 +6,7 @@ import signal
 import socket
 import subprocess
 import sys
+import time
 
 import numpy as np
 
@@ -89,6 +90,19 @@ class Flight:
 
     def events(self, action):
         return [e for e in self.metrics["safety_log"] if e["action"] == action]
+
+
+def wait_for_arming(log_path, n, timeout=60.0):
+    """Block until the ground's log (its stderr) says all ``n`` drones are armed: a test
+    acts a few seconds into the flight by the flight's own news, not after a wall-clock
+    sleep that a slow start-up (gain design, a fresh install's first kernels) shifts."""
+    end = time.monotonic() + timeout
+    while True:
+        text = open(log_path).read() if os.path.exists(log_path) else ""
+        if all(f"drone {i}: armed" in text for i in range(n)):
+            return
+        assert time.monotonic() < end, f"not armed after {timeout} s: {text[-2000:]}"
+        time.sleep(0.05)
 
 
 def _start(folder, name, args):

@@ -3,8 +3,10 @@
 import json
 import os
 import pty
+import re
 import subprocess
 import sys
+import threading
 import time
 
 import numpy as np
@@ -307,6 +309,38 @@ def test_keys_pressed_before_the_flight_are_kept():
         os.close(slave)
 
 
+class FlightClock:
+    """The flight time `qpdrake fly` shows on its readout ("\\r t   12.5 s | ..." on stderr,
+    every 0.5 s), read in a thread: the keys are typed at flight times, not after wall-clock
+    sleeps, which a slow start-up (a fresh clone, a busy machine) shifts."""
+
+    def __init__(self, stream):
+        self.t, self.text = None, []
+        self._thread = threading.Thread(target=self._read, args=(stream,), daemon=True)
+        self._thread.start()
+
+    def _read(self, stream):
+        for chunk in iter(lambda: stream.read(64), ""):
+            self.text.append(chunk)
+            # Popen's text mode reads the readout's "\r" as a newline.
+            times = re.findall(r"[\r\n] t +([0-9.]+) s \|", "".join(self.text[-4:]))
+            if times:
+                self.t = float(times[-1])
+
+    def wait_until(self, t, timeout=60.0):
+        """Block until the readout shows flight time ``t`` s; returns the time it shows."""
+        end = time.monotonic() + timeout
+        while self.t is None or self.t < t:
+            assert time.monotonic() < end, f"no flight time {t} s on the readout: " \
+                                           f"{''.join(self.text)[-2000:]}"
+            time.sleep(0.05)
+        return self.t
+
+    def stderr(self):
+        self._thread.join(timeout=10)
+        return "".join(self.text)
+
+
 def test_keyboard_flight_through_a_pty(tmp_path):
     out = str(tmp_path / "kb")
     master, slave = pty.openpty()
@@ -319,15 +353,17 @@ def test_keyboard_flight_through_a_pty(tmp_path):
     try:
         line = proc.stderr.readline()
         assert "keys w/s forward/back" in line, line
-        time.sleep(6.0)                       # gain design and start-up, then hover a moment
+        clock = FlightClock(proc.stderr)
+        clock.wait_until(1.0)                 # hover a moment
         for key in "www":                     # 0.3 m/s forward
             os.write(master, key.encode())
             time.sleep(0.1)
-        time.sleep(5.0)
+        clock.wait_until(clock.t + 5.0)
         os.write(master, b"c")                # stop
-        time.sleep(3.0)
+        clock.wait_until(clock.t + 3.0)
         os.write(master, b"q")
-        stdout, stderr = proc.communicate(timeout=60)
+        proc.wait(timeout=60)            # stdout is one metrics summary, far under a pipe's 64 KB
+        stdout, stderr = proc.stdout.read(), clock.stderr()
     finally:
         if proc.poll() is None:
             proc.kill()

@@ -14,7 +14,8 @@ import time
 
 import pytest
 
-from link_helpers import assert_like_pure as _assert_like_pure, fly, link_text, pure_flight
+from link_helpers import (assert_like_pure as _assert_like_pure, fly, link_text, pure_flight,
+                          wait_for_arming)
 
 PLAN_S = 10.0
 
@@ -164,7 +165,8 @@ def test_emergency_stop_disarms_every_drone_at_once(tmp_path, how):
         master, slave = pty.openpty()
 
     def press(ground):
-        time.sleep(9.0)          # start-up (gain design, connect, arming) and a few s of flight
+        wait_for_arming(os.path.join(str(tmp_path), "ground.log"), 2)
+        time.sleep(5.0)          # a few s of flight
         if how == "signal":
             ground.send_signal(signal.SIGUSR1)
         else:
@@ -201,14 +203,15 @@ def test_q_on_the_keyboard_lands_real_drones_before_ending(tmp_path):
                            stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, env=ENV)
     master, slave = pty.openpty()
     ground = None
+    log = open(tmp_path / "ground.log", "w")
     try:
         assert sim.stdout.readline().startswith("hwsim: ready")
         ground = subprocess.Popen([sys.executable, "-u", "-m", "qpdrake.cli", "fly", *scenario,
                                    "--input", "keyboard", "--no_meshcat", "--output_dir",
                                    str(tmp_path / "ground")], stdin=slave,
-                                  stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
-                                  env=ENV)
-        time.sleep(10.0)                  # start-up, arming and a few seconds of hover
+                                  stdout=subprocess.PIPE, stderr=log, text=True, env=ENV)
+        wait_for_arming(log.name, 2)
+        time.sleep(5.0)                   # a few seconds of hover
         os.write(master, b"q")
         ground.communicate(timeout=60)
         sim.wait(timeout=30)
@@ -218,6 +221,7 @@ def test_q_on_the_keyboard_lands_real_drones_before_ending(tmp_path):
                 p.kill()
         os.close(master)
         os.close(slave)
+        log.close()
     metrics = json.load(open(tmp_path / "ground" / "metrics.json"))
     hw = json.load(open(tmp_path / "sim" / "hwsim.json"))
     actions = [e["action"] for e in metrics["safety_log"]]
