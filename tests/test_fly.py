@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from qpdrake.live_flight import fly_live
+from qpdrake.model.jit import COMPILING_NOTICE
 from qpdrake.pilot.gamepad import Gamepad, GamepadError, sdl
 from qpdrake.scenario import DEFAULT_SCENARIO_FILE, load_scenario
 from qpdrake.flight import fly
@@ -352,6 +353,8 @@ def test_keyboard_flight_through_a_pty(tmp_path):
     os.close(slave)
     try:
         line = proc.stderr.readline()
+        if line.startswith(COMPILING_NOTICE):     # a fresh clone's first flight
+            line = proc.stderr.readline()
         assert "keys w/s forward/back" in line, line
         clock = FlightClock(proc.stderr)
         clock.wait_until(1.0)                 # hover a moment

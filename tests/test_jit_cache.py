@@ -11,6 +11,8 @@ import subprocess
 import sys
 import textwrap
 
+from qpdrake.model.jit import COMPILING_NOTICE
+
 
 def _write(folder, name, text):
     (folder / name).write_text(textwrap.dedent(text))
@@ -96,19 +98,21 @@ def test_a_kernel_that_is_another_kernels_helper_stays_cached(tmp_path):
         out = subprocess.run([sys.executable, "-c", SHARED.format(folder=str(tmp_path))],
                              capture_output=True, text=True, timeout=300)
         assert out.returncode == 0, out.stderr[-2000:]
-        return json.loads(out.stdout.strip().splitlines()[-1])
+        # A person is told once when kernels compile (half a minute on a fresh install).
+        said = out.stderr.count(COMPILING_NOTICE)
+        return dict(json.loads(out.stdout.strip().splitlines()[-1]), said=said)
 
     first = run()
-    assert first["values"] == [2.0, 6.0] and first["misses"] > 0
-    assert run() == dict(values=[2.0, 6.0], misses=0)       # all of it from the cache
+    assert first["values"] == [2.0, 6.0] and first["misses"] > 0 and first["said"] == 1
+    assert run() == dict(values=[2.0, 6.0], misses=0, said=0)       # all from the cache
     _write(tmp_path, "leaf.py", """
         K = 5.0
         def scale(x):
             return K * x
         """)
     edited = run()
-    assert edited["values"] == [2.0, 12.0] and edited["misses"] > 0
-    assert run() == dict(values=[2.0, 12.0], misses=0)
+    assert edited["values"] == [2.0, 12.0] and edited["misses"] > 0 and edited["said"] == 1
+    assert run() == dict(values=[2.0, 12.0], misses=0, said=0)
 
 
 FLIGHTS = """

@@ -23,6 +23,7 @@ import functools
 import hashlib
 import json
 import math
+import sys
 import types
 from pathlib import Path
 
@@ -88,9 +89,40 @@ def compiled(entry, helpers=(), sources=(), signature=None):
         _drop_stale_cache(d, files, tag=entry.__name__)
     _DISPATCHERS.extend((*compiled_helpers, dispatcher))
     if signature is not None:
-        dispatcher.compile(signature)
+        from numba.core import event
+        with event.install_listener("numba:compile", _notice()):
+            dispatcher.compile(signature)
         dispatcher.disable_compile()    # no caller can trigger a second, silent compilation
     return dispatcher
+
+
+# Said on stderr before the first kernel of a process that is not on disk compiles: the
+# first start of an install (or after an edit) compiles for about half a minute, silently
+# before, which looked like a hang to a person waiting for `qpdrake fly`'s first frame.
+COMPILING_NOTICE = ("qpdrake: compiling its numba kernels (the first start after an install or "
+                    "an edit; about 30 s, then cached on disk)")
+_NOTICE = []
+
+
+def _notice():
+    """The numba listener that says COMPILING_NOTICE once per process (not for a load from
+    the disk cache: numba announces real compilations only)."""
+    if not _NOTICE:
+        from numba.core import event
+
+        class Notice(event.Listener):
+            said = False
+
+            def on_start(self, _event):
+                if not Notice.said:
+                    Notice.said = True
+                    print(COMPILING_NOTICE, file=sys.stderr, flush=True)
+
+            def on_end(self, _event):
+                pass
+
+        _NOTICE.append(Notice())
+    return _NOTICE[0]
 
 
 # Every dispatcher ``compiled`` made in this process (entries and helpers).
