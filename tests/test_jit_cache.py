@@ -28,19 +28,30 @@ print(f(1.0))
 """
 
 
-def _run(folder):
-    out = subprocess.run([sys.executable, "-c", RUN.format(folder=str(folder))],
-                         capture_output=True, text=True, timeout=300)
-    assert out.returncode == 0, out.stderr[-2000:]
-    return float(out.stdout.strip().splitlines()[-1])
-
-
-def test_an_edit_two_calls_down_is_not_served_from_a_stale_cache(tmp_path):
-    _write(tmp_path, "leaf.py", """
-        K = 2.0
+def _write_leaf(folder, k):
+    """leaf.py, whose constant K the tests edit behind the kernels that call scale."""
+    _write(folder, "leaf.py", f"""
+        K = {k}
         def scale(x):
             return K * x
         """)
+
+
+def _python(folder, program):
+    """``program`` (RUN or SHARED) run in a fresh Python on ``folder``: (stdout's last line,
+    stderr)."""
+    out = subprocess.run([sys.executable, "-c", program.format(folder=str(folder))],
+                         capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    return out.stdout.strip().splitlines()[-1], out.stderr
+
+
+def _run(folder):
+    return float(_python(folder, RUN)[0])
+
+
+def test_an_edit_two_calls_down_is_not_served_from_a_stale_cache(tmp_path):
+    _write_leaf(tmp_path, 2.0)
     _write(tmp_path, "middle.py", """
         def helper(x):
             return scale(x) + 1.0
@@ -52,11 +63,7 @@ def test_an_edit_two_calls_down_is_not_served_from_a_stale_cache(tmp_path):
     assert _run(tmp_path) == 30.0
     assert list(tmp_path.glob("__pycache__/*.nbi"))           # cached on disk
     assert _run(tmp_path) == 30.0                             # served from the cache
-    _write(tmp_path, "leaf.py", """
-        K = 5.0
-        def scale(x):
-            return K * x
-        """)
+    _write_leaf(tmp_path, 5.0)
     assert _run(tmp_path) == 60.0                             # the edit, not the cache
 
 
@@ -80,11 +87,7 @@ def test_a_kernel_that_is_another_kernels_helper_stays_cached(tmp_path):
     one disk cache for both: the second kernel's first look must not flush what the first
     has just saved (every second start of a fresh install compiled six kernels again, 5 s
     before its flight), and an edit behind only one of them is still seen."""
-    _write(tmp_path, "leaf.py", """
-        K = 2.0
-        def scale(x):
-            return K * x
-        """)
+    _write_leaf(tmp_path, 2.0)
     _write(tmp_path, "middle.py", """
         def helper(x):
             return x + 1.0
@@ -95,21 +98,14 @@ def test_a_kernel_that_is_another_kernels_helper_stays_cached(tmp_path):
         """)
 
     def run():
-        out = subprocess.run([sys.executable, "-c", SHARED.format(folder=str(tmp_path))],
-                             capture_output=True, text=True, timeout=300)
-        assert out.returncode == 0, out.stderr[-2000:]
+        last, stderr = _python(tmp_path, SHARED)
         # A person is told once when kernels compile (half a minute on a fresh install).
-        said = out.stderr.count(COMPILING_NOTICE)
-        return dict(json.loads(out.stdout.strip().splitlines()[-1]), said=said)
+        return dict(json.loads(last), said=stderr.count(COMPILING_NOTICE))
 
     first = run()
     assert first["values"] == [2.0, 6.0] and first["misses"] > 0 and first["said"] == 1
     assert run() == dict(values=[2.0, 6.0], misses=0, said=0)       # all from the cache
-    _write(tmp_path, "leaf.py", """
-        K = 5.0
-        def scale(x):
-            return K * x
-        """)
+    _write_leaf(tmp_path, 5.0)
     edited = run()
     assert edited["values"] == [2.0, 12.0] and edited["misses"] > 0 and edited["said"] == 1
     assert run() == dict(values=[2.0, 12.0], misses=0, said=0)

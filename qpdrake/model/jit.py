@@ -101,28 +101,26 @@ def compiled(entry, helpers=(), sources=(), signature=None):
 # before, which looked like a hang to a person waiting for `qpdrake fly`'s first frame.
 COMPILING_NOTICE = ("qpdrake: compiling its numba kernels (the first start after an install or "
                     "an edit; about 30 s, then cached on disk)")
-_NOTICE = []
 
 
+@functools.cache
 def _notice():
     """The numba listener that says COMPILING_NOTICE once per process (not for a load from
     the disk cache: numba announces real compilations only)."""
-    if not _NOTICE:
-        from numba.core import event
+    from numba.core import event
 
-        class Notice(event.Listener):
-            said = False
+    class Notice(event.Listener):
+        said = False
 
-            def on_start(self, _event):
-                if not Notice.said:
-                    Notice.said = True
-                    print(COMPILING_NOTICE, file=sys.stderr, flush=True)
+        def on_start(self, _event):
+            if not self.said:
+                self.said = True
+                print(COMPILING_NOTICE, file=sys.stderr, flush=True)
 
-            def on_end(self, _event):
-                pass
+        def on_end(self, _event):
+            pass
 
-        _NOTICE.append(Notice())
-    return _NOTICE[0]
+    return Notice()
 
 
 # Every dispatcher ``compiled`` made in this process (entries and helpers).
