@@ -61,21 +61,50 @@ if [ "${#given_up[@]}" -gt 0 ]; then
 fi
 
 failed=()
+# apt-get runs with no terminal at all: in a session of its own (setsid), stdin from
+# /dev/null, dpkg without its progress pty. Run as root from an interactive terminal, a
+# `timeout` child sits in a background process group of that terminal, and the first time
+# apt-get or dpkg touched it (a terminal mode, a prompt) the kernel stopped it (SIGTTOU),
+# for good and without a word. While it works, a line every 30 s (QPDRAKE_APT_HEARTBEAT_S)
+# says it still is; Ctrl-C stops it too, though it is in a session of its own.
+heartbeat_s="${QPDRAKE_APT_HEARTBEAT_S:-30}"
+job=""
+trap '[ -n "$job" ] && kill -TERM "$job" 2>/dev/null; exit 130' INT TERM
+detached() {     # detached LIMIT_S LOG CMD...: CMD off every terminal, its output to LOG
+    local limit="$1" log="$2" pid waited=0
+    shift 2
+    if command -v setsid >/dev/null 2>&1; then
+        DEBIAN_FRONTEND=noninteractive setsid -w timeout "$limit" "$@" </dev/null >"$log" 2>&1 &
+    else
+        DEBIAN_FRONTEND=noninteractive timeout --foreground "$limit" "$@" </dev/null >"$log" 2>&1 &
+    fi
+    pid=$!
+    job=$pid         # timeout itself (setsid execs it), which passes a TERM on to apt-get
+    while kill -0 "$pid" 2>/dev/null; do
+        sleep 1
+        waited=$((waited + 1))
+        if [ $((waited % heartbeat_s)) -eq 0 ]; then say "still running apt-get ${*: -1} (${waited} s)"; fi
+    done
+    wait "$pid"
+    local status=$?
+    job=""
+    return "$status"
+}
 if [ "${#todo[@]}" -gt 0 ]; then
     log="$(mktemp)"
     trap 'rm -f "$log"' EXIT
-    apt_opts=(-qq -o DPkg::Lock::Timeout=600 -o Acquire::Retries=2 -o Acquire::http::Timeout=60)
+    apt_opts=(-qq -o DPkg::Lock::Timeout=600 -o Acquire::Retries=2 -o Acquire::http::Timeout=60
+              -o Dpkg::Use-Pty=0)
     say "installing ${todo[*]} with apt-get (once; a minute or two)"
-    if ! timeout 900 apt-get "${apt_opts[@]}" update >"$log" 2>&1; then
+    if ! detached 900 "$log" apt-get "${apt_opts[@]}" update; then
         say "apt-get update failed, so ${todo[*]} not installed; its last words:"
         tail -n 5 "$log" | sed 's/^/    /' >&2
         failed=("${todo[@]}")
     else
         # One package at a time, so one that cannot be had does not stop the others.
         for pkg in "${todo[@]}"; do
-            if DEBIAN_FRONTEND=noninteractive timeout 1800 apt-get "${apt_opts[@]}" install \
-                   -y --no-install-recommends "$pkg" >"$log" 2>&1 \
-               && command -v "$(field "$pkg" 2)" >/dev/null 2>&1; then
+            if detached 1800 "$log" apt-get "${apt_opts[@]}" install -y --no-install-recommends \
+                   "$pkg" && command -v "$(field "$pkg" 2)" >/dev/null 2>&1; then
                 say "installed $pkg ('$(field "$pkg" 2)': $(field "$pkg" 3))"
             else
                 say "could not install $pkg; apt-get's last words:"
