@@ -43,6 +43,12 @@ def test_arming_needs_both_steps_in_time():
     clock.t += 1.0
     assert sup.confirm_arm() and sup.modes == [Mode.ARMING] * 2
     assert [e.action for e in sup.events].count("arm refused") == 2
+    # The readout says the flight has not started rather than 'flight nan s'; once it has,
+    # the flight time.
+    assert sup.events[0].line().startswith("[   0.000 s | before take-off] all drones: arm ")
+    sup.flight_time = 2.5
+    sup.record(0, "drone says", "hello")
+    assert sup.events[-1].line() == "[  11.500 s | flight   2.500 s] drone 0: drone says (hello)"
 
 
 def test_pose_watchdog_threshold_and_reason():

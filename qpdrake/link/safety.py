@@ -63,8 +63,9 @@ class SafetyEvent:
 
     def line(self):
         who = "all drones" if self.drone < 0 else f"drone {self.drone}"
-        return f"[{self.wall_s:8.3f} s | flight {self.flight_s:7.3f} s] {who}: {self.action} " \
-               f"({self.reason})"
+        when = "before take-off" if math.isnan(self.flight_s) else \
+            f"flight {self.flight_s:7.3f} s"
+        return f"[{self.wall_s:8.3f} s | {when}] {who}: {self.action} ({self.reason})"
 
 
 class SafetySupervisor:
