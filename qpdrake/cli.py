@@ -354,7 +354,8 @@ def _pluto_bridge(args):
         print(f"qpdrake pluto-bridge: {e}", file=sys.stderr)
         return 2
     try:
-        summary = run(bridges, args.duration or math.inf, args.output_dir)
+        summary = run(bridges, args.duration or math.inf, args.output_dir,
+                      priority=scenario.hardware.realtime_priority)
     finally:
         for b in bridges:
             b.close()

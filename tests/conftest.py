@@ -1,5 +1,67 @@
+import json
 import os
 import sys
+import tempfile
+
+import pytest
 
 # The tests import helpers.py and mbp_reference.py from this folder.
 sys.path.insert(0, os.path.dirname(__file__))
+
+# The realtime two-process flights (link_helpers.fly) append one line each to this report:
+# flown, retried for a machine stall or not, and why. The summary at the end says how many
+# were retried, and the suite fails if more than one in ten was: a retry may absorb a
+# machine that stalls now and then, never a machine (or code) that stalls every time.
+MAX_RETRIED_FRACTION = 0.1
+_REPORT = "QPDRAKE_FLIGHT_REPORT"
+
+
+def pytest_configure(config):
+    if hasattr(config, "workerinput"):         # a pytest-xdist worker: the main one set it
+        return
+    folder = tempfile.mkdtemp(prefix="qpdrake-flights-")
+    os.environ[_REPORT] = os.path.join(folder, "flights.jsonl")
+    open(os.environ[_REPORT], "w").close()
+
+
+def _flights():
+    path = os.environ.get(_REPORT)
+    if not path or not os.path.exists(path):
+        return []
+    with open(path) as f:
+        return [json.loads(line) for line in f if line.strip()]
+
+
+def _tally():
+    """(first flights flown, the retried ones as report entries)."""
+    flights = _flights()
+    first = [f for f in flights if "second_of" not in f]
+    return len(first), [f for f in first if f["retried"]]
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_sessionfinish(session, exitstatus):
+    if hasattr(session.config, "workerinput"):
+        return
+    flown, retried = _tally()
+    if flown and len(retried) > MAX_RETRIED_FRACTION * flown:
+        session.exitstatus = pytest.ExitCode.TESTS_FAILED
+
+
+def pytest_terminal_summary(terminalreporter, exitstatus, config):
+    if hasattr(config, "workerinput"):
+        return
+    flown, retried = _tally()
+    if not flown:
+        return
+    tr = terminalreporter
+    tr.section("realtime flights")
+    tr.write_line(f"{flown} two-process flights flown, {len(retried)} retried for a machine "
+                  f"stall (limit: one in {round(1 / MAX_RETRIED_FRACTION)}); report: "
+                  f"{os.environ[_REPORT]}")
+    for f in retried:
+        tr.write_line(f"  retried {f['test']}: {f['why']}")
+    if len(retried) > MAX_RETRIED_FRACTION * flown:
+        tr.write_line(f"FAILED: {len(retried)} of {flown} flights retried, more than one in "
+                      f"{round(1 / MAX_RETRIED_FRACTION)}: this machine stalls its realtime "
+                      "loops too often for the flights to be evidence", red=True)

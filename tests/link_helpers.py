@@ -116,45 +116,79 @@ def _start(folder, name, args):
     return p, log
 
 
-# A ground loop this late means the machine stopped every process at once (seen: the
-# ground and hwsim both 150-190 ms late in the same instant, ~1 flight in 10 with four
-# processes on two cores), longer than the 100 ms pose watchdog: that flight says
-# nothing about the code, so it is flown once more (the stalled one is kept aside).
+# A loop this late means the machine stopped the process (seen: the ground and hwsim both
+# 150-190 ms late in the same instant, ~1 flight in 10 with four processes on two cores
+# before the loops ran under realtime scheduling), longer than half the 100 ms pose
+# watchdog: that flight says little about the code, so it is flown once more. Nothing
+# else is retried: lost frames, missed deadlines, a crash or an error are the flight's own.
 MACHINE_STALL_S = 0.05
 
 
+def machine_stall(flight):
+    """Why ``flight`` met a machine stall (a loop of the ground, hwsim or a bridge more
+    than MACHINE_STALL_S late, measured by that loop's own deadline account), or None."""
+    loops = [("ground", flight.metrics["link"]["max_lateness_s"]),
+             ("hwsim", flight.hwsim["max_lateness_s"])]
+    if flight.bridge is not None:
+        loops.append(("pluto-bridge", flight.bridge["max_lateness_s"]))
+    late = [f"{name} loop {1e3 * s:.0f} ms late" for name, s in loops
+            if s is not None and s > MACHINE_STALL_S]
+    return ", ".join(late) or None
+
+
+def _report(entry):
+    """One line of the suite's flight report (conftest.py summarises it at the end)."""
+    path = os.environ.get("QPDRAKE_FLIGHT_REPORT")
+    if path:
+        entry = dict(entry, test=os.environ.get("PYTEST_CURRENT_TEST", "?").rsplit(" ", 1)[0])
+        with open(path, "a") as f:          # one short append per line: whole lines
+            f.write(json.dumps(entry) + "\n")
+
+
+def assert_flew(flight, crash_ok=False):
+    """What every two-process flight must show, stalled or not: nothing compiled in a
+    frame (model/jit.py), and, unless ``crash_ok``, no crash on either side."""
+    assert flight.metrics["kernels_compiled_in_flight"] == 0, flight.metrics
+    assert flight.hwsim["kernels_compiled_in_flight"] == 0, flight.hwsim
+    if not crash_ok:
+        assert not flight.metrics["crashed"], flight.metrics["crash_reason"]
+        assert not flight.hwsim["crashed"], flight.hwsim["crash_reason"]
+
+
 def fly(folder, scenario_name, text, hwsim_args=(), during=None, stdin=None, timeout=120,
-        bridges=False):
+        bridges=False, check=None, crash_ok=False):
     """hwsim in one process, `qpdrake simulate` (the ground) in another; returns a Flight.
 
     With ``bridges`` (a ``link_text(..., pluto=True)`` scenario) `qpdrake pluto-bridge`
     and `qpdrake mocap-bridge` run between them, each in its own process.
     ``during(ground_process)`` runs while the ground flies (to send it a signal, say).
-    A flight in which the machine stalled the ground loop (MACHINE_STALL_S) or made it
-    miss a deadline, or lost mocap frames, is flown once more."""
+
+    Every flight must end with the ground's exit status 0 (no controller error) and pass
+    ``assert_flew`` and ``check(flight)`` (the test's checks of the outcome, such as the
+    phase sequence), the first one included. Only a flight in which the machine stalled
+    a loop (``machine_stall``) is flown once more; the test's further assertions are on
+    the flight returned. Each flight and each retry goes to the suite's flight report."""
     f = _fly_once(folder, scenario_name, text, hwsim_args, during, stdin, timeout, bridges)
-    link = f.metrics["link"]
-    # A missed deadline (a tick over one period late) is flown again too: on this 2-core VM
-    # an empty Python loop misses them as well (benchmarks/bench_link.py's bare loop: stalls
-    # of 7 to 18 ms, FIFO priority or not). A regression in the code misses in the second
-    # flight as well, and the tests assert on that one.
-    # Frames lost in flight on loopback, too: twice this stop, only in the flight armed at the
-    # prompt, all bodies lost ~80 frames at once (one hole); the cause is not yet found
-    # (docs/hardware.md, "Known issues"), and the second flight must lose none.
-    if link["max_lateness_s"] <= MACHINE_STALL_S and link["deadline_misses"] == 0 and \
-            max(link["frames_lost"], default=0) == 0:
+    stall = machine_stall(f)
+    _report(dict(retried=stall is not None, why=stall, folder=folder))
+    assert_flew(f, crash_ok)
+    if check:
+        check(f)
+    if stall is None:
         return f
     aside = os.path.join(folder, "stalled")
     os.makedirs(aside)
     for name in os.listdir(folder):
         if name not in ("stalled", "key", "mocap.yaml"):
             os.rename(os.path.join(folder, name), os.path.join(aside, name))
-    print(f"link_helpers.fly: the ground loop stalled "
-          f"{1e3 * link['max_lateness_s']:.0f} ms, {link['deadline_misses']} deadlines missed, "
-          f"{max(link['frames_lost'], default=0)} frames lost "
-          f"(the machine, not the code): "
-          f"flying again; the first flight is in {aside}", file=sys.stderr)
-    return _fly_once(folder, scenario_name, text, hwsim_args, during, stdin, timeout, bridges)
+    print(f"link_helpers.fly: machine stall ({stall}); the first flight passed its outcome "
+          f"checks and is in {aside}; flying again", file=sys.stderr)
+    f = _fly_once(folder, scenario_name, text, hwsim_args, during, stdin, timeout, bridges)
+    _report(dict(retried=False, why=None, folder=folder, second_of=aside))
+    assert_flew(f, crash_ok)
+    if check:
+        check(f)
+    return f
 
 
 def _fly_once(folder, scenario_name, text, hwsim_args, during, stdin, timeout, bridges):
@@ -195,12 +229,7 @@ def _fly_once(folder, scenario_name, text, hwsim_args, during, stdin, timeout, b
         for log in logs:
             log.close()
     assert ground.returncode == 0, open(os.path.join(folder, "ground.log")).read()[-3000:]
-    flight = Flight(folder)
-    # Every kernel compiled (or loaded) before the loops started, none in a frame
-    # (model/jit.py): a compilation is a stall of up to 2 s, on a fresh clone's first flight.
-    assert flight.metrics["kernels_compiled_in_flight"] == 0, flight.metrics
-    assert flight.hwsim["kernels_compiled_in_flight"] == 0, flight.hwsim
-    return flight
+    return Flight(folder)
 
 
 

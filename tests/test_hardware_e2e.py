@@ -41,43 +41,67 @@ def _assert_landed_gently(flight):
         assert not d["armed"] and any(e[2] == "disarmed by command" for e in d["events"])
 
 
-# From the ground's start: its start-up (imports, gain design, link) takes about 2 s of it.
-ARMING_WAIT_S = 5.0
+# How long a person reads the prompt before typing 'arm' twice, counted from the prompt's
+# appearing (not from launch: the ground's start-up takes 2 s here and longer elsewhere).
+# Meanwhile hwsim streams ~400 datagrams a second, which the ground keeps reading.
+ARMING_WAIT_S = 30.0
+PROMPT = "arming step 1 of 2"
 
 
-def _arm_after_a_wait(ground):
-    """A person reading the prompt for a while, then typing 'arm' twice."""
-    time.sleep(ARMING_WAIT_S)
-    ground.stdin.write(b"arm\narm\n")
-    ground.stdin.flush()
+def _arm_after_a_wait(folder):
+    def during(ground):
+        log = os.path.join(folder, "ground.log")
+        end = time.monotonic() + 120.0
+        while PROMPT not in (open(log).read() if os.path.exists(log) else ""):
+            assert ground.poll() is None and time.monotonic() < end, open(log).read()[-2000:]
+            time.sleep(0.05)
+        during.prompted = time.monotonic()
+        time.sleep(ARMING_WAIT_S)              # the person, reading
+        ground.stdin.write(b"arm\narm\n")
+        ground.stdin.flush()
+    return during
 
 
 def test_flies_two_quad_rod_like_the_simulation(tmp_path, pure):
-    # Armed at the prompt after a wait, while hwsim streams poses nobody reads: none of
-    # that counts against the flight's link health or its realtime factor.
+    # Armed at the prompt after 30 s: the ground read the link all the while, so no frame is
+    # lost before the flight or in it, and its own socket dropped nothing; the wait counts
+    # against neither the link health nor the realtime factor (docs/hardware.md, "Known
+    # issues": the frame loss after a prompt arming).
+    during = _arm_after_a_wait(str(tmp_path))
     f = fly(str(tmp_path), "two_quad_rod_airborne", link_text(str(tmp_path), PLAN_S, arming="prompt"),
-            stdin=subprocess.PIPE, during=_arm_after_a_wait)
-    assert not f.metrics["crashed"] and not f.hwsim["crashed"]
+            stdin=subprocess.PIPE, during=during, check=_descended_at_the_plans_end)
     _assert_like_pure(f, pure)
     link = f.metrics["link"]
     assert link["rejected"] == dict.fromkeys(link["rejected"], 0)
-    assert link["deadline_misses"] == 0
+    assert link["deadline_misses"] == 0, link
     # hwsim captures each frame on the 100 Hz grid (its physics follows the tick schedule),
     # so even starved of CPU it delivers frames late, never off the grid: none is lost.
     assert max(link["frames_lost"]) == 0, (link, f.hwsim["max_lateness_s"])
     assert min(link["frames"]) > 100 * PLAN_S * 0.95, link
-    assert len(link["frames_lost_before_flight"]) == 3       # reported on its own
+    assert link["frames_lost_before_flight"] == [0, 0, 0], link
+    assert min(link["frames_before_flight"]) > 100 * ARMING_WAIT_S * 0.95, link
+    assert link["dropped_at_socket"] == link["dropped_at_socket_before_flight"] == 0, link
     for i, body in enumerate(("payload", "quad 0", "quad 1")):
         assert f.health(f"{body}.frames_lost").max() <= link["frames_lost"][i], body
-    assert f.metrics["preflight_wall_s"] > 1.0
+    assert f.metrics["preflight_wall_s"] > ARMING_WAIT_S, f.metrics["preflight_wall_s"]
     assert 0.85 < f.metrics["realtime_factor"] < 1.05, f.metrics["realtime_factor"]
-    # After the plan: the controlled descent; the payload down, the drones on their own
-    # weight; each disarmed at its own touchdown.
+
+
+def _descended_at_the_plans_end(f):
+    """After the plan: the controlled descent; the payload down, the drones on their own
+    weight; each disarmed at its own touchdown (checked on every flight flown)."""
     actions = [e["action"] for e in f.metrics["safety_log"]]
     assert actions[-4:] == ["controlled descent", "descend on own weight", "disarm", "disarm"], \
         f.metrics["safety_log"]
     assert "end of the flight plan" in f.events("controlled descent")[0]["reason"]
     _assert_landed_gently(f)
+
+
+def _took_off_and_landed(f):
+    """The phase sequence of a take-off and landing, checked on every flight flown."""
+    assert f.hwsim["started_on_floor"]
+    assert [e["phase"] for e in f.metrics["phase_events"]] == [
+        "climb", "pull", "flight", "lower", "release", "landed"], f.metrics["phase_events"]
 
 
 def test_takes_off_from_the_floor_and_lands_on_it(tmp_path):
@@ -86,11 +110,8 @@ def test_takes_off_from_the_floor_and_lands_on_it(tmp_path):
     strip to 0.5 m, lowers it, lands the drones beside it and disarms them there."""
     top = ("pilot: {waypoints: [{time: 0, position: [0, 0, 0]}, "
            "{time: 3, position: [0, 0, 0.5]}]}, phases: {land_after_s: 1.0}")
-    f = fly(str(tmp_path), "two_quad_rod", link_text(str(tmp_path), 40.0, top=top))
-    assert not f.metrics["crashed"], f.metrics["crash_reason"]
-    assert f.hwsim["started_on_floor"] and not f.hwsim["crashed"], f.hwsim["crash_reason"]
-    assert [e["phase"] for e in f.metrics["phase_events"]] == [
-        "climb", "pull", "flight", "lower", "release", "landed"], f.metrics["phase_events"]
+    f = fly(str(tmp_path), "two_quad_rod", link_text(str(tmp_path), 40.0, top=top),
+            check=_took_off_and_landed)
     # The ground's phases landed them, not the safety layer's descent.
     assert not f.events("controlled descent"), f.metrics["safety_log"]
     assert "every quad down" in f.events("disarm")[-1]["reason"]
@@ -105,21 +126,25 @@ def test_takes_off_from_the_floor_and_lands_on_it(tmp_path):
     assert f.metrics["duration_s"] < 35.0             # ended at the landing, not the plan
 
 
-# Slow (~25 s of realtime flight on a lossy link): run with -m slow before resolving.
-@pytest.mark.slow
 def test_twenty_percent_loss_and_50ms_jitter(tmp_path):
     """With the default (robust) gains the loop does not crash; the loss is on the health
     port; if the 100 ms pose watchdog fires (a run of four or five lost frames on top of the
     jitter does it), the landing is controlled. The single-model gains refined for 30 ms
-    went unstable on this link."""
+    went unstable on this link. This flight loses frames by design: it is never flown
+    again for them (link_helpers.fly)."""
     text = link_text(str(tmp_path), PLAN_S, hwsim="loss: 0.2, jitter_s: 0.05")
-    f = fly(str(tmp_path), "two_quad_rod_airborne", text)
-    assert not f.metrics["crashed"] and not f.hwsim["crashed"], f.hwsim["crash_reason"]
-    assert f.hwsim["faults"]["dropped_out"] > 0.15 * f.metrics["link"]["datagrams_received"]
+    f = fly(str(tmp_path), "two_quad_rod_airborne", text, check=_assert_landed_gently)
+    out = f.hwsim["faults"]["dropped_out"]
+    assert out > 0.15 * (out + f.metrics["link"]["datagrams_received"]), f.hwsim["faults"]
     for body in ("payload", "quad 0", "quad 1"):
-        frames, lost = f.health(f"{body}.frames")[-1], f.health(f"{body}.frames_lost")[-1]
-        assert lost > 0.1 * frames, (body, frames, lost)
-        assert f.health(f"{body}.frames_stale")[-1] > 0     # jitter reorders; late ones dropped
+        # Each datagram is dropped with probability 0.2: over ~1000 frames the lost share has
+        # a standard deviation of 1.3 %, so 0.2 +- 0.05 holds at nearly 4 of them. Frames
+        # that arrive out of order are stale (not lost), the rest are in order.
+        frames, lost, stale = (f.health(f"{body}.{k}")[-1]
+                               for k in ("frames", "frames_lost", "frames_stale"))
+        assert 0.15 < lost / (frames + lost + stale) < 0.25, (body, frames, lost, stale)
+        assert stale > 0                    # jitter reorders; late ones dropped
+    assert f.metrics["link"]["dropped_at_socket"] == 0, f.metrics["link"]
     early = [e for e in f.events("controlled descent") if "old" in e["reason"]]
     if early:
         assert "pose of" in early[0]["reason"]
@@ -156,9 +181,7 @@ def test_attacks_are_rejected_counted_and_change_nothing(tmp_path, pure):
     _assert_like_pure(f, pure)
 
 
-# The key's path through a pty is the slow one of the two (~20 s of flight); both run with
-# -m "slow or not slow" before resolving.
-@pytest.mark.parametrize("how", ["signal", pytest.param("key", marks=pytest.mark.slow)])
+@pytest.mark.parametrize("how", ["signal", "key"])
 def test_emergency_stop_disarms_every_drone_at_once(tmp_path, how):
     master = slave = None
     if how == "key":
@@ -174,8 +197,9 @@ def test_emergency_stop_disarms_every_drone_at_once(tmp_path, how):
         press.at = time.time()
 
     try:
+        # Disarmed in the air, the drones and the strip fall: hwsim may call that a crash.
         f = fly(str(tmp_path), "two_quad_rod_airborne", link_text(str(tmp_path), 30.0), during=press,
-                stdin=slave)
+                stdin=slave, crash_ok=True)
     finally:
         for fd in (master, slave):
             if fd is not None:

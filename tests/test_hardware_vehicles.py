@@ -74,6 +74,58 @@ def test_estimate_from_the_wire_matches_the_simulated_path(scenario):
         hv.close()
 
 
+@pytest.mark.parametrize("buffer_bytes, dropped", [(16384, True), (None, False)])
+def test_a_senders_catch_up_burst_is_lost_only_at_a_small_socket(scenario, buffer_bytes,
+                                                                   dropped):
+    """The prompt-arming frame loss, in isolation. A mocap that stalls for 2 s and then
+    catches up on its frame grid (hwsim does) sends 200 frames of each body at once. A
+    receive buffer of Linux's default size holds ~256 of those 600 datagrams, a
+    deliberately small one here ~20: the rest are dropped by the ground's own socket, and
+    the ground counted the hole in the capture times as frames lost on the link. The count
+    of its own drops (``dropped_at_socket``) equals those losses exactly, so they are told
+    apart; with the buffer the ground asks for by default (8 MB) nothing is dropped."""
+    flight = build_diagram(scenario)
+    hv = flight.vehicles
+    hv.open() if buffer_bytes is None else hv.open(receive_buffer_bytes=buffer_bytes)
+    mocap = MavEndpoint(hv.mocap, {}, system_id=250, key=load_key(scenario.hardware.key_file))
+
+    def frame(k):
+        for comp in (1, 2, 3):
+            mocap.mav.srcComponent = comp
+            mocap.send(msgs.pose(int((100.0 + 0.01 * k) * 1e6), [0.0, 0.0, 1.0], np.eye(3)),
+                       hv.ground)
+
+    def read_all(want):
+        end = time.monotonic() + 5.0
+        while sum(b.frames for b in hv.bodies) < want and time.monotonic() < end:
+            hv.pump()
+        hv.pump()
+
+    try:
+        for k in range(10):                         # on time, read as they come
+            frame(k)
+            read_all(3 * (k + 1))
+        assert [b.lost for b in hv.bodies] == [0, 0, 0]
+        for k in range(10, 210):                    # the burst after the stall
+            frame(k)
+        read_all(3 * 210)
+        frame(210)                                  # the next frame on time
+        read_all(3 * 211)
+        lost = sum(b.lost for b in hv.bodies)
+        if dropped:
+            assert hv.endpoint.receive_buffer_bytes <= 2 * buffer_bytes
+            assert 500 < lost < 600, lost
+        elif hv.endpoint.receive_buffer_bytes >= 1 << 20:
+            # 1 MB holds the burst; a user without root on a machine with Debian's
+            # rmem_max (208 KB) gets 416 KB, which may not: then the count below is all.
+            assert lost == 0
+        assert hv.counters.dropped_at_socket == lost
+        assert sum(b.frames for b in hv.bodies) + lost == 3 * 211
+    finally:
+        mocap.close()
+        hv.close()
+
+
 def test_no_hwsim_is_a_clear_error(scenario, tmp_path):
     from qpdrake.link.hardware_vehicles import LinkError
     from qpdrake.flight import fly

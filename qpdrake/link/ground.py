@@ -11,7 +11,10 @@ the terminal, and disarms every drone at once; SIGTERM asks for a controlled des
 """
 
 import math
+import os
+import select
 import signal
+import sys
 import time
 
 import numpy as np
@@ -23,17 +26,39 @@ from ..pilot.keyboard import Keyboard
 from ..model import jit
 from ..sim.monitors import CrashMonitor, report_compilations
 from ..sim.progress import Progress
+from ..sim.realtime import RealtimePriority
 from .hardware_vehicles import LinkError
 from .safety import Mode
 
 _ESTOP_KEYS = ("x", "X", " ")
 
 
-def _prompt(text):
+def _prompt(text, idle=None, period=0.01, stdin=None, stdout=None):
+    """Ask ``text`` and return the line typed, without its newline ("" at the end of input).
+
+    While nobody has answered, ``idle()`` runs every ``period`` s: the ground reads its link
+    and keeps its heartbeat going while a person reads the prompt. Before, nothing read the
+    socket then; its buffer filled in 0.6 s and the rest of the wait was dropped there. The
+    line is read a byte at a time from the file descriptor, so nothing after it is taken
+    from the keys the flight reads (the e-stop)."""
+    stdin, stdout = stdin or sys.stdin, stdout or sys.stdout
+    stdout.write(text)
+    stdout.flush()
     try:
-        return input(text)
-    except EOFError:
-        return ""
+        fd = stdin.fileno()
+    except (AttributeError, OSError, ValueError):
+        fd = None
+    if fd is None or idle is None:
+        return stdin.readline().rstrip("\n")
+    line = bytearray()
+    while True:
+        if not select.select([fd], [], [], period)[0]:
+            idle()
+            continue
+        c = os.read(fd, 1)
+        if c in (b"", b"\n"):
+            return line.decode(errors="replace").rstrip("\r")
+        line += c
 
 
 def wait_for_link(hv, timeout_s, period):
@@ -57,9 +82,13 @@ def arm(hv, commands_now, confirm=None, timeout_s=3.0):
     """Two-step arming, then ARM to every drone until its heartbeat says armed."""
     sup, hw = hv.supervisor, hv.settings
     if hw.arming == "prompt" and confirm is None:
+        def idle():
+            hv.pump()
+            hv.heartbeat(time.monotonic())
+
         def confirm(step):
             answer = _prompt(f"arming step {step} of 2: type 'arm' and Enter (anything else "
-                             "aborts): ")
+                             "aborts): ", idle, hv.period)
             return answer.strip().lower() == "arm"
     elif confirm is None:
         def confirm(step):
@@ -124,77 +153,80 @@ def fly_hardware(flight, scenario, progress=True, confirm=None, keyboard=None, m
     # flight's realtime factor is the flight's.
     wall = time.perf_counter()
     preflight_s = None
-    try:
-        for sig in (signal.SIGINT, signal.SIGUSR1, signal.SIGTERM):
-            handlers[sig] = signal.signal(sig, on_signal)
-        wait_for_link(hv, hv.settings.connect_timeout_s, hv.period)
-        arm(hv, commands_now, confirm)
-        duration = scenario.simulation.duration
-        bar = Progress(duration) if progress else None
-        crash = CrashMonitor(flight, scenario.simulation, bar)
-        keyboard = keyboard or Keyboard()
+    # The link wait, the arming and the flight are the realtime part; the outputs after it
+    # are written at ordinary priority.
+    with RealtimePriority(hv.settings.realtime_priority, "qpdrake ground") as priority:
+        try:
+            for sig in (signal.SIGINT, signal.SIGUSR1, signal.SIGTERM):
+                handlers[sig] = signal.signal(sig, on_signal)
+            wait_for_link(hv, hv.settings.connect_timeout_s, hv.period)
+            arm(hv, commands_now, confirm)
+            duration = scenario.simulation.duration
+            bar = Progress(duration) if progress else None
+            crash = CrashMonitor(flight, scenario.simulation, bar)
+            keyboard = keyboard or Keyboard()
 
-        def monitor(root):
-            if monitor_hook:
-                status = monitor_hook(root)
-                if status is not None:
-                    return status
-            keys = keyboard.keys("e-stop")
-            if any(k in keys for k in _ESTOP_KEYS):
-                sup.emergency_stop(f"key {keys!r} pressed")
-            if sup.estop:
-                return EventStatus.ReachedTermination(flight.diagram, "emergency stop")
-            if phases is not None and not sup.all_down() and \
-                    round(phases.GetOutputPort("phase").Eval(
-                        phases.GetMyContextFromRoot(root))[0]) == LANDED:
-                # Take-off and landing put every quad on the floor: disarm them there.
-                sup.land_now("landed: every quad down (take-off and landing phases)")
-            if sup.all_down():
-                return EventStatus.ReachedTermination(flight.diagram, "all drones disarmed")
-            status = crash(root)
-            if crash.reason:          # mocap shows a crash: cut the motors at once
-                sup.emergency_stop(f"crash seen by the mocap: {crash.reason}")
-            return status
+            def monitor(root):
+                if monitor_hook:
+                    status = monitor_hook(root)
+                    if status is not None:
+                        return status
+                keys = keyboard.keys("e-stop")
+                if any(k in keys for k in _ESTOP_KEYS):
+                    sup.emergency_stop(f"key {keys!r} pressed")
+                if sup.estop:
+                    return EventStatus.ReachedTermination(flight.diagram, "emergency stop")
+                if phases is not None and not sup.all_down() and \
+                        round(phases.GetOutputPort("phase").Eval(
+                            phases.GetMyContextFromRoot(root))[0]) == LANDED:
+                    # Take-off and landing put every quad on the floor: disarm them there.
+                    sup.land_now("landed: every quad down (take-off and landing phases)")
+                if sup.all_down():
+                    return EventStatus.ReachedTermination(flight.diagram, "all drones disarmed")
+                status = crash(root)
+                if crash.reason:          # mocap shows a crash: cut the motors at once
+                    sup.emergency_stop(f"crash seen by the mocap: {crash.reason}")
+                return status
 
-        simulator.set_monitor(monitor)
-        flying[0] = True
-        hv.mark_flight_start()
-        hv.InitializeFromLink(hv_context)
-        preflight_s = time.perf_counter() - wall
-        wall = time.perf_counter()
-        hv.start_clock()        # Drake's realtime pacing takes its reference in Initialize
-        compiled_before = jit.compilations()
-        simulator.Initialize()
-        with keyboard:
-            simulator.AdvanceTo(duration)
+            simulator.set_monitor(monitor)
+            flying[0] = True
+            hv.mark_flight_start()
+            hv.InitializeFromLink(hv_context)
+            preflight_s = time.perf_counter() - wall
+            wall = time.perf_counter()
+            hv.start_clock()        # Drake's realtime pacing takes its reference in Initialize
+            compiled_before = jit.compilations()
+            simulator.Initialize()
+            with keyboard:
+                simulator.AdvanceTo(duration)
+                if bar:
+                    bar.close()
+                    bar = None
+                if not sup.estop and not sup.all_down():
+                    sup.start_descent("end of the flight plan")
+                    now, longest = context.get_time(), hv.settings.max_descent_s + 1.0
+                    # The descent is its own phase: it ends at touchdown, usually early.
+                    bar = Progress(longest, label="descent", start=now) if progress else None
+                    crash.progress = bar
+                    simulator.AdvanceTo(now + longest)
             if bar:
                 bar.close()
-                bar = None
-            if not sup.estop and not sup.all_down():
-                sup.start_descent("end of the flight plan")
-                now, longest = context.get_time(), hv.settings.max_descent_s + 1.0
-                # The descent is its own phase: it ends at touchdown, usually early.
-                bar = Progress(longest, label="descent", start=now) if progress else None
-                crash.progress = bar
-                simulator.AdvanceTo(now + longest)
-        if bar:
-            bar.close()
-        info.update(crashed=crash.reason is not None, crash_reason=crash.reason,
-                    crash_time_s=crash.time,
-                    kernels_compiled_in_flight=report_compilations(compiled_before))
-    finally:
-        # Whatever happened, leave every drone disarmed and say so on the wire a few times
-        # (UDP may drop one).
-        if hv.endpoint is not None:
-            if not sup.all_down():
-                sup.record(-1, "disarm on exit", "the run ended with drones still armed",
-                           once=False)
-            for _ in range(5):
-                hv.send_arm(False, force=sup.estop)
-                time.sleep(0.01)
-        for sig, old in handlers.items():
-            signal.signal(sig, old)
-        hv.close()
+            info.update(crashed=crash.reason is not None, crash_reason=crash.reason,
+                        crash_time_s=crash.time,
+                        kernels_compiled_in_flight=report_compilations(compiled_before))
+        finally:
+            # Whatever happened, leave every drone disarmed and say so on the wire a few times
+            # (UDP may drop one).
+            if hv.endpoint is not None:
+                if not sup.all_down():
+                    sup.record(-1, "disarm on exit", "the run ended with drones still armed",
+                               once=False)
+                for _ in range(5):
+                    hv.send_arm(False, force=sup.estop)
+                    time.sleep(0.01)
+            for sig, old in handlers.items():
+                signal.signal(sig, old)
+            hv.close()
     wall = time.perf_counter() - wall
     logs = {}
     for name, logger in flight.loggers.items():
@@ -207,6 +239,7 @@ def fly_hardware(flight, scenario, progress=True, confirm=None, keyboard=None, m
         safety_log=[dict(unix_s=e.unix_s, flight_s=e.flight_s, drone=e.drone, action=e.action,
                          reason=e.reason) for e in sup.events],
         link=dict(
+            realtime_scheduling=priority.granted,        # SCHED_FIFO granted (sim/realtime.py)
             deadline_misses=hv.deadline_misses, max_lateness_s=hv.max_lateness,
             ticks=len(hv.lateness),
             lateness_p99_s=float(np.percentile(hv.lateness, 99)) if hv.lateness else None,
@@ -219,6 +252,11 @@ def fly_hardware(flight, scenario, progress=True, confirm=None, keyboard=None, m
             frames_before_flight=[b.frames_before_flight for b in hv.bodies],
             frames_lost_before_flight=[b.lost_before_flight for b in hv.bodies],
             datagrams_received=hv.counters.received, frames_accepted=hv.counters.accepted,
+            # Dropped by the ground's own socket (its receive buffer full), in the flight and
+            # before it, and the buffer's size: lost at the ground, not on the link.
+            dropped_at_socket=hv.counters.dropped_at_socket - hv.dropped_before_flight,
+            dropped_at_socket_before_flight=hv.dropped_before_flight,
+            receive_buffer_bytes=hv.endpoint_receive_buffer,
             rejected=dict(hv.counters.rejected)))
     if phases is not None:
         info["phase_events"] = [dict(t=t, phase=name, why=why) for t, name, why in phases.events]

@@ -33,7 +33,8 @@ from ..model.hover import hover_equilibrium
 from ..sim.mocap import estimate_vector
 from ..model.state import StateLayout
 from . import messages as msgs
-from .mavwire import REJECTIONS, LinkCounters, MavEndpoint, load_key, parse_address
+from .mavwire import (RECEIVE_BUFFER_BYTES, REJECTIONS, LinkCounters, MavEndpoint, load_key,
+                      parse_address)
 from .safety import Mode, SafetySupervisor
 
 _BODY_FIELDS = ("frame_age_s", "frames", "frames_lost", "frames_stale")
@@ -139,6 +140,7 @@ class HardwareVehicles(LeafSystem):
             [q.max_tilt_deg for q in params.quads], clock, weight=a["m"] * a["g"])
         self.body_names = ["payload"] + [f"quad {i}" for i in range(n)]
         self.endpoint = None
+        self.endpoint_receive_buffer = None      # bytes, once open
         self.counters = LinkCounters()
         self._reset_link()
         size = self.layout.size
@@ -177,6 +179,7 @@ class HardwareVehicles(LeafSystem):
         self._last_heartbeat = -math.inf
         self._newest_used = self._newest_sent = -math.inf
         self._estimated = -1            # frame count of the last estimate
+        self.dropped_before_flight = 0  # datagrams the ground's socket dropped before it
 
     def health_names(self):
         """Names of the ``link_health`` entries, in order."""
@@ -186,8 +189,9 @@ class HardwareVehicles(LeafSystem):
 
     # --- the link ----------------------------------------------------------------------
 
-    def open(self):
-        """Open the ground socket (loopback unless the scenario allows the network)."""
+    def open(self, receive_buffer_bytes=RECEIVE_BUFFER_BYTES):
+        """Open the ground socket (loopback unless the scenario allows the network), asking
+        for a receive buffer of that many bytes (link/mavwire.py says why so large)."""
         hw = self.settings
         key = load_key(hw.key_file, "hardware.key_file") if hw.signing else None
         peers = {addr: {sid} for addr, sid in self.links}
@@ -195,8 +199,10 @@ class HardwareVehicles(LeafSystem):
         self.endpoint = MavEndpoint(self.ground, peers, system_id=255, component_id=190,
                                     key=key, signing=hw.signing, link_id=0,
                                     allow_network=hw.allow_network, where="hardware.ground_address",
-                                    replay_window_s=hw.replay_window_s)
+                                    replay_window_s=hw.replay_window_s,
+                                    receive_buffer_bytes=receive_buffer_bytes)
         self.counters = self.endpoint.counters
+        self.endpoint_receive_buffer = self.endpoint.receive_buffer_bytes
         self._reset_link()
 
     def close(self):
@@ -302,10 +308,12 @@ class HardwareVehicles(LeafSystem):
 
     def mark_flight_start(self):
         """Read what is waiting, then count frames, losses and staleness over the flight only
-        (the health port and metrics); the pre-flight figures stay on each body."""
+        (the health port and metrics); the pre-flight figures stay on each body, and what
+        the ground's own socket dropped before the flight in ``dropped_before_flight``."""
         self.pump()
         for b in self.bodies:
             b.mark_flight_start()
+        self.dropped_before_flight = self.counters.dropped_at_socket
 
     def start_clock(self, flight_time=0.0):
         """Tie flight time to the wall clock now (call right after Simulator.Initialize, which

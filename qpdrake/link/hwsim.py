@@ -39,6 +39,7 @@ from pydrake.math import RollPitchYaw, RotationMatrix
 
 from ..model import dynamics, jit
 from ..sim.monitors import report_compilations
+from ..sim.realtime import RealtimePriority
 from . import messages as msgs
 from .hwsim_faults import Attacker, FaultyPipe, LinkCut, LinkCuts, parse_cut
 from .hwsim_firmware import make_firmware
@@ -97,6 +98,7 @@ class Hwsim:
         self.misses = 0
         self.max_lateness = 0.0
         self.compiled_in_flight = None         # set when run() ends
+        self.realtime_scheduling = False       # SCHED_FIFO granted to run()'s loop
         self.lateness = []              # per tick, s
         self.log_t, self.log_x = [], []
         self._stop = False
@@ -219,7 +221,13 @@ class Hwsim:
         self._stop = True
 
     def run(self, duration_s, ready=None):
-        """Serve until ``duration_s`` of flight has passed, the flight ended or stop() is called."""
+        """Serve until ``duration_s`` of flight has passed, the flight ended or stop() is
+        called, under realtime scheduling where the OS grants it (sim/realtime.py)."""
+        with RealtimePriority(self.scenario.hardware.realtime_priority, "qpdrake hwsim") as rt:
+            self.realtime_scheduling = rt.granted
+            self._serve(duration_s, ready)
+
+    def _serve(self, duration_s, ready):
         dt = 1.0 / self.s.io_rate_hz
         mocap_every = max(1, round(self.s.io_rate_hz / self.s.mocap_rate_hz))
         tele_every = max(1, round(self.s.io_rate_hz / self.s.telemetry_rate_hz))
@@ -307,6 +315,7 @@ class Hwsim:
             drones=[dict(system_id=sid, **f.summary())
                     for f, (_, sid) in zip(self.firmware, self.links)],
             io_rate_hz=self.s.io_rate_hz,
+            realtime_scheduling=self.realtime_scheduling,
             deadline_misses=self.misses,
             max_lateness_s=self.max_lateness,
             # Kernel versions compiled while it served (model/jit.py): should be 0.

@@ -58,6 +58,19 @@ _C = np.diag([1.0, -1.0, -1.0])
 REJECTIONS = ("foreign_address", "malformed", "unsigned", "bad_signature", "replayed",
               "spoofed_source", "invalid_content")
 
+# What each endpoint's socket may hold unread, bytes. Linux's default (rmem_default, 208 KB)
+# holds only ~256 small datagrams: 0.6 s of a 2-quad link's ~400 a second. A sender that
+# stalls and then catches up (hwsim does, on its frame grid) delivers its backlog in one
+# burst, and whatever exceeds the buffer between two reads is dropped by our own socket,
+# which the ground then counted as frames lost on the link (tests/test_link_wire.py, the
+# burst test). 8 MB holds ~10 000, seconds of the largest link. Without the privilege to
+# exceed net.core.rmem_max the OS gives less; ``receive_buffer_bytes`` says what it gave.
+RECEIVE_BUFFER_BYTES = 8 << 20
+# Linux's socket options: a buffer above rmem_max (needs CAP_NET_ADMIN), and the running
+# count of datagrams the socket dropped for want of room, delivered with each datagram.
+_SO_RCVBUFFORCE = getattr(socket, "SO_RCVBUFFORCE", 33)
+_SO_RXQ_OVFL = getattr(socket, "SO_RXQ_OVFL", 40)
+
 
 class LinkConfigError(ValueError):
     """A network address, key file or link setting is wrong; the message names it."""
@@ -143,6 +156,19 @@ def bind_socket(kind, address, allow_network, where):
     return sock
 
 
+def _size_receive_buffer(sock, want):
+    """Ask for a ``want``-byte receive buffer (past rmem_max where permitted); returns the
+    size the OS gave, bytes (Linux reports twice what is asked: its bookkeeping's share)."""
+    if want:
+        for option in (_SO_RCVBUFFORCE, socket.SO_RCVBUF):
+            try:
+                sock.setsockopt(socket.SOL_SOCKET, option, want)
+                break
+            except OSError:           # not permitted (or not Linux): the next option
+                continue
+    return sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
+
+
 # --- frames ---------------------------------------------------------------------
 
 
@@ -186,6 +212,9 @@ class LinkCounters:
     sent: int = 0
     accepted: int = 0
     rejected: dict = field(default_factory=lambda: dict.fromkeys(REJECTIONS, 0))
+    # Datagrams our own socket dropped because its receive buffer was full (Linux reports
+    # them; elsewhere 0): lost here, not on the link.
+    dropped_at_socket: int = 0
 
     def total_rejected(self):
         return sum(self.rejected.values())
@@ -201,7 +230,8 @@ class MavEndpoint:
     """
 
     def __init__(self, bind, peers, system_id, component_id=1, key=None, signing=True,
-                 link_id=0, allow_network=False, where="link", replay_window_s=0.2):
+                 link_id=0, allow_network=False, where="link", replay_window_s=0.2,
+                 receive_buffer_bytes=RECEIVE_BUFFER_BYTES):
         if signing and (key is None or len(key) != 32):
             raise LinkConfigError(f"{where}: signing is on and needs a 32-byte key")
         self.peers = {tuple(a): frozenset(ids) for a, ids in peers.items()}
@@ -219,6 +249,12 @@ class MavEndpoint:
         self.sock = bind_socket(socket.SOCK_DGRAM, bind, allow_network, where)
         self.sock.setblocking(False)
         self.address = self.sock.getsockname()
+        self.receive_buffer_bytes = _size_receive_buffer(self.sock, receive_buffer_bytes)
+        try:
+            self.sock.setsockopt(socket.SOL_SOCKET, _SO_RXQ_OVFL, 1)
+            self._ovfl_space = socket.CMSG_SPACE(4)
+        except (OSError, AttributeError):
+            self._ovfl_space = 0           # not Linux: no count of our own drops
 
     def close(self):
         self.sock.close()
@@ -255,11 +291,20 @@ class MavEndpoint:
         return out
 
     def recv_raw(self, max_datagrams=1000):
-        """The datagrams waiting now, unchecked: (bytes, address, arrival time)."""
+        """The datagrams waiting now, unchecked: (bytes, address, arrival time). Each carries
+        the socket's running count of datagrams it had to drop; ``dropped_at_socket``
+        follows it."""
         out = []
         for _ in range(max_datagrams):
             try:
-                data, address = self.sock.recvfrom(2048)
+                if self._ovfl_space:
+                    data, ancillary, _, address = self.sock.recvmsg(2048, self._ovfl_space)
+                    for level, kind, value in ancillary:
+                        if level == socket.SOL_SOCKET and kind == _SO_RXQ_OVFL and \
+                                len(value) >= 4:
+                            self.counters.dropped_at_socket = struct.unpack("I", value[:4])[0]
+                else:
+                    data, address = self.sock.recvfrom(2048)
             except (BlockingIOError, InterruptedError):
                 break
             except OSError:

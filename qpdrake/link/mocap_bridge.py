@@ -50,6 +50,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from ..model.yaml_files import load_typed_file
+from ..sim.realtime import RealtimePriority
 
 from . import messages as msgs
 from .mavwire import (LinkConfigError, MavEndpoint, bind_socket, load_key, parse_address,
@@ -439,24 +440,28 @@ class MocapBridge:
 
 
 def serve(scenario, config, duration_s=math.inf, output_dir=None):
-    """Publish until the duration or SIGINT/SIGTERM; writes mocap_bridge.json if asked."""
+    """Publish until the duration or SIGINT/SIGTERM, under realtime scheduling where the OS
+    grants it (sim/realtime.py); writes mocap_bridge.json if asked."""
     bridge = MocapBridge(scenario, config)
     stop = []
     old = {s: signal.signal(s, lambda *_: stop.append(1)) for s in (signal.SIGINT,
                                                                     signal.SIGTERM)}
     start = time.monotonic()
+    rt = RealtimePriority(scenario.hardware.realtime_priority, "qpdrake mocap-bridge")
     try:
-        print(f"mocap-bridge: ready; {bridge.where} -> the ground at {bridge.ground[0]}:"
-              f"{bridge.ground[1]} from {bridge.endpoint.address[0]}:"
-              f"{bridge.endpoint.address[1]}", flush=True)
-        while not stop and time.monotonic() - start < duration_s:
-            bridge.step()
+        with rt:
+            print(f"mocap-bridge: ready; {bridge.where} -> the ground at {bridge.ground[0]}:"
+                  f"{bridge.ground[1]} from {bridge.endpoint.address[0]}:"
+                  f"{bridge.endpoint.address[1]}", flush=True)
+            while not stop and time.monotonic() - start < duration_s:
+                bridge.step()
     finally:
         for s, h in old.items():
             signal.signal(s, h)
         bridge.close()
+        summary = dict(bridge.summary(), realtime_scheduling=rt.granted)
         if output_dir:
             os.makedirs(output_dir, exist_ok=True)
             with open(os.path.join(output_dir, "mocap_bridge.json"), "w") as f:
-                json.dump(bridge.summary(), f, indent=2)
-    return bridge.summary()
+                json.dump(summary, f, indent=2)
+    return summary

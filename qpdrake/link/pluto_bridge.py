@@ -47,6 +47,7 @@ from . import messages as msgs
 from . import msp
 from .mavwire import MavEndpoint, load_key, mavlink, parse_address
 from .pluto_profile import drone_profiles
+from ..sim.realtime import RealtimePriority
 
 # Longest a TCP connect may take before it counts as failed, s.
 CONNECT_TIMEOUT_S = 1.0
@@ -390,11 +391,23 @@ def make_bridges(scenario, drones=None):
     return bridges
 
 
-def run(bridges, duration_s=math.inf, output_dir=None, clock=time.monotonic):
-    """Tick every bridge on absolute deadlines until the duration or a stop signal.
+def run(bridges, duration_s=math.inf, output_dir=None, clock=time.monotonic, priority=0):
+    """Tick every bridge on absolute deadlines until the duration or a stop signal, under
+    SCHED_FIFO ``priority`` where the OS grants it (sim/realtime.py; 0: ordinary).
 
     All bridges tick at the fastest profile's send rate (each profile asks at least
     its own). Returns the summaries (also written to ``output_dir/pluto_bridge.json``)."""
+    with RealtimePriority(priority, "qpdrake pluto-bridge") as rt:
+        summaries = _run(bridges, duration_s, clock)
+    summaries["realtime_scheduling"] = rt.granted
+    if output_dir:
+        os.makedirs(output_dir, exist_ok=True)
+        with open(os.path.join(output_dir, "pluto_bridge.json"), "w") as f:
+            json.dump(summaries, f, indent=2)
+    return summaries
+
+
+def _run(bridges, duration_s, clock):
     rate = max(b.profile.send_rate_hz for b in bridges)
     dt = 1.0 / rate
     stops = []
@@ -437,13 +450,8 @@ def run(bridges, duration_s=math.inf, output_dir=None, clock=time.monotonic):
                                         b.profile.stick_max_us))
         for s, h in old.items():
             signal.signal(s, h)
-    summaries = dict(rate_hz=rate, deadline_misses=misses, ticks=k,
-                     lateness_p99_s=float(np.percentile(lateness, 99)) if lateness else None,
-                     max_lateness_s=max(lateness, default=None),
-                     drones=[b.summary() for b in bridges])
-    if output_dir:
-        os.makedirs(output_dir, exist_ok=True)
-        with open(os.path.join(output_dir, "pluto_bridge.json"), "w") as f:
-            json.dump(summaries, f, indent=2)
-    return summaries
+    return dict(rate_hz=rate, deadline_misses=misses, ticks=k,
+                lateness_p99_s=float(np.percentile(lateness, 99)) if lateness else None,
+                max_lateness_s=max(lateness, default=None),
+                drones=[b.summary() for b in bridges])
 

@@ -86,6 +86,11 @@ class HardwareSettings:
     arm_confirm_window_s: float = 10.0
     # Heartbeat rate of the ground station, Hz.
     heartbeat_hz: float = 2.0
+    # SCHED_FIFO priority (1..99) the realtime loops on the lab's machines ask for while
+    # they run: the ground's link loop, hwsim and the bridges; 0: the OS's ordinary
+    # scheduling. Refused without root, CAP_SYS_NICE or an rtprio limit, which each loop
+    # says once before running at ordinary priority (sim/realtime.py says why).
+    realtime_priority: int = 10
 
     def drone_links(self, n):
         """The n (address, system id) pairs, defaults filled in; errors name the field."""
@@ -130,6 +135,9 @@ class HardwareSettings:
                                   f"{self.arming!r}")
         if not 1 <= self.mocap_system_id <= 254:
             raise LinkConfigError("hardware.mocap_system_id: must be in 1..254")
+        if not (isinstance(self.realtime_priority, int) and 0 <= self.realtime_priority <= 99):
+            raise LinkConfigError("hardware.realtime_priority: expected an integer in 0..99 "
+                                  f"(0: ordinary scheduling), got {self.realtime_priority!r}")
 
 
 @dataclass
