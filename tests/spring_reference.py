@@ -8,6 +8,7 @@ reaching its length is a critically damped collision (no rebound), i.e. the hybr
 inelastic jerk.
 """
 
+import numba
 import numpy as np
 from scipy.integrate import solve_ivp
 from scipy.spatial.transform import Rotation
@@ -48,20 +49,59 @@ class SpringCables:
         return np.maximum(T, 0.0), e
 
     def rates(self, _, y):
-        p, n = self.p, self.n
-        x0, R0, v0, W0, xq, vq = self.unpack(y)
-        T, e = self.tensions(y)
-        g = np.array([0.0, 0.0, -p["g"]])
-        force0 = p["m0"] * g - (T[:, None] * e).sum(axis=0)
-        moment0 = sum(np.cross(p["rho"][i], R0.T @ (-T[i] * e[i])) for i in range(n))
-        dW = np.linalg.solve(p["J0"], moment0 - np.cross(W0, p["J0"] @ W0))
-        quat = y[3:7]
-        w, v = quat[0], quat[1:]
-        dquat = 0.5 * np.concatenate([[-v @ W0], w * W0 + np.cross(v, W0)])
-        aq = (self.u + T[:, None] * e) / p["m"][:, None] + g
-        return np.concatenate([v0, dquat, force0 / p["m0"], dW, np.ravel(vq), np.ravel(aq)])
+        p = self.p
+        return _rates(y, float(p["m0"]), np.asarray(p["J0"], float),
+                      np.linalg.inv(p["J0"]), np.asarray(p["rho"], float),
+                      np.asarray(p["m"], float), np.asarray(p["l"], float), self.u, self.k,
+                      self.c, float(p["g"]))
 
     def fly(self, y0, duration):
-        sol = solve_ivp(self.rates, (0.0, duration), y0, method="Radau", rtol=1e-9,
+        # Explicit and error-controlled: the stiffest spring (1e5 N/m on a 52 g quad) rings
+        # at ~1400 rad/s, which over 0.6 s needs ~15 000 steps, far fewer than Radau's
+        # Jacobian updates at every tension switch cost (69 s against 2 s here).
+        sol = solve_ivp(self.rates, (0.0, duration), y0, method="DOP853", rtol=1e-9,
                         atol=1e-11)
         return sol.y[:, -1]
+
+
+@numba.njit(cache=True)
+def _rates(y, m0, J0, J0inv, rho, m, l, u, k, c, g):
+    """dy/dt of SpringCables' state (its docstring), in scalar loops: the same equations as
+    the numpy form of ``tensions`` (forces on the bodies, Euler's equation, quaternion
+    kinematics), compiled because the stiff springs need ~10^5 evaluations."""
+    n = m.shape[0]
+    qn = np.sqrt(y[3] ** 2 + y[4] ** 2 + y[5] ** 2 + y[6] ** 2)
+    w, a, b, cq = y[3] / qn, y[4] / qn, y[5] / qn, y[6] / qn
+    R = np.array([[1 - 2 * (b * b + cq * cq), 2 * (a * b - cq * w), 2 * (a * cq + b * w)],
+                  [2 * (a * b + cq * w), 1 - 2 * (a * a + cq * cq), 2 * (b * cq - a * w)],
+                  [2 * (a * cq - b * w), 2 * (b * cq + a * w), 1 - 2 * (a * a + b * b)]])
+    x0, v0, W0 = y[0:3], y[7:10], y[10:13]
+    out = np.empty_like(y)
+    force0 = np.array([0.0, 0.0, -m0 * g])
+    moment0 = np.zeros(3)
+    for i in range(n):
+        r = R @ rho[i]                                  # attachment offset, world
+        attach = x0 + r
+        v_attach = v0 + R @ np.cross(W0, rho[i])
+        xq = y[13 + 3 * i:16 + 3 * i]
+        vq = y[13 + 3 * n + 3 * i:16 + 3 * n + 3 * i]
+        d = attach - xq
+        dist = np.sqrt(d @ d)
+        e = d / dist
+        stretch = dist - l[i]
+        T = 0.0
+        if stretch > 0:
+            T = max(k * stretch + c[i] * ((v_attach - vq) @ e), 0.0)
+        force0 -= T * e
+        moment0 += np.cross(rho[i], R.T @ (-T * e))
+        aq = (u[i] + T * e) / m[i]
+        aq[2] -= g
+        out[13 + 3 * i:16 + 3 * i] = vq
+        out[13 + 3 * n + 3 * i:16 + 3 * n + 3 * i] = aq
+    out[0:3] = v0
+    out[3] = -0.5 * (a * W0[0] + b * W0[1] + cq * W0[2])
+    vxw = np.cross(np.array([a, b, cq]), W0)
+    out[4:7] = 0.5 * (w * W0 + vxw)
+    out[7:10] = force0 / m0
+    out[10:13] = J0inv @ (moment0 - np.cross(W0, J0 @ W0))
+    return out

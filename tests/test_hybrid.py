@@ -344,11 +344,7 @@ def test_compiled_stepper_switches_where_drakes_witnesses_do():
     np.testing.assert_allclose(x, want_x, atol=1e-6)
 
 
-@pytest.mark.parametrize("stiffness", [
-    (1e3, 3e3),
-    pytest.param((1e3, 1e4, 1e5), marks=pytest.mark.slow),   # ~1 min: Radau at 1e5 N/m
-])
-def test_stiff_spring_cables_converge_to_the_hybrid_model(stiffness):
+def test_stiff_spring_cables_converge_to_the_hybrid_model():
     """The independent maximal-coordinate model with tension-only spring-damper cables
     (tests/spring_reference.py) approaches the hybrid trajectory as the stiffness grows,
     through a slack phase and its jerks (quad 0 at 30 % thrust for 0.6 s)."""
@@ -362,6 +358,7 @@ def test_stiff_spring_cables_converge_to_the_hybrid_model(stiffness):
     hover = hover_equilibrium(plant.params, check_thrust_limits=False)
     start = plant.HoverState()
     errors = []
+    stiffness = (1e3, 1e4, 1e5)
     for k in stiffness:
         model = SpringCables(p, u, k)
         attach = start.x0 + p["rho"] @ start.R0.T
@@ -374,7 +371,8 @@ def test_stiff_spring_cables_converge_to_the_hybrid_model(stiffness):
     rates = np.log10(np.array(errors[:-1]) / errors[1:]) / np.diff(np.log10(stiffness))
     print("spring model: stiffness", stiffness, "max position error (m)", errors,
           "order", rates)
-    # First order in 1/k (measured: x10 per decade of stiffness, 1.2e-6 m at 1e5 N/m).
+    # First order in 1/k (measured: 1.29e-4, 1.21e-5 and 1.19e-6 m at 1e3, 1e4 and 1e5 N/m,
+    # x10 per decade of stiffness: orders 1.03 and 1.01).
     assert np.all(np.diff(errors) < 0)
-    assert errors[-1] < (5e-5 if len(stiffness) == 2 else 5e-6)
-    assert rates.min() > 0.8
+    assert errors[-1] < 2e-6
+    assert 0.9 < rates.min() and rates.max() < 1.1

@@ -63,8 +63,6 @@ def test_flies_two_quad_rod_through_the_bridges(tmp_path, pure):
     assert all(b["missing"] == 0 and b["sent"] == m["frames"] for b in m["bodies"].values())
 
 
-# Slow (~25 s of realtime flight through both bridges): run with -m slow before resolving.
-@pytest.mark.slow
 def test_tcp_drop_is_reconnected_within_the_failsafe_delay(tmp_path, pure):
     """hwsim closes drone 1's TCP connection at 4 s of flight (a WiFi drop): the bridge
     reconnects well inside the firmware's 0.5 s receiver-loss delay, says so to the ground,

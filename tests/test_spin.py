@@ -166,7 +166,7 @@ def _square_then_spinning_hover(errors, drag_scale, hover_s, spin_deg_s=0.6):
     return fly(hover, gains=gains, initial_state=st, progress=False), params
 
 
-@pytest.mark.parametrize("drag_scale", [pytest.param(0.0, marks=pytest.mark.slow), 1.0])
+@pytest.mark.parametrize("drag_scale", [0.0, 1.0])
 def test_rod_hovers_ten_minutes_after_its_square_spinning(drag_scale):
     """The 32 s square, then 568 s of hover with the rod spinning at 0.6 deg/s about its
     axis: it never crashes. In a vacuum the spin goes on unchanged and turns the rod far past
@@ -193,7 +193,6 @@ def test_rod_hovers_ten_minutes_after_its_square_spinning(drag_scale):
             assert rate[k] == pytest.approx(w10 * np.exp(-(t[k] - t[start]) / tau), rel=0.05)
 
 
-@pytest.mark.slow
 def test_plain_errors_lose_the_spinning_rod():
     """The same ten minutes on the paper's plain errors, in a vacuum: once the spin has
     turned the rod far enough, it reaches the follower and the loop diverges (the issue's

@@ -88,7 +88,6 @@ def test_constraints_hold_over_60_s():
     assert stabilised["s_stored"] < 1e-4
 
 
-@pytest.mark.slow
 def test_stored_coordinates_stay_close_at_tight_accuracy():
     """Long-horizon: at accuracy 1e-6 the stored quaternions and cable vectors stay within 1e-7."""
     worst = _drift_run(10.0, duration=60.0, accuracy=1e-6)
