@@ -19,9 +19,13 @@ _REPORT = "QPDRAKE_FLIGHT_REPORT"
 def pytest_configure(config):
     if hasattr(config, "workerinput"):         # a pytest-xdist worker: the main one set it
         return
-    folder = tempfile.mkdtemp(prefix="qpdrake-flights-")
+    folder = tempfile.mkdtemp(prefix="qpdrake-tests-")
     os.environ[_REPORT] = os.path.join(folder, "flights.jsonl")
     open(os.environ[_REPORT], "w").close()
+    # Gain designs are remembered on disk (design/analysis.py): within this run every
+    # process shares them, and nothing designed outside the run (older code, a hand-made
+    # entry) is read.
+    os.environ["QPDRAKE_CACHE_DIR"] = os.path.join(folder, "cache")
 
 
 def _flights():

@@ -193,3 +193,29 @@ def test_linearize_prints_the_design_points(capsys):
     assert f"the slowest {worst:.4g} 1/s" in line and worst < -0.05
     assert main(["linearize", "--scenario_name", ROD, "--scenario_text", SINGLE]) == 0
     assert "designed on" not in capsys.readouterr().out
+
+
+def test_designs_are_remembered_on_disk_by_inputs_and_source(monkeypatch, tmp_path):
+    """A design made in one process is read back in another (here: the process's memory
+    emptied) from QPDRAKE_CACHE_DIR, equal to the float; an unreadable entry or another
+    version of the package's source is designed afresh, never trusted."""
+    from qpdrake.design import analysis
+    monkeypatch.setenv("QPDRAKE_CACHE_DIR", str(tmp_path))
+    monkeypatch.setattr(analysis, "_DESIGNED", {})
+    designs = []
+    real = analysis._resolve_gains
+    monkeypatch.setattr(analysis, "_resolve_gains",
+                        lambda *a: designs.append(1) or real(*a))
+    first, report = _gains(ROD)
+    (entry,) = list((tmp_path / "designs").glob("*.json"))
+    assert len(designs) == 1
+    monkeypatch.setattr(analysis, "_DESIGNED", {})           # a new process
+    again, again_report = _gains(ROD)
+    assert len(designs) == 1 and again == first and again_report == report
+    entry.write_text("{not json")                            # torn or edited by hand
+    monkeypatch.setattr(analysis, "_DESIGNED", {})
+    assert _gains(ROD)[0] == first and len(designs) == 2
+    monkeypatch.setattr(analysis, "_source_digest", lambda: "another version")
+    monkeypatch.setattr(analysis, "_DESIGNED", {})
+    assert _gains(ROD)[0] == first and len(designs) == 3
+    assert len(list((tmp_path / "designs").glob("*.json"))) == 2

@@ -8,6 +8,11 @@ feedback can move them) and reports the rest.
 
 import copy
 import dataclasses
+import functools
+import hashlib
+import json
+import os
+from pathlib import Path
 
 import numpy as np
 
@@ -34,13 +39,81 @@ def uncontrollable_spin_axis(params):
 
 
 # Designs already made in this process, by everything they depend on: the robust design
-# takes 1.5-3 s, and a test run or a session of flights asks for the same gains many times.
+# takes 3 s for the rod and 6 s for the triangle, and a test run or a session of flights
+# asks for the same gains many times.
 _DESIGNED = {}
+# ... and on disk, shared by every process (a sweep's workers, the ground station, a second
+# CLI run): QPDRAKE_CACHE_DIR, else $XDG_CACHE_HOME/qpdrake or ~/.cache/qpdrake, in designs/.
+# An entry is keyed on the design's inputs and on the source of the whole package, so an
+# edit anywhere in qpdrake designs afresh; an unreadable or unwritable one is ignored.
+_DISK_ENTRIES = 256          # the newest kept
+
+
+def design_cache_dir():
+    """The folder of designs remembered on disk (module comment)."""
+    root = os.environ.get("QPDRAKE_CACHE_DIR") or os.path.join(
+        os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache"),
+        "qpdrake")
+    return Path(root) / "designs"
+
+
+@functools.cache
+def _source_digest():
+    """sha256 of every module of the package (paths and contents)."""
+    digest = hashlib.sha256()
+    package = Path(__file__).resolve().parents[1]
+    for path in sorted(package.rglob("*.py")):
+        digest.update(str(path.relative_to(package)).encode() + b"\0" + path.read_bytes())
+    return digest.hexdigest()
+
+
+def _disk_path(key):
+    return design_cache_dir() / (hashlib.sha256(
+        (key + _source_digest()).encode()).hexdigest()[:32] + ".json")
+
+
+def _json_ready(value):
+    if isinstance(value, dict):
+        return {k: _json_ready(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_json_ready(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return _json_ready(value.tolist())
+    if isinstance(value, np.generic):
+        return value.item()
+    return value
+
+
+def _load_design(key):
+    try:
+        with open(_disk_path(key)) as f:
+            entry = json.load(f)
+        if entry.get("key") != key:          # a hash collision, or another file
+            return None
+        return FollowerGains(**entry["gains"]), entry["report"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+
+
+def _store_design(key, gains, report):
+    path = _disk_path(key)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        temp = path.with_suffix(f".{os.getpid()}.tmp")
+        temp.write_text(json.dumps(dict(key=key, gains=_json_ready(dataclasses.asdict(gains)),
+                                        report=_json_ready(report))))
+        os.replace(temp, path)              # whole or not at all, for a reader elsewhere
+        entries = sorted(path.parent.glob("*.json"), key=lambda p: p.stat().st_mtime)
+        for old in entries[:-_DISK_ENTRIES]:
+            old.unlink(missing_ok=True)
+    except OSError:
+        pass
 
 
 def resolve_gains(scenario, params):
-    """The scenario's saved gains, or freshly designed ones, with the axis whose spin their
-    errors leave out (FollowerGains.invariant_axis) taken from the mechanism.
+    """The scenario's saved gains, or designed ones (remembered in this process and on disk,
+    see design_cache_dir), with the axis whose spin their errors leave out
+    (FollowerGains.invariant_axis) taken from the mechanism.
 
     Returns (gains, report): report is None for saved or baseline gains, else a
     dict with the design-model result and, when refined, the full-loop result.
@@ -49,10 +122,16 @@ def resolve_gains(scenario, params):
                 scenario.leader, scenario.thrust_map, list(scenario.target),
                 scenario.follower_errors))
     if key not in _DESIGNED:
-        gains, report = _resolve_gains(scenario, params)
-        axis = (uncontrollable_spin_axis(params) if scenario.follower_errors == "spin_invariant"
-                else np.zeros(3))
-        _DESIGNED[key] = dataclasses.replace(gains, invariant_axis=axis.tolist()), report
+        designed = scenario.pac_cac and not scenario.gains.num_followers and params.n >= 2
+        stored = _load_design(key) if designed else None
+        if stored is None:
+            gains, report = _resolve_gains(scenario, params)
+            axis = (uncontrollable_spin_axis(params)
+                    if scenario.follower_errors == "spin_invariant" else np.zeros(3))
+            stored = dataclasses.replace(gains, invariant_axis=axis.tolist()), report
+            if designed:
+                _store_design(key, *stored)
+        _DESIGNED[key] = stored
         while len(_DESIGNED) > 32:
             _DESIGNED.pop(next(iter(_DESIGNED)))
     return copy.deepcopy(_DESIGNED[key])
