@@ -4,4 +4,6 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/bootstrap.sh
-exec .venv/bin/python -m pytest "$@"
+# One worker per core (at most 4); tests/conftest.py groups the realtime flights onto one
+# of them and keeps each other module whole. '-n 0' runs everything in this process.
+exec .venv/bin/python -m pytest -n auto --maxprocesses 4 --dist loadgroup "$@"

@@ -69,3 +69,19 @@ def pytest_terminal_summary(terminalreporter, exitstatus, config):
         tr.write_line(f"FAILED: {len(retried)} of {flown} flights retried, more than one in "
                       f"{round(1 / MAX_RETRIED_FRACTION)}: this machine stalls its realtime "
                       "loops too often for the flights to be evidence", red=True)
+
+
+# The suite runs on pytest-xdist workers (scripts/run_tests.sh). The realtime flights go to
+# one worker, one after another and first (they are the longest group): a realtime process
+# flies beside the other worker's computing, never beside another flight. Every other module
+# stays whole on one worker, so its module-scoped fixtures are built once.
+REALTIME_MODULES = ("test_hardware_e2e", "test_pluto_e2e", "test_fly", "test_mocap_bridge")
+
+
+def pytest_collection_modifyitems(config, items):
+    def group(item):
+        name = item.module.__name__
+        return "realtime" if name in REALTIME_MODULES else name
+    for item in items:
+        item.add_marker(pytest.mark.xdist_group(group(item)))
+    items.sort(key=lambda item: group(item) != "realtime")      # stable: otherwise as found

@@ -14,7 +14,9 @@ import os
 import pathlib
 import pty
 import select
+import shutil
 import signal
+import subprocess
 import time
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
@@ -59,34 +61,31 @@ def _path_without_the_tools(tmp_path):
 
 def _run_on_a_terminal(argv, env, timeout_s):
     """(exit status or None if it was still running at ``timeout_s``, everything it wrote):
-    ``argv`` with a new pseudo-terminal as its controlling terminal and all three streams."""
-    pid, fd = pty.fork()
-    if pid == 0:                      # the child: a session leader on the pty
-        try:
-            os.execve(argv[0], argv, env)
-        finally:
-            os._exit(127)
+    ``argv`` with a new pseudo-terminal as its controlling terminal and all three streams
+    (util-linux's ``setsid --ctty`` makes the terminal on its stdin the session's)."""
+    master, slave = pty.openpty()
+    child = subprocess.Popen([shutil.which("setsid"), "--ctty", *argv], stdin=slave,
+                             stdout=slave, stderr=slave, env=env, close_fds=True)
+    os.close(slave)
     out, end, status = b"", time.monotonic() + timeout_s, None
     try:
         while True:
-            ready, _, _ = select.select([fd], [], [], max(0.0, end - time.monotonic()))
+            ready, _, _ = select.select([master], [], [], max(0.0, end - time.monotonic()))
             if not ready:
                 break                               # the time is up
             try:
-                chunk = os.read(fd, 4096)
+                chunk = os.read(master, 4096)
             except OSError:                         # EIO: every writer has gone
                 chunk = b""
             if not chunk:
-                _, code = os.waitpid(pid, 0)
-                status = os.waitstatus_to_exitcode(code)
-                pid = None
+                status = child.wait(timeout=10)
                 break
             out += chunk
     finally:
-        if pid is not None:                         # still there: stop it and its group
-            os.killpg(pid, signal.SIGKILL)
-            os.waitpid(pid, 0)
-        os.close(fd)
+        if status is None:                          # still there: stop it and its group
+            os.killpg(child.pid, signal.SIGKILL)
+            child.wait()
+        os.close(master)
     return status, out.decode(errors="replace")
 
 

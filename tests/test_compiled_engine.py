@@ -8,6 +8,8 @@ both engines against each other. The ground laws' compiled and AutoDiff paths ar
 together, and the leader's law is checked against the plant's own kinematics.
 """
 
+import dataclasses
+
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
@@ -28,7 +30,6 @@ from qpdrake.model.hover import hover_equilibrium
 from qpdrake.model.presets import paper_triangle_system
 from qpdrake.model.state import StateLayout
 from qpdrake.scenario import DEFAULT_SCENARIO_FILE, ScenarioError, load_scenario
-from qpdrake.sim.metrics import flight_metrics
 
 NO_FLOOR = np.zeros(kernel.ENV_SIZE)
 
@@ -127,30 +128,58 @@ def test_motors_off_conserve_energy_under_gravity_alone():
     assert np.max(np.abs(x[layout["v0"]])) > 1.0      # it did fall for 0.5 s
 
 
+def _flown(name, engine, text="", gains_scale=1.0):
+    """(payload positions (k, 3), cable directions (k, n, 3), payload rotations (k, 3, 3))
+    of 12 s of ``name`` on ``engine`` with the default gains times ``gains_scale``."""
+    scenario = load_scenario(DEFAULT_SCENARIO_FILE, name, "{simulation: {duration: 12.0, "
+                             f"engine: {engine}}}{', ' + text if text else ''}}}")
+    gains, _ = resolve_gains(scenario, scenario.system.build())
+    gains = dataclasses.replace(gains, **{k: (gains_scale * np.array(getattr(gains, k))).tolist()
+                                          for k in ("K_eta0", "K_eta0dot", "K_xi", "K_xidot")})
+    flight, logs, info = fly(scenario, gains=gains, progress=False)
+    assert not info["crashed"], info["crash_reason"]
+    states = [flight.layout.unpack(x) for x in logs["true_state"][1]]
+    return (np.array([s.x0 for s in states]), np.array([s.q for s in states]),
+            np.array([s.R0 for s in states]))
+
+
+def _apart(a, b):
+    """The largest differences between two flights over their common frames: payload
+    position (mm), any cable's direction (deg), payload attitude (deg)."""
+    k = min(len(a[0]), len(b[0]))
+    position = 1e3 * np.max(np.linalg.norm(a[0][:k] - b[0][:k], axis=1))
+    cable = np.degrees(np.max(np.arccos(np.clip(np.sum(a[1][:k] * b[1][:k], axis=2), -1, 1))))
+    turn = np.einsum("kji,kji->k", a[2][:k], b[2][:k])           # trace(R_a^T R_b)
+    payload = np.degrees(np.max(np.arccos(np.clip((turn - 1) / 2, -1, 1))))
+    return dict(position_mm=position, cable_deg=cable, payload_deg=payload)
+
+
+# How far apart the engines fly the paper's two scenarios (12 s of the square, the same
+# frames), measured: payload position 0.65 mm (rod and triangle), cables 0.011 / 0.014 deg,
+# payload attitude 0.021 / 0.016 deg. The Drake engine at accuracy 1e-6 lands on the compiled
+# engine's trajectory to these same figures, so they are the Drake engine's own error control
+# at its default 1e-4 (plus its link sampling the pilot 2 ms later). Bounds: 3x the larger.
+# What a real difference looks like (negative_control below): the payload 10 % heavier moves
+# the flight 26-48 mm, 0.32-0.40 deg of cable, 1.3-1.8 deg of payload; the gains 20 % off,
+# 4.9-8.4 mm, 0.23-0.68 deg, 0.8-1.3 deg.
+ENGINES_AGREE = dict(position_mm=2.0, cable_deg=0.05, payload_deg=0.065)
+
+
 @pytest.mark.parametrize("name", ["two_quad_rod_airborne", "three_quad_triangle_airborne"])
 def test_paper_scenarios_fly_alike_on_both_engines(name):
-    """Same scenario, both engines: the metrics agree within what the engines' one modelled
-    difference allows. The compiled engine samples the pilot model at the frame; the
-    Drake engine's link samples it compute_delay_s (2 ms) later, so the leader's command
-    differs by 2 ms of a moving target; the Drake engine's error control (accuracy 1e-4)
-    adds its own error. Errors are in rad (max ~0.1), so 5e-3 rad is a few per cent."""
-    metrics = {}
-    for engine in ("drake", "compiled"):
-        scenario = load_scenario(DEFAULT_SCENARIO_FILE, name,
-                                 f"{{simulation: {{duration: 12.0, engine: {engine}}}}}")
-        params = scenario.system.build()
-        gains, _ = resolve_gains(scenario, params)
-        flight, logs, info = fly(scenario, gains=gains, progress=False)
-        assert not info["crashed"], info["crash_reason"]
-        metrics[engine] = flight_metrics(flight.layout, params, logs, info)
-        metrics[engine]["final_x"] = logs["true_state"][1][-1, :3]
-    a, b = metrics["drake"], metrics["compiled"]
-    for key in ("max_cable_error", "max_payload_error", "final_cable_error",
-                "final_payload_error", "max_tilt_deg"):
-        scale = 1.0 if key == "max_tilt_deg" else 5e-3
-        assert abs(a[key] - b[key]) < scale, (key, a[key], b[key])
-    assert abs(a["min_tension_N"] - b["min_tension_N"]) < 0.01
-    np.testing.assert_allclose(a["final_x"], b["final_x"], atol=5e-3)
+    """Same scenario, both engines, frame by frame: within ENGINES_AGREE; the same bounds
+    fail for a payload 10 % heavier than designed or gains 20 % off, so they are tight
+    enough to see a wrong model."""
+    compiled = _flown(name, "compiled")
+    apart = _apart(_flown(name, "drake"), compiled)
+    print(name, {k: round(v, 4) for k, v in apart.items()})
+    for what, bound in ENGINES_AGREE.items():
+        assert apart[what] < bound, (what, apart, ENGINES_AGREE)
+    for wrong in (_flown(name, "compiled", "truth: {payload_mass_scale: 1.1}"),
+                  _flown(name, "compiled", gains_scale=0.8)):
+        off = _apart(wrong, compiled)
+        for what, bound in ENGINES_AGREE.items():
+            assert off[what] > 2 * bound, (what, off, ENGINES_AGREE)
 
 
 def _autodiff(values):

@@ -95,22 +95,25 @@ def test_a_senders_catch_up_burst_is_lost_only_at_a_small_socket(scenario, buffe
             mocap.send(msgs.pose(int((100.0 + 0.01 * k) * 1e6), [0.0, 0.0, 1.0], np.eye(3)),
                        hv.ground)
 
-    def read_all(want):
-        end = time.monotonic() + 5.0
-        while sum(b.frames for b in hv.bodies) < want and time.monotonic() < end:
+    def read_all():
+        """Pump until nothing new has come for 50 ms (loopback delivers in microseconds)."""
+        count, quiet = -1, time.monotonic()
+        while time.monotonic() - quiet < 0.05:
             hv.pump()
-        hv.pump()
+            now = sum(b.frames for b in hv.bodies) + hv.counters.dropped_at_socket
+            if now != count:
+                count, quiet = now, time.monotonic()
 
     try:
         for k in range(10):                         # on time, read as they come
             frame(k)
-            read_all(3 * (k + 1))
+            read_all()
         assert [b.lost for b in hv.bodies] == [0, 0, 0]
         for k in range(10, 210):                    # the burst after the stall
             frame(k)
-        read_all(3 * 210)
+        read_all()
         frame(210)                                  # the next frame on time
-        read_all(3 * 211)
+        read_all()
         lost = sum(b.lost for b in hv.bodies)
         if dropped:
             assert hv.endpoint.receive_buffer_bytes <= 2 * buffer_bytes

@@ -60,20 +60,38 @@ def test_robust_design_is_hurwitz_on_every_design_point():
             assert np.max(np.linalg.eigvals(dec.restrict(A_loop)).real) < -0.05, p.label
 
 
+def _angles(flight, X):
+    """The largest of the cable angles and the payload's attitude error, deg, per frame."""
+    psi_q, psi_R, _, _ = performance(flight.plant.layout, flight.params, X)
+    return np.degrees(np.arccos(np.clip(1.0 - np.column_stack([psi_q, psi_R]), -1, 1))).max(axis=1)
+
+
+# Measured, 0 to 60 ms of latency: the largest angle of the flight 8.17 to 8.60 deg (rod) and
+# 6.11 to 6.60 deg (triangle), growing ~0.15 deg per 20 ms; within 1 deg for good from
+# 4.84-4.88 s (rod) and 2.73-2.89 s (triangle) after the last waypoint.
+PEAK_DEG = {ROD: 9.5, TRIANGLE: 7.5}
+SETTLED_AFTER_S = {ROD: 6.0, TRIANGLE: 4.0}
+
+
 @pytest.mark.parametrize("name", [ROD, TRIANGLE])
 def test_default_gains_fly_0_to_60_ms_of_mocap_latency(name):
     """0, 20, 40 and 60 ms of mocap latency on top of the loop's own: the pilot model's
-    flight does not crash and ends with the cables and payload settled. The single-model
-    design crashes at 60 ms on the same flight."""
+    square does not crash, no cable or payload angle passes PEAK_DEG, and after the last
+    waypoint every one settles within 1 deg in SETTLED_AFTER_S and stays there for the 5 s
+    after that. The single-model design crashes at 60 ms on the same flight."""
     gains, _ = _gains(name)
     single, _ = _gains(name, SINGLE)
     for frames in (0, 2, 4, 6):
-        scenario = _scenario(name, "{mocap: {latency_frames: %d}}" % frames)
+        last = _scenario(name).pilot.waypoints[-1].time
+        scenario = _scenario(name, "{mocap: {latency_frames: %d}, simulation: {duration: %g}}"
+                             % (frames, last + SETTLED_AFTER_S[name] + 5.0))
         flight, logs, info = fly(scenario, gains=gains, progress=False)
         assert not info["crashed"], (frames, info["crash_reason"])
-        _, X = logs["true_state"]
-        psi_q, psi_R, _, _ = performance(flight.plant.layout, flight.params, X[-50:])
-        assert psi_q.max() < 0.01 and psi_R.max() < 0.01, (frames, psi_q.max(), psi_R.max())
+        t, X = logs["true_state"]
+        angle = _angles(flight, X)
+        assert angle.max() < PEAK_DEG[name], (frames, angle.max())
+        settled = t >= last + SETTLED_AFTER_S[name]
+        assert angle[settled].max() < 1.0, (frames, angle[settled].max())
     scenario = _scenario(name, "{mocap: {latency_frames: 6}}")
     assert fly(scenario, gains=single, progress=False)[2]["crashed"]
 
@@ -87,9 +105,7 @@ def _recovery_time(name, gains):
     flight, logs, info = fly(scenario, gains=gains, progress=False)
     assert not info["crashed"], info["crash_reason"]
     t, X = logs["true_state"]
-    psi_q, psi_R, _, _ = performance(flight.plant.layout, flight.params, X)
-    angle = np.degrees(np.arccos(np.clip(1.0 - np.column_stack([psi_q, psi_R]), -1.0, 1.0)))
-    angle = angle.max(axis=1)
+    angle = _angles(flight, X)
     assert angle[0] > 9.0                    # the start really is disturbed
     outside = np.nonzero(angle > 1.0)[0]
     assert outside[-1] < len(t) - 1          # it settles within the flight

@@ -180,18 +180,3 @@ def test_bad_recording_names_row_and_column(tmp_path):
     with pytest.raises(RecordedInputError, match="header"):
         path.write_text("time,roll\n")
         read_recorded_input(path)
-
-
-def test_triangle_tolerates_mocap_latency():
-    """Two frames (20 ms) of mocap latency on top of the sampling: still flies and settles.
-
-    Gains refined without the delay model (gain_design.design_delay_s: 0) crash here
-    with a single frame of latency; see docs/linearization.md.
-    """
-    scenario = load_scenario(DEFAULT_SCENARIO_FILE, "three_quad_triangle_airborne",
-                             "{mocap: {latency_frames: 2}, simulation: {duration: 16.0}}")
-    flight, logs, info = fly(scenario, progress=False)
-    assert not info["crashed"], info["crash_reason"]
-    t, X = logs["true_state"]
-    psi_q, psi_R, _, _ = performance(flight.plant.layout, flight.params, X)
-    assert psi_q.max() < 0.02 and psi_R.max() < 0.02
