@@ -63,6 +63,15 @@ def pytest_terminal_summary(terminalreporter, exitstatus, config):
     tr.write_line(f"{flown} two-process flights flown, {len(retried)} retried for a machine "
                   f"stall (limit: one in {round(1 / MAX_RETRIED_FRACTION)}); report: "
                   f"{os.environ[_REPORT]}")
+    loops = {}
+    for f in _flights():
+        for name, a in f.get("loops", {}).items():
+            loops.setdefault(name, []).append(a)
+    for name, accounts in loops.items():
+        tr.write_line(f"  {name} loop: worst tick {max(a['max_ms'] for a in accounts):.1f} ms "
+                      f"late; {sum(a['misses'] for a in accounts)} missed deadlines of "
+                      f"{sum(a['ticks'] for a in accounts)} ticks, "
+                      f"{sum(a['overruns'] for a in accounts)} of them overruns")
     for f in retried:
         tr.write_line(f"  retried {f['test']}: {f['why']}")
     if len(retried) > MAX_RETRIED_FRACTION * flown:

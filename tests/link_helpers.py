@@ -124,16 +124,28 @@ def _start(folder, name, args):
 MACHINE_STALL_S = 0.05
 
 
+def _loops(flight):
+    """Each realtime loop's deadline account (sim/realtime.py DeadlineAccount), by name."""
+    loops = dict(ground=flight.metrics["link"], hwsim=flight.hwsim)
+    if flight.bridge is not None:
+        loops["pluto-bridge"] = flight.bridge
+    return loops
+
+
 def machine_stall(flight):
     """Why ``flight`` met a machine stall (a loop of the ground, hwsim or a bridge more
     than MACHINE_STALL_S late, measured by that loop's own deadline account), or None."""
-    loops = [("ground", flight.metrics["link"]["max_lateness_s"]),
-             ("hwsim", flight.hwsim["max_lateness_s"])]
-    if flight.bridge is not None:
-        loops.append(("pluto-bridge", flight.bridge["max_lateness_s"]))
-    late = [f"{name} loop {1e3 * s:.0f} ms late" for name, s in loops
-            if s is not None and s > MACHINE_STALL_S]
+    late = [f"{name} loop {1e3 * a['max_lateness_s']:.0f} ms late"
+            for name, a in _loops(flight).items()
+            if a["max_lateness_s"] is not None and a["max_lateness_s"] > MACHINE_STALL_S]
     return ", ".join(late) or None
+
+
+def _account(flight):
+    """What the report keeps of each loop: worst lateness (ms), misses, overruns."""
+    return {name: dict(max_ms=round(1e3 * a["max_lateness_s"], 1), misses=a["deadline_misses"],
+                       overruns=a["overruns"], ticks=a["ticks"])
+            for name, a in _loops(flight).items()}
 
 
 def _report(entry):
@@ -170,7 +182,7 @@ def fly(folder, scenario_name, text, hwsim_args=(), during=None, stdin=None, tim
     the flight returned. Each flight and each retry goes to the suite's flight report."""
     f = _fly_once(folder, scenario_name, text, hwsim_args, during, stdin, timeout, bridges)
     stall = machine_stall(f)
-    _report(dict(retried=stall is not None, why=stall, folder=folder))
+    _report(dict(retried=stall is not None, why=stall, folder=folder, loops=_account(f)))
     assert_flew(f, crash_ok)
     if check:
         check(f)
@@ -184,7 +196,7 @@ def fly(folder, scenario_name, text, hwsim_args=(), during=None, stdin=None, tim
     print(f"link_helpers.fly: machine stall ({stall}); the first flight passed its outcome "
           f"checks and is in {aside}; flying again", file=sys.stderr)
     f = _fly_once(folder, scenario_name, text, hwsim_args, during, stdin, timeout, bridges)
-    _report(dict(retried=False, why=None, folder=folder, second_of=aside))
+    _report(dict(retried=False, why=None, folder=folder, second_of=aside, loops=_account(f)))
     assert_flew(f, crash_ok)
     if check:
         check(f)

@@ -73,7 +73,9 @@ def test_flies_two_quad_rod_like_the_simulation(tmp_path, pure):
     _assert_like_pure(f, pure)
     link = f.metrics["link"]
     assert link["rejected"] == dict.fromkeys(link["rejected"], 0)
-    assert link["deadline_misses"] == 0, link
+    # No overrun: the ground's own work between two ticks never took a period. A miss that
+    # found it waiting for the CPU is the machine's (the suite's flight report counts them).
+    assert link["overruns"] == 0, link
     # hwsim captures each frame on the 100 Hz grid (its physics follows the tick schedule),
     # so even starved of CPU it delivers frames late, never off the grid: none is lost.
     assert max(link["frames_lost"]) == 0, (link, f.hwsim["max_lateness_s"])

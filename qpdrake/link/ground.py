@@ -240,9 +240,10 @@ def fly_hardware(flight, scenario, progress=True, confirm=None, keyboard=None, m
                          reason=e.reason) for e in sup.events],
         link=dict(
             realtime_scheduling=priority.granted,        # SCHED_FIFO granted (sim/realtime.py)
-            deadline_misses=hv.deadline_misses, max_lateness_s=hv.max_lateness,
-            ticks=len(hv.lateness),
-            lateness_p99_s=float(np.percentile(hv.lateness, 99)) if hv.lateness else None,
+            # ticks, deadline_misses (overruns among them: the ground's own work took longer
+            # than a period; the rest, the machine's), max_lateness_s, lateness_p99_s and
+            # the worst ticks (sim/realtime.py DeadlineAccount)
+            **hv.deadlines.summary(),
             latency_p50_s=float(np.percentile(lat, 50)) if lat.size else None,
             latency_p99_s=float(np.percentile(lat, 99)) if lat.size else None,
             latency_max_s=float(lat.max()) if lat.size else None,

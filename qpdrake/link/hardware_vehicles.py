@@ -31,6 +31,7 @@ from pydrake.systems.framework import LeafSystem
 from ..model import poses
 from ..model.hover import hover_equilibrium
 from ..sim.mocap import estimate_vector
+from ..sim.realtime import DeadlineAccount
 from ..model.state import StateLayout
 from . import messages as msgs
 from .mavwire import (RECEIVE_BUFFER_BYTES, REJECTIONS, LinkCounters, MavEndpoint, load_key,
@@ -171,10 +172,8 @@ class HardwareVehicles(LeafSystem):
         self.battery_v = np.full(self.n, math.nan)     # SYS_STATUS from a bridge, V
         self.sent_thrust = np.array([0.0] * self.n)
         self.setpoints_sent = 0
-        self.deadline_misses = 0
-        self.max_lateness = 0.0
         self.latencies = []          # pose arrival -> setpoint sent, s (one per send)
-        self.lateness = []           # each tick's wall time past its schedule, s
+        self.deadlines = DeadlineAccount(self.period)    # each tick's lateness, whose misses
         self._wall0 = None
         self._last_heartbeat = -math.inf
         self._newest_used = self._newest_sent = -math.inf
@@ -301,7 +300,7 @@ class HardwareVehicles(LeafSystem):
             vals += [now - self.heard[i], int(self.supervisor.modes[i]),
                      float(self.reported_armed[i]), self.battery_v[i]]
         rej = self.counters.rejected
-        vals += [self.deadline_misses, self.max_lateness,
+        vals += [self.deadlines.misses, self.deadlines.max_lateness,
                  self.latencies[-1] if self.latencies else math.nan, self.setpoints_sent,
                  float(self.supervisor.estop)] + [rej[r] for r in REJECTIONS]
         return np.array(vals, dtype=float)
@@ -323,11 +322,7 @@ class HardwareVehicles(LeafSystem):
     def _deadline(self, t, now):
         if self._wall0 is None:
             self.start_clock(t)
-        lateness = now - (self._wall0 + t)
-        self.lateness.append(lateness)
-        self.max_lateness = max(self.max_lateness, lateness)
-        if lateness > self.period:
-            self.deadline_misses += 1
+        self.deadlines.tick(now - (self._wall0 + t))
 
     def _tick(self, context, discrete_state):
         now = self.clock()

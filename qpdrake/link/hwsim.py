@@ -39,7 +39,7 @@ from pydrake.math import RollPitchYaw, RotationMatrix
 
 from ..model import dynamics, jit
 from ..sim.monitors import report_compilations
-from ..sim.realtime import RealtimePriority
+from ..sim.realtime import DeadlineAccount, RealtimePriority
 from . import messages as msgs
 from .hwsim_faults import Attacker, FaultyPipe, LinkCut, LinkCuts, parse_cut
 from .hwsim_firmware import make_firmware
@@ -95,11 +95,9 @@ class Hwsim:
         self.attacks_hz = attacks_hz
         self.attacker = Attacker(hw, self.key, self.mocap_ep, self.ground)
         self.physics = HwsimPhysics(scenario, params)
-        self.misses = 0
-        self.max_lateness = 0.0
+        self.deadlines = DeadlineAccount(1.0 / self.s.io_rate_hz)   # its own loop's ticks
         self.compiled_in_flight = None         # set when run() ends
         self.realtime_scheduling = False       # SCHED_FIFO granted to run()'s loop
-        self.lateness = []              # per tick, s
         self.log_t, self.log_x = [], []
         self._stop = False
         self._view = None
@@ -257,10 +255,7 @@ class Hwsim:
             # wall clock can be stepped mid-flight (NTP), which would tear a hole of that
             # size into the capture times (the ground counted one as 90 lost frames).
             now_unix = unix_start + (deadline - start)
-            self.max_lateness = max(self.max_lateness, late)
-            if late > dt:
-                self.misses += 1
-            self.lateness.append(late)
+            self.deadlines.tick(late)
             took = self._receive(now) or took
             frame_due = k % mocap_every == 0
             # Commands take effect when they arrive (within 1/physics_rate_hz), frames show
@@ -316,11 +311,11 @@ class Hwsim:
                     for f, (_, sid) in zip(self.firmware, self.links)],
             io_rate_hz=self.s.io_rate_hz,
             realtime_scheduling=self.realtime_scheduling,
-            deadline_misses=self.misses,
-            max_lateness_s=self.max_lateness,
+            # ticks, deadline_misses (overruns: its own work took longer than a tick),
+            # max_lateness_s, lateness_p99_s, worst_ticks (sim/realtime.py DeadlineAccount)
+            **self.deadlines.summary(),
             # Kernel versions compiled while it served (model/jit.py): should be 0.
             kernels_compiled_in_flight=self.compiled_in_flight,
-            lateness_p99_s=float(np.percentile(self.lateness, 99)) if self.lateness else None,
             physics_s=self.physics.physics_s,
             physics_max_s=self.physics.physics_max_s,
             faults=dict(dropped_in=self.inbound.dropped, dropped_out=self.outbound.dropped,

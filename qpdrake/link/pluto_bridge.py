@@ -41,13 +41,11 @@ import socket
 import sys
 import time
 
-import numpy as np
-
 from . import messages as msgs
 from . import msp
 from .mavwire import MavEndpoint, load_key, mavlink, parse_address
 from .pluto_profile import drone_profiles
-from ..sim.realtime import RealtimePriority
+from ..sim.realtime import DeadlineAccount, RealtimePriority
 
 # Longest a TCP connect may take before it counts as failed, s.
 CONNECT_TIMEOUT_S = 1.0
@@ -419,7 +417,8 @@ def _run(bridges, duration_s, clock):
                 b.start_landing(f"bridge stopped by {signal.Signals(signum).name}")
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-    start, k, misses, lateness = clock(), 0, 0, []
+    start, k = clock(), 0
+    deadlines = DeadlineAccount(dt)
     try:
         print("pluto-bridge: ready; " + "; ".join(
             f"drone {b.i}: MAVLink at {b.endpoint.address[0]}:{b.endpoint.address[1]}, "
@@ -432,9 +431,7 @@ def _run(bridges, duration_s, clock):
             if deadline > now:
                 time.sleep(deadline - now)
             now = clock()
-            lateness.append(now - deadline)
-            if now - deadline > dt:
-                misses += 1
+            deadlines.tick(now - deadline)
             for b in bridges:
                 b.tick(now)
             if now - start > duration_s or len(stops) > 1:
@@ -450,8 +447,7 @@ def _run(bridges, duration_s, clock):
                                         b.profile.stick_max_us))
         for s, h in old.items():
             signal.signal(s, h)
-    return dict(rate_hz=rate, deadline_misses=misses, ticks=k,
-                lateness_p99_s=float(np.percentile(lateness, 99)) if lateness else None,
-                max_lateness_s=max(lateness, default=None),
-                drones=[b.summary() for b in bridges])
+    # ticks, deadline_misses (overruns: the bridge's own work took longer than a tick),
+    # max_lateness_s, lateness_p99_s, worst_ticks (sim/realtime.py DeadlineAccount)
+    return dict(rate_hz=rate, **deadlines.summary(), drones=[b.summary() for b in bridges])
 

@@ -15,8 +15,13 @@ wait; Linux's RT throttling (``kernel.sched_rt_runtime_us``, 95 % by default) bo
 runaway loop could take.
 """
 
+import heapq
+import math
 import os
 import sys
+import time
+
+import numpy as np
 
 
 class RealtimePriority:
@@ -52,3 +57,48 @@ class RealtimePriority:
             os.sched_setscheduler(0, policy, param)
             self._before = None
         return False
+
+
+class DeadlineAccount:
+    """The account of a loop on absolute deadlines (the ground's link, hwsim, a bridge):
+    how late each tick started and, for a tick more than a period late (a missed deadline),
+    whose doing it was. An overrun is a miss after the loop's own process had computed for
+    more than a period since the tick before: the code was too slow. Any other miss found
+    the process waiting for the CPU (another process, the hypervisor): the machine's.
+
+    ``tick(lateness)`` at the top of each tick (lateness in s, >= 0 when late);
+    ``summary()`` for the run's JSON."""
+
+    def __init__(self, period, clock_cpu=time.process_time, worst=5):
+        self.period = period
+        self.lateness = []           # per tick, s
+        self.misses = self.overruns = 0
+        self.max_lateness = 0.0
+        self._cpu_clock, self._cpu = clock_cpu, None
+        self._keep = worst
+        self._worst = []             # (lateness, unix time, CPU s since the tick before)
+
+    def tick(self, lateness):
+        cpu = self._cpu_clock()
+        busy = math.nan if self._cpu is None else cpu - self._cpu
+        self._cpu = cpu
+        self.lateness.append(lateness)
+        self.max_lateness = max(self.max_lateness, lateness)
+        if lateness > self.period:
+            self.misses += 1
+            if busy > self.period:
+                self.overruns += 1
+        if len(self._worst) < self._keep or lateness > self._worst[0][0]:
+            heapq.heappush(self._worst, (lateness, time.time(), busy))
+            if len(self._worst) > self._keep:
+                heapq.heappop(self._worst)
+
+    def summary(self):
+        """Counts and the worst ticks (latest first by lateness), JSON-ready."""
+        lat = self.lateness
+        return dict(ticks=len(lat), deadline_misses=self.misses, overruns=self.overruns,
+                    max_lateness_s=self.max_lateness,
+                    lateness_p99_s=float(np.percentile(lat, 99)) if lat else None,
+                    worst_ticks=[dict(unix_s=u, lateness_s=late,
+                                      cpu_s=None if math.isnan(cpu) else cpu)
+                                 for late, u, cpu in sorted(self._worst, reverse=True)])
