@@ -271,14 +271,23 @@ def compare_with_pure(flight, pure):
     return rms, psi_g, psi_p
 
 
+# How far a flight through the real wire (hwsim, and the bridges) strays from the pure
+# simulation of the same scenario over the 10 s plan, measured in 13 flights (MAVLink and
+# PlutoX, idle and beside two CPU hogs): payload path 0.18-0.36 cm RMS, peak cable angle
+# 0.013-0.073 deg from the pure one's 3.39 deg. A payload 10 % heavier than designed
+# strays 4.3 cm RMS and 0.18 deg; one more frame of mocap latency 0.24 cm and 0.03 deg.
+LIKE_PURE_RMS_M = 0.01
+LIKE_PURE_PEAK_DEG = 0.15
+
+
 def assert_like_pure(flight, pure):
-    """The stated tolerance (docs/hardware.md): payload path within 5 cm RMS, peak cable
-    angle within 3 deg of the pure simulation's."""
+    """The payload path within LIKE_PURE_RMS_M RMS, the peak cable angle within
+    LIKE_PURE_PEAK_DEG of the pure simulation's (docs/hardware.md)."""
     rms, psi_g, psi_p = compare_with_pure(flight, pure)
-    assert rms < 0.05, rms
-    # Psi_q = 1 - cos(cable angle): compare the peak angles. hwsim's own loop is Python on
-    # a shared 2-core machine and sometimes runs tens of ms late, which swings the cables
-    # a little more than the pure simulation (seen: 5.4 deg against 3.3 deg).
     angle_g, angle_p = np.degrees(np.arccos(1 - psi_g)), np.degrees(np.arccos(1 - psi_p))
-    assert abs(angle_g - angle_p) < 3.0, (angle_g, angle_p, flight.hwsim["lateness_p99_s"])
+    print(f"like pure: {100 * rms:.3f} cm RMS, peak cable {angle_g:.3f} deg against "
+          f"{angle_p:.3f} deg")
+    assert rms < LIKE_PURE_RMS_M, rms
+    assert abs(angle_g - angle_p) < LIKE_PURE_PEAK_DEG, (angle_g, angle_p,
+                                                          flight.hwsim["lateness_p99_s"])
     return rms, angle_g, angle_p

@@ -1,9 +1,9 @@
 """The ground diagram against `qpdrake hwsim`, two processes, realtime, loopback only.
 
-Tolerances (docs/hardware.md): over the 10 s plan, the payload path seen by the ground
-station within 5 cm RMS of the pure simulation's at the same ground times, and the peak
-cable angle within 3 deg of it; realtime links and pacing make the runs differ by some
-ms of timing, never by behaviour.
+Tolerances (link_helpers.assert_like_pure, measured there): over the 10 s plan, the payload
+path seen by the ground station within 1 cm RMS of the pure simulation's at the same
+ground times, and the peak cable angle within 0.15 deg of it; realtime links and pacing
+make the runs differ by some ms of timing, never by behaviour.
 """
 
 import os
