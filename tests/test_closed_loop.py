@@ -117,9 +117,9 @@ def test_simulated_loop_agrees_with_the_linear_loop():
     """Relative trajectory error is small and shrinks in proportion to the perturbation.
 
     The error is second order, so relative to the perturbation it halves when the
-    perturbation halves (measured: about 88 x eps, since the follower's stiff
-    attitude loop reaches its tilt and moment clamps quickly).
+    perturbation halves (measured: 8.74 x eps at both sizes, 0.0087 relative at 1e-3:
+    the follower's stiff attitude loop reaches its tilt and moment clamps quickly).
     """
     big, small = _nonlinear_vs_linear(0.001), _nonlinear_vs_linear(0.0005)
     assert big < 0.15, big
-    assert 0.4 * big < small < 0.6 * big, (small, big)
+    assert abs(small / big - 0.5) < 0.02, (small, big)          # measured 0.49993

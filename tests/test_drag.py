@@ -68,8 +68,11 @@ def test_gusts_are_seeded_and_have_the_asked_statistics():
     np.testing.assert_array_equal(a, b)              # same seed, same gusts
     other = WindSettings(**{**settings.__dict__, "seed": 4})
     assert np.max(np.abs(WindField(other).velocity(7.0) - a[140])) > 1e-3
-    np.testing.assert_allclose(a.mean(axis=0), settings.velocity, atol=0.1)
-    np.testing.assert_allclose(a.std(axis=0), settings.gust_std, rtol=0.1)
+    # 2000 s of gusts below 0.5 Hz hold some 6000 independent samples: the mean's standard
+    # error is ~1 % of the spread and the spread's ~1 % of itself (measured off by 6e-4 m/s
+    # and 0.19 %); the bounds are 5 of those.
+    np.testing.assert_allclose(a.mean(axis=0), settings.velocity, atol=0.05)
+    np.testing.assert_allclose(a.std(axis=0), settings.gust_std, rtol=0.05)
     # Gusts, not noise: white noise of that spread would change by sqrt(2) std between
     # samples; gusts below 0.5 Hz change by far less in 0.05 s.
     assert np.std(np.diff(a[:, 0])) < 0.4 * settings.gust_std[0]
@@ -129,9 +132,9 @@ def test_steady_wind_leans_the_cables_by_the_payloads_drag(engine):
         force.append(R0 @ (-(c[0] + c[1] * np.abs(b)) * b))
     force = np.mean(force, axis=0)
     want = np.arctan2(force[1], p.payload.mass * p.gravity - force[2])
-    assert np.degrees(want) > 1.0                       # a lean worth measuring
+    assert np.degrees(want) > 0.5                       # a lean worth measuring (1.11 deg)
     nominal = (c[0, 1] + c[1, 1] * wind) * wind          # the strip square to the wind
     assert force[1] == pytest.approx(nominal, rel=0.2)
     t_tension, tension = logs["tension"]
     assert len(t_tension) == len(t)
-    assert _cable_tilt_y(late, layout, 2, tension[t > 20.0]) == pytest.approx(want, rel=0.02)
+    assert _cable_tilt_y(late, layout, 2, tension[t > 20.0]) == pytest.approx(want, rel=1e-4)   # measured 1.1e-6

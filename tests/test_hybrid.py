@@ -286,7 +286,9 @@ def test_work_energy_is_kept_between_switches_and_only_jerks_lose_it():
     jerked = np.diff(jerks) > 0
     assert jerked.any() and (modes < 0.5).any()     # it did go slack and jerk taut
     scale = abs(H).max()
-    assert np.all(dH[~jerked] == pytest.approx(0.0, abs=1e-7 * scale)), dH[~jerked]
+    # Kept to the integrator's accuracy between switches: measured |dH| <= 1.5e-10 J, 3e-9
+    # of the energy's scale; the bound is 5e-9 of it.
+    assert np.all(dH[~jerked] == pytest.approx(0.0, abs=5e-9 * scale)), dH[~jerked]
     assert np.all(dH[jerked] < 0)
 
 
@@ -338,10 +340,12 @@ def test_compiled_stepper_switches_where_drakes_witnesses_do():
     np.testing.assert_array_equal(taut, want_taut)
     f = JERK_FIELDS
     np.testing.assert_array_equal(jerks[0::f], want_jerks[0::f])
-    np.testing.assert_allclose(jerks[2::f], want_jerks[2::f], atol=1e-6)   # when, s
-    np.testing.assert_allclose(jerks[1::f], want_jerks[1::f], rtol=1e-4)   # impulse
-    np.testing.assert_allclose(jerks[3::f], want_jerks[3::f], rtol=1e-4)   # the last one's
-    np.testing.assert_allclose(x, want_x, atol=1e-6)
+    # Measured: jerk times 6.8e-9 s apart, impulses 1.2e-7 and 3.3e-7 relative, the state
+    # 2.2e-8: the bounds are about ten times those.
+    np.testing.assert_allclose(jerks[2::f], want_jerks[2::f], atol=1e-7)   # when, s
+    np.testing.assert_allclose(jerks[1::f], want_jerks[1::f], rtol=3e-6)   # impulse
+    np.testing.assert_allclose(jerks[3::f], want_jerks[3::f], rtol=3e-6)   # the last one's
+    np.testing.assert_allclose(x, want_x, atol=2e-7)
 
 
 def test_stiff_spring_cables_converge_to_the_hybrid_model():

@@ -64,7 +64,7 @@ def test_rod_takes_off_flies_the_square_and_lands(rod):
     # the stated spacing, every command zero (disarmed).
     st, xq = _bodies(flight, logs, -1)
     before = _bodies(flight, logs, np.searchsorted(t, t[-1] - 3.0))[0]
-    assert abs(st.x0[2]) < 1e-3 and np.linalg.norm(st.x0 - before.x0) < 0.01
+    assert abs(st.x0[2]) < 1e-3 and np.linalg.norm(st.x0 - before.x0) < 2e-3   # 0.23 mm
     assert np.all(np.abs(xq[:, 2]) < 1e-3)
     attach = st.x0 + a["rho"] @ st.R0.T
     np.testing.assert_allclose(np.linalg.norm((xq - attach)[:, :2], axis=1),
@@ -116,8 +116,10 @@ def test_triangle_starts_on_the_floor_at_O_as_the_paper_does():
     lifted = max(_bodies(flight, logs, k)[0].x0[2] for k in range(0, len(phase), 50))
     assert lifted > 1.1
     end, before = _bodies(flight, logs, -1)[0], _bodies(flight, logs, len(phase) - 200)[0]
-    assert abs(end.x0[2] - st.x0[2]) < 1e-3 and end.R0[2, 2] > 0.9999
-    assert np.linalg.norm(end.x0 - before.x0) < 0.01
+    # At rest: measured 5.5e-5 m from where it started, tilted 0.009 deg (1 - R0[2, 2] =
+    # 1.2e-8), 0.19 mm moved in its last 2 s.
+    assert abs(end.x0[2] - st.x0[2]) < 1e-3 and end.R0[2, 2] > 1.0 - 1e-6
+    assert np.linalg.norm(end.x0 - before.x0) < 2e-3
     # The paper's corners A B C D at 1.2 m were flown (the PD pilot rounds them by ~0.2 m).
     x0 = np.array([_bodies(flight, logs, k)[0].x0 for k in np.flatnonzero(phase == FLIGHT)])
     for corner in ([0, 0, 1.2], [2, 0, 1.2], [2, 2, 1.2], [0, 2, 1.2]):
@@ -136,8 +138,13 @@ def test_short_flight_alike_on_both_engines():
         seen[engine] = [(e["t"], e["phase"]) for e in info["phase_events"]]
         assert [p for _, p in seen[engine]] == list(PHASE_NAMES[1:]), (engine, seen[engine])
         landed[engine] = _bodies(flight, logs, -1)[1]
-    for (ta, _), (tb, _) in zip(seen["compiled"], seen["drake"]):
-        assert round(abs(ta - tb) / 0.01) <= 5, seen          # within five 10 ms frames
+    # Each phase of the Drake engine lasts one frame longer than the compiled engine's
+    # (measured: exactly one, every phase), since its link samples the controllers 2 ms
+    # after the frame and so acts on a phase change a frame later; 0 to 2 frames allowed.
+    assert abs(seen["compiled"][0][0] - seen["drake"][0][0]) < 1e-9, seen
+    lasted = {e: np.round(np.diff([t for t, _ in seen[e]]) / 0.01) for e in seen}
+    assert np.all((0 <= lasted["drake"] - lasted["compiled"]) &
+                  (lasted["drake"] - lasted["compiled"] <= 2)), seen
     np.testing.assert_allclose(landed["compiled"], landed["drake"], atol=0.01)
 
 

@@ -80,9 +80,10 @@ def test_two_quad_rod_flies_like_the_paper(rod):
     assert not m["crashed"], m["crash_reason"]
     # The follower trails the leader by the strip's length along e1, level in e2-e3
     # (the leader holds the +e1 end, so follower minus leader is -0.60 m in e1).
-    np.testing.assert_allclose(m["leader_follower_offset_m"][0], [-0.60, 0.0, 0.0], atol=0.05)
+    np.testing.assert_allclose(m["leader_follower_offset_m"][0], [-0.60, 0.0, 0.0],
+                               atol=0.005)               # measured 1.0 mm off
     assert "uncontrollable" in m["payload_error_note"]
-    # The strip settles to 10 % of each corner's peak in 4.0 s with the default (delay-robust)
+    # The strip settles to 10 % of each corner's peak in 4.07 s with the default (delay-robust)
     # gains, 3.6 s with the single-model design; test_robust_gains.py holds the ratio to 1.25.
     _check_corners(rod, settle=4.5)
     for name in ("metrics.json", "trajectory.npz", "positions.png", "errors.png",

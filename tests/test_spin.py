@@ -133,8 +133,13 @@ def test_the_closed_loop_stays_hurwitz_however_far_the_rod_has_spun():
         ev = np.sort_complex(_eigenvalues_at(scenario, params, gains, np.radians(roll_deg)))
         # Only physics moves them: the strip's inertia (J_yy != J_zz) and drag turn with it.
         np.testing.assert_allclose(ev, level, rtol=1e-3, atol=1e-6)
-        slow = ev[ev.real > -0.05]
-        assert len(slow) == 2 and np.all(np.abs(slow) < 0.01), slow      # the spin's pair
+        slow = np.sort(ev[ev.real > -0.05].real)
+        # The spin's pair: its angle (0: neutral) and its rate, which only the air damps, at
+        # -c_rot / J_xx (the strip's slow-flow torque; measured 0.0084823 1/s, the closed form
+        # to 1e-4 relative).
+        decay = params.payload.drag.rotational_linear[0] / np.array(params.payload.inertia)[0, 0]
+        assert len(slow) == 2 and abs(slow[1]) < 1e-9, slow
+        assert slow[0] == pytest.approx(-decay, rel=1e-3), (slow, decay)
         assert np.max(ev[ev.real <= -0.05].real) < -0.1
     plain = _rod("plain")
     ev = _eigenvalues_at(*plain, np.radians(90.0))
@@ -180,17 +185,25 @@ def test_rod_hovers_ten_minutes_after_its_square_spinning(drag_scale):
     t, rate = _roll_rate(logs, flight.layout)
     start, end = np.searchsorted(t, 10.0), len(t) - 1
     w10 = rate[start]
-    assert abs(w10) > np.radians(0.5)                    # still spinning after the restart
     turned = np.trapezoid(rate, t)
-    print(f"drag x{drag_scale}: spin {np.degrees(w10):.3f} deg/s at 10 s, "
-          f"{np.degrees(rate[end]):.4f} deg/s at {t[end]:.0f} s, turned {np.degrees(turned):.0f} deg")
+    print(f"drag x{drag_scale}: spin {np.degrees(w10):.4f} deg/s at 10 s, "
+          f"{np.degrees(rate[end]):.4f} deg/s at {t[end]:.0f} s, turned {np.degrees(turned):.2f} deg")
+    spin = np.radians(0.6)
     if drag_scale == 0.0:
-        assert rate[end] == pytest.approx(w10, rel=0.02)
-        assert abs(np.degrees(turned)) > 300.0
+        # Nothing acts on the spin: it keeps the rate it was given (measured 0.6003 deg/s at
+        # 10 s, the same to 5e-10 at the end) and turns the rod by rate x time (340.97 deg
+        # against 0.6 deg/s x 568 s = 340.8).
+        assert w10 == pytest.approx(spin, rel=0.01), np.degrees(w10)
+        assert rate[end] == pytest.approx(w10, rel=1e-6)
+        assert turned == pytest.approx(spin * 568.0, rel=0.01), np.degrees(turned)
     else:
+        # The air's own decay from the 0.6 deg/s it was given (0.551 deg/s at 10 s by the
+        # closed form; measured 0.530 after the restart's transient), then the closed form
+        # from there (measured within 0.26 %).
         tau = np.array(params.payload.inertia)[0, 0] / params.payload.drag.rotational_linear[0]
+        assert w10 == pytest.approx(spin * np.exp(-10.0 / tau), rel=0.1), np.degrees(w10)
         for k in (np.searchsorted(t, 200.0), end):
-            assert rate[k] == pytest.approx(w10 * np.exp(-(t[k] - t[start]) / tau), rel=0.05)
+            assert rate[k] == pytest.approx(w10 * np.exp(-(t[k] - t[start]) / tau), rel=0.01)
 
 
 def test_plain_errors_lose_the_spinning_rod():

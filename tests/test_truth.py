@@ -49,7 +49,7 @@ def test_the_world_is_truth_and_the_controller_is_the_design():
     t, X = logs["true_state"]
     _, Xn = fly(load_scenario(DEFAULT_SCENARIO_FILE, ROD, "{simulation: {duration: 3.0}}"),
                 flight=plain, progress=False)[1]["true_state"]
-    assert X[-1, 2] < Xn[-1, 2] - 0.005
+    assert X[-1, 2] < Xn[-1, 2] - 0.05             # measured 0.130 m lower after 3 s
 
 
 def test_command_loss_is_seeded_and_held():
