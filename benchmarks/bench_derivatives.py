@@ -27,14 +27,14 @@ evaluation) invalidates that cache, so the articulated-body algorithm and the
 Propeller forces are recomputed every call. The same write is done for our plant
 so both sides pay it; its cost alone is printed at the end (about 1 us).
 
-Method: every model is warmed up, then ``--repeats`` rounds are run; in each
-round one loop of ``--calls`` calls of every model is timed with
-``time.perf_counter`` (garbage collection off, as timeit does). The rounds
-interleave the models, so each model's samples are spread over the whole run.
-The minimum over the rounds is reported: interference (the other core, the OS,
-other processes) only ever makes a loop slower, so the minimum is the best
-estimate of the code's own cost and is far more repeatable than the mean on a
-shared 2-core machine. The median is kept in the JSON output too.
+Method (benchmarks/repeat.py, the rule every benchmark here follows): every model's loop
+of ``--calls`` calls is run once untimed, then ``--repeats`` rounds (15 by default) each
+time one loop of every model in turn with ``time.perf_counter`` (garbage collection off,
+as timeit does). Interleaving spreads each model's samples over the whole run, so a busy
+spell on the shared machine slows every model of that round alike. The published figure
+is the per-round ratio ours / MultibodyPlant (two loops of the same round, milliseconds apart),
+as its median and min-max over the rounds; the microseconds per call are printed beside
+it in the same form, and ``--json`` keeps every round's value.
 
 Usage::
 
@@ -43,11 +43,7 @@ Usage::
 
 import argparse
 import dataclasses
-import gc
-import importlib.metadata
 import json
-import os
-import platform
 import sys
 import time
 from pathlib import Path
@@ -59,6 +55,9 @@ sys.path.insert(0, str(REPO / "tests"))  # helpers.py and mbp_reference.py live 
 
 from pydrake.autodiffutils import ExtractValue, InitializeAutoDiff  # noqa: E402
 
+from repeat import (add_repeats, column, interleave, machine, machine_line,  # noqa: E402
+                    ratio, stats, summary, timed_loop)
+
 from helpers import random_state  # noqa: E402
 from mbp_reference import MultibodyReference  # noqa: E402
 from qpdrake import (PayloadQuadsPlant, make_system, paper_rod_system,  # noqa: E402
@@ -68,34 +67,7 @@ N_VALUES = (2, 3, 8, 16)
 AUTODIFF_N = 3
 
 
-# ----------------------------------------------------------------------------- timing
-def time_interleaved(benchmarks, repeats, warmup=100):
-    """Best (min) and median microseconds per call for each benchmark.
-
-    benchmarks: {key: (call, loop_length)}. After a warm-up, `repeats` rounds are
-    run; each round times one loop of every benchmark in turn, so each one's
-    samples are spread over the whole run instead of bunched together, and a
-    busy spell on the machine hits all models alike rather than one of them.
-    """
-    for call, _ in benchmarks.values():
-        for _ in range(warmup):
-            call()
-    samples = {key: [] for key in benchmarks}
-    gc_was_enabled = gc.isenabled()
-    gc.disable()  # as timeit does: no collector pauses inside a timed loop
-    try:
-        for _ in range(repeats):
-            for key, (call, loop_length) in benchmarks.items():
-                start = time.perf_counter()
-                for _ in range(loop_length):
-                    call()
-                samples[key].append((time.perf_counter() - start) / loop_length * 1e6)
-    finally:
-        if gc_was_enabled:
-            gc.enable()
-    return {key: (min(v), float(np.median(v))) for key, v in samples.items()}
-
-
+# ----------------------------------------------------------------------------- calls
 def derivative_call(system, context, x):
     """A closure doing one benchmark call: write state x, then CalcTimeDerivatives."""
     derivatives = system.AllocateTimeDerivatives()
@@ -179,118 +151,101 @@ def autodiff_model(n):
 
 
 # ----------------------------------------------------------------------------- report
-def machine_info():
-    cpu_model = platform.processor() or ""
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    cpu_model = line.split(":", 1)[1].strip()
-                    break
-    except OSError:
-        pass
-    usable = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None
-    return dict(platform=platform.platform(), machine=platform.machine(), cpu=cpu_model,
-                cpu_count=os.cpu_count(), usable_cpus=usable,
-                python=platform.python_version())
-
-
-def versions():
-    out = {}
-    for pkg in ("drake", "numpy", "scipy", "qpdrake"):
-        try:
-            out[pkg] = importlib.metadata.version(pkg)
-        except importlib.metadata.PackageNotFoundError:
-            out[pkg] = None
-    return out
-
-
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--repeats", type=int, default=15,
-                        help="timed loops per model; the minimum is reported (default 15)")
+    add_repeats(parser, default=15)
     parser.add_argument("--calls", type=int, default=1000,
                         help="calls per timed loop for float models (default 1000; "
                              "AutoDiffXd uses a tenth)")
     parser.add_argument("--json", metavar="PATH", help="also write the results as JSON")
     args = parser.parse_args(argv)
-    if args.repeats < 1 or args.calls < 1:
-        parser.error("--repeats and --calls must be positive")
+    if args.calls < 1:
+        parser.error("--calls must be positive")
 
     t_start = time.perf_counter()
-    info, vers = machine_info(), versions()
-    print(f"machine: {info['platform']}, {info['cpu']}, "
-          f"{info['cpu_count']} CPUs ({info['usable_cpus']} usable), Python {info['python']}")
-    print("versions: " + ", ".join(f"{k} {v}" for k, v in vers.items()))
-    print(f"method: state write + CalcTimeDerivatives, min of {args.repeats} loops of "
-          f"{args.calls} calls, us per call\n")
+    info = machine()
+    print(machine_line(info))
+    print(f"method: state write + CalcTimeDerivatives, {args.repeats} interleaved rounds of "
+          f"{args.calls} calls after one untimed loop each; us per call and per-round ratios "
+          f"as median (min-max) over the rounds\n")
 
     names = ("thrust_moment", "thrust_vector", "multibody_plant")
-    benchmarks, state_sizes = {}, {}
+    loops, state_sizes = {}, {}
     for n in N_VALUES:
         models = build_models(n)
         for name in names:
             system, context, x = models[name]
-            benchmarks[(name, n)] = (derivative_call(system, context, x), args.calls)
+            loops[(name, n)] = (derivative_call(system, context, x), args.calls)
             state_sizes[(name, n)] = len(x)
         if n == N_VALUES[-1]:  # the cost of the state write alone, for reference
             for name in ("thrust_moment", "multibody_plant"):
                 _, context, x = models[name]
-                benchmarks[("write", name)] = (state_write_call(context, x), args.calls)
+                loops[("write", name)] = (state_write_call(context, x), args.calls)
     ad, ad_ctx, x_ad = autodiff_model(AUTODIFF_N)
     ad_calls = max(args.calls // 10, 10)
-    benchmarks[("autodiff", AUTODIFF_N)] = (derivative_call(ad, ad_ctx, x_ad), ad_calls)
+    loops[("autodiff", AUTODIFF_N)] = (derivative_call(ad, ad_ctx, x_ad), ad_calls)
 
-    timings = time_interleaved(benchmarks, args.repeats)
+    samples = interleave({key: (lambda c=call, k=length: timed_loop(c, k))
+                          for key, (call, length) in loops.items()}, args.repeats,
+                         progress=False)    # a round takes well under a second
+    us = {key: column(samples, key) for key in loops}
 
     rows = []
     for n in N_VALUES:
         row = dict(n=n, state_size={name: state_sizes[(name, n)] for name in names})
         for name in names:
-            row[f"{name}_us"], row[f"{name}_median_us"] = timings[(name, n)]
+            row[f"{name}_us"] = stats(us[(name, n)])
+            # Each model's cost against its own n = 2 row, round by round.
+            row[f"{name}_vs_n{N_VALUES[0]}"] = stats(ratio(us[(name, n)],
+                                                           us[(name, N_VALUES[0])]))
+        row["ours_over_mbp"] = stats(ratio(us[("thrust_moment", n)],
+                                           us[("multibody_plant", n)]))
         rows.append(row)
-    write_cost = {name: timings[("write", name)][0]
-                  for name in ("thrust_moment", "multibody_plant")}
 
-    base = rows[0]
-    for row in rows:
-        row["ours_over_mbp"] = row["thrust_moment_us"] / row["multibody_plant_us"]
-        for name in names:
-            row[f"{name}_vs_n{base['n']}"] = row[f"{name}_us"] / base[f"{name}_us"]
+    def cell(series, spec=".1f"):
+        return summary(series, spec)
 
-    header = (f"{'n':>3} | {'ours TM us':>10} {'ours TV us':>10} {'MBP us':>8} | "
-              f"{'TM/MBP':>6} | {'TM/n=2':>6} {'TV/n=2':>6} {'MBP/n=2':>7}")
+    header = (f"{'n':>3} | {'ours TM us':>20} {'ours TV us':>20} {'MBP us':>20} | "
+              f"{'TM/MBP per round':>18}")
     print(header)
     print("-" * len(header))
-    for r in rows:
-        print(f"{r['n']:>3} | {r['thrust_moment_us']:>10.1f} {r['thrust_vector_us']:>10.1f} "
-              f"{r['multibody_plant_us']:>8.1f} | {r['ours_over_mbp']:>6.2f} | "
-              f"{r['thrust_moment_vs_n2']:>6.2f} {r['thrust_vector_vs_n2']:>6.2f} "
-              f"{r['multibody_plant_vs_n2']:>7.2f}")
+    for n in N_VALUES:
+        print(f"{n:>3} | {cell(us[('thrust_moment', n)]):>20} "
+              f"{cell(us[('thrust_vector', n)]):>20} {cell(us[('multibody_plant', n)]):>20} | "
+              f"{summary(ratio(us[('thrust_moment', n)], us[('multibody_plant', n)])):>18}")
     print("TM = thrust_moment (like-for-like with MBP: same states and inputs), "
-          "TV = thrust_vector; x/n=2 = cost relative to the n=2 row of the same model")
+          "TV = thrust_vector\n")
+    print(f"cost relative to the same model's n={N_VALUES[0]} row, per round:")
+    for n in N_VALUES[1:]:
+        print(f"{n:>3} | " + "  ".join(
+            f"{label} {summary(ratio(us[(name, n)], us[(name, N_VALUES[0])]))}"
+            for label, name in (("TM", "thrust_moment"), ("TV", "thrust_vector"),
+                                ("MBP", "multibody_plant"))))
 
     # AutoDiffXd, for information.
-    ad_best, ad_median = timings[("autodiff", AUTODIFF_N)]
-    float_us = next(r["thrust_moment_us"] for r in rows if r["n"] == AUTODIFF_N)
+    ad_us = us[("autodiff", AUTODIFF_N)]
+    over_float = ratio(ad_us, us[("thrust_moment", AUTODIFF_N)])
     autodiff = dict(n=AUTODIFF_N, input_mode="thrust_moment", gradient_size=len(x_ad),
-                    calls=ad_calls, us=ad_best, median_us=ad_median,
-                    over_float=ad_best / float_us)
+                    calls=ad_calls, us=stats(ad_us), over_float=stats(over_float))
     print(f"\nAutoDiffXd, ours TM, n={AUTODIFF_N}, gradient w.r.t. all {len(x_ad)} states: "
-          f"{ad_best:.1f} us per call = {autodiff['over_float']:.1f} x float "
-          f"(min of {args.repeats} x {ad_calls} calls)")
+          f"{cell(ad_us)} us per call = {summary(over_float, '.1f')} x float, per round "
+          f"({args.repeats} rounds of {ad_calls} calls)")
+    write_cost = {name: stats(us[("write", name)]) for name in ("thrust_moment", "multibody_plant")}
     print(f"state write alone (n={N_VALUES[-1]}, included above): "
-          f"ours {write_cost['thrust_moment']:.2f} us, MBP {write_cost['multibody_plant']:.2f} us")
+          f"ours {summary(us[('write', 'thrust_moment')])} us, "
+          f"MBP {summary(us[('write', 'multibody_plant')])} us")
     elapsed = time.perf_counter() - t_start
     print(f"total time {elapsed:.1f} s")
 
     if args.json:
-        result = dict(machine=info, versions=vers,
+        result = dict(machine=info,
                       settings=dict(repeats=args.repeats, calls=args.calls,
                                     n_values=list(N_VALUES),
                                     call="context.SetContinuousState(x); "
                                          "system.CalcTimeDerivatives(context, derivatives)",
-                                    statistic="min over repeats of mean us per call"),
+                                    statistic="per round: mean us per call of one loop; "
+                                              "ratios within a round; median/min/max over "
+                                              "rounds"),
                       rows=rows, autodiff=autodiff,
                       state_write_us={"n": N_VALUES[-1], **write_cost},
                       total_seconds=elapsed)

@@ -1,25 +1,35 @@
 """The ground loop on the real wire: latency and missed deadlines, with hwsim beside it.
 
-For each ground rate (100 Hz and 500 Hz by default) it flies two_quad_rod for
-``--duration`` s (60 by default) against ``qpdrake hwsim`` in another process, on
+What is measured, for each ground rate (100 Hz and 500 Hz by default): the candidate
+flies two_quad_rod for ``--duration`` s against ``qpdrake hwsim`` in another process, on
 loopback, and reports from the ground's own accounting:
 
 - command latency: pose frame arrival -> the setpoint computed from it sent (p50, p99, max);
 - ticks, missed deadlines (a tick more than one period late) and tick lateness (p99, max).
 
-Baseline, measured in the same run and the same conditions (hwsim flying beside
-it, fed by a stand-in ground sending the same hover setpoints): a bare Python loop
-sleeping to absolute deadlines at the same rate. The ratio (ground p99 lateness /
-bare-loop p99 lateness) says how much Drake and the controllers add to what this
-machine's scheduler does anyway.
+Baseline, in the same conditions (hwsim flying beside it, fed by a stand-in ground
+sending the same hover setpoints): a bare Python loop sleeping to absolute deadlines at
+the same rate. The ratio ground p99 lateness / bare-loop p99 lateness says how much Drake
+and the controllers add to what this machine's scheduler does anyway.
 
-    python benchmarks/bench_link.py [--duration 60] [--rates 100 500] [--json out.json]
+How (benchmarks/repeat.py): one untimed warm-up of each (a 2 s flight, a 2 s bare loop:
+kernels loaded, gains remembered), then ``--repeats`` rounds (5 by default), each running,
+per rate, the (ground flight, bare loop) pair; the ratio is taken within each round. It
+prints every figure as median (min-max) over the rounds, the ratio likewise. As in the
+test suite (tests/link_helpers.fly), a flight in which the machine stalled a loop for
+more than 50 ms is flown once more.
+
+The default run (15 s flights, rates 100 and 500, 5 rounds) takes about 7 minutes: each
+(flight, bare loop) pair costs about 2 x duration + 10 s (process start-up, arming), plus
+about 30 s of warm-up.
+
+    python benchmarks/bench_link.py [--duration 15] [--rates 100 500] [--repeats N]
+                                    [--json out.json]
 """
 
 import argparse
 import json
 import os
-import platform
 import subprocess
 import sys
 import tempfile
@@ -29,8 +39,13 @@ import numpy as np
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, os.path.join(HERE, os.pardir, "tests"))
+sys.path.insert(0, HERE)
 
 from link_helpers import ENV, fly, link_text  # noqa: E402
+from repeat import (add_repeats, column, interleave, machine, machine_line,  # noqa: E402
+                    ratio, stats, summary)
+
+WARMUP_S = 2.0
 
 
 def ground_run(rate, duration, folder):
@@ -102,34 +117,58 @@ def bare_run(rate, duration, folder):
                 misses=int(misses), ticks=int(ticks))
 
 
+def _in_fresh_folder(run, rate, duration):
+    with tempfile.TemporaryDirectory() as folder:
+        return run(rate, duration, folder)
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--duration", type=float, default=60.0)
+    ap.add_argument("--duration", type=float, default=15.0, help="s per flight (default 15)")
     ap.add_argument("--rates", type=float, nargs="+", default=[100.0, 500.0])
+    add_repeats(ap)
     ap.add_argument("--json", default=None)
     args = ap.parse_args()
-    print(f"machine: {platform.platform()}, {os.cpu_count()} CPUs, Python "
-          f"{platform.python_version()}")
+    info = machine()
+    print(machine_line(info))
+    print(f"{args.duration:g} s flights; {args.repeats} interleaved rounds of (ground flight, "
+          f"bare loop) per rate after a {WARMUP_S:g} s warm-up of each; median (min-max) over "
+          "the rounds", flush=True)
+    measurements, warmups = {}, {}
+    for rate in args.rates:
+        for kind, run in (("ground", ground_run), ("bare", bare_run)):
+            measurements[(kind, rate)] = lambda r=rate, f=run: _in_fresh_folder(
+                f, r, args.duration)
+            warmups[(kind, rate)] = lambda r=rate, f=run: _in_fresh_folder(f, r, WARMUP_S)
+    samples = interleave(measurements, args.repeats, warmups)
+
     results = {}
     for rate in args.rates:
-        with tempfile.TemporaryDirectory() as d1, tempfile.TemporaryDirectory() as d2:
-            print(f"\n{rate:g} Hz: flying {args.duration:g} s against hwsim ...", flush=True)
-            g = ground_run(rate, args.duration, d1)
-            print(f"{rate:g} Hz: bare loop beside hwsim ...", flush=True)
-            b = bare_run(rate, args.duration, d2)
-        results[rate] = dict(ground=g, bare=b)
-        ratio = g["lateness_p99_ms"] / max(b["lateness_p99_ms"], 1e-6)
-        print(f"  ground: {'CRASHED, ' if g['crashed'] else ''}latency p50/p99/max "
-              f"{g['latency_ms'][0]:.2f} / {g['latency_ms'][1]:.2f} / {g['latency_ms'][2]:.2f} ms; "
-              f"{g['misses']} missed of {g['ticks']} ticks; lateness p99 "
-              f"{g['lateness_p99_ms']:.3f} ms, max {g['lateness_max_ms']:.2f} ms "
-              f"(hwsim's own p99 {g['hwsim_lateness_p99_ms']:.2f} ms)")
-        print(f"  bare loop: {b['misses']} missed of {b['ticks']}; lateness p99 "
-              f"{b['lateness_p99_ms']:.3f} ms, max {b['lateness_max_ms']:.2f} ms")
-        print(f"  ratio ground / bare, p99 lateness: {ratio:.2f}")
+        g, b = ("ground", rate), ("bare", rate)
+
+        def cell(key, field, spec=".2f", i=None):
+            values = [r[field] if i is None else r[field][i] for r in samples[key]]
+            return summary(values, spec)
+        lateness = ratio(column(samples, g, "lateness_p99_ms"),
+                         np.maximum(column(samples, b, "lateness_p99_ms"), 1e-6))
+        crashed = sum(r["crashed"] for r in samples[g])
+        print(f"\n{rate:g} Hz:")
+        print(f"  ground: {f'CRASHED in {crashed} rounds, ' if crashed else ''}latency p50 "
+              f"{cell(g, 'latency_ms', i=0)}, p99 {cell(g, 'latency_ms', i=1)}, max "
+              f"{cell(g, 'latency_ms', i=2)} ms; missed {cell(g, 'misses', '.0f')} of "
+              f"{cell(g, 'ticks', '.0f')} ticks; lateness p99 {cell(g, 'lateness_p99_ms', '.3f')}"
+              f" ms, max {cell(g, 'lateness_max_ms')} ms (hwsim's own p99 "
+              f"{cell(g, 'hwsim_lateness_p99_ms')} ms)")
+        print(f"  bare loop: missed {cell(b, 'misses', '.0f')} of {cell(b, 'ticks', '.0f')}; "
+              f"lateness p99 {cell(b, 'lateness_p99_ms', '.3f')} ms, max "
+              f"{cell(b, 'lateness_max_ms')} ms")
+        print(f"  per round, ground / bare p99 lateness: {summary(lateness)}")
+        results[rate] = dict(ground=samples[g], bare=samples[b],
+                             ground_over_bare_p99=stats(lateness))
     if args.json:
         with open(args.json, "w") as f:
-            json.dump(results, f, indent=2)
+            json.dump(dict(machine=info, duration_s=args.duration, repeats=args.repeats,
+                           rates=results), f, indent=2)
 
 
 if __name__ == "__main__":

@@ -9,20 +9,30 @@ its own process, on loopback:
 - a stand-in ground station here: it arms every drone and sends setpoints at 100 Hz,
   switching the thrust between two values every 0.2 s.
 
-It reports, per K: the stick rate each firmware received (target >= 45 Hz),
+What is measured, per K: the stick rate each firmware received (target >= 45 Hz),
 setpoint-to-stick latency (the ground's send of a thrust change -> the first stick
 frame carrying it, p50 / p99 / max; the bridge samples at 50 Hz, so 0-20 ms of it is
-the sampling), and the bridge loop's tick lateness p99. Baseline, in the same run: a
-bare Python loop on absolute deadlines at the bridge's rate, beside the same
-firmware process; the ratio is bridge p99 lateness / bare p99 lateness.
+the sampling), and the bridge loop's tick lateness p99. Baseline, in the same
+conditions: a bare Python loop on absolute deadlines at the bridge's rate, beside the
+same firmware process; the ratio is bridge p99 lateness / bare p99 lateness.
 
-    python benchmarks/bench_pluto.py [--duration 10] [--drones 1 2 4 8] [--json out.json]
+How (benchmarks/repeat.py): one untimed warm-up of each (a 3 s run), then ``--repeats``
+rounds (5 by default), each running, per K, the (bridge run, bare loop) pair; the ratio is
+taken within each round. Every figure is printed as median (min-max) over the rounds (the
+stick rate as the slowest drone's of each round).
+
+The default run (5 s runs, K = 1, 2, 4, 8, 5 rounds) takes about 7 minutes: each
+(bridge run, bare loop) pair costs about 2 x duration + 7 s (process start-up, the
+firmware's and bridges' tails), plus about 1 minute of warm-up. The bridges' own log
+lines (armed, landing, disarmed) go to stderr as they run.
+
+    python benchmarks/bench_pluto.py [--duration 5] [--drones 1 2 4 8] [--repeats N]
+                                     [--json out.json]
 """
 
 import argparse
 import json
 import os
-import platform
 import subprocess
 import sys
 import tempfile
@@ -36,6 +46,10 @@ sys.path.insert(0, HERE)
 
 from bench_link import _BARE  # noqa: E402  (the same bare loop as the ground-loop benchmark)
 from link_helpers import ENV, free_tcp_ports, free_udp_ports  # noqa: E402
+from repeat import (add_repeats, column, interleave, machine, machine_line,  # noqa: E402
+                    ratio, stats, summary)
+
+WARMUP_S = 3.0
 
 _FIRMWARE = r"""
 import json, sys, time
@@ -160,28 +174,56 @@ def bare(duration, k, folder):
     return float(out.split()[0])          # p99, s (then max, misses, ticks)
 
 
+def bridge_run(k, duration):
+    """One bridge run of K drones in a fresh folder: measure()'s row plus the bridge's p99."""
+    with tempfile.TemporaryDirectory() as folder:
+        row, bridge = measure(k, duration, folder)
+    row["bridge_lateness_p99_ms"] = 1e3 * bridge["lateness_p99_s"]
+    return row
+
+
+def bare_run(k, duration):
+    with tempfile.TemporaryDirectory() as folder:
+        return dict(bare_lateness_p99_ms=1e3 * bare(duration, k, folder))
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--duration", type=float, default=10.0)
+    ap.add_argument("--duration", type=float, default=5.0, help="s per run (default 5)")
     ap.add_argument("--drones", type=int, nargs="+", default=[1, 2, 4, 8])
+    add_repeats(ap)
     ap.add_argument("--json", default=None)
     args = ap.parse_args()
+    info = machine()
+    print(machine_line(info))
+    print(f"{args.duration:g} s runs; {args.repeats} interleaved rounds of (bridge run, bare "
+          f"loop) per K after a {WARMUP_S:g} s warm-up of each; median (min-max) over the "
+          "rounds", flush=True)
+    measurements, warmups = {}, {}
+    for k in args.drones:
+        measurements[("bridge", k)] = lambda k=k: bridge_run(k, args.duration)
+        measurements[("bare", k)] = lambda k=k: bare_run(k, args.duration)
+        warmups[("bridge", k)] = lambda k=k: bridge_run(k, WARMUP_S)
+        warmups[("bare", k)] = lambda k=k: bare_run(k, WARMUP_S)
+    samples = interleave(measurements, args.repeats, warmups)
     rows = []
-    with tempfile.TemporaryDirectory() as folder:
-        for k in args.drones:
-            row, bridge = measure(k, args.duration, folder)
-            row["bridge_lateness_p99_ms"] = 1e3 * bridge["lateness_p99_s"]
-            row["bare_lateness_p99_ms"] = 1e3 * bare(args.duration, k, folder)
-            row["ratio"] = row["bridge_lateness_p99_ms"] / max(row["bare_lateness_p99_ms"], 1e-6)
-            rows.append(row)
-            print(f"{k} drones: sticks {min(row['stick_rate_hz']):.1f}-"
-                  f"{max(row['stick_rate_hz']):.1f} Hz per drone; setpoint->stick "
-                  f"p50/p99/max {row['latency_ms'][0]:.1f}/{row['latency_ms'][1]:.1f}/"
-                  f"{row['latency_ms'][2]:.1f} ms; bridge tick lateness p99 "
-                  f"{row['bridge_lateness_p99_ms']:.2f} ms vs bare loop "
-                  f"{row['bare_lateness_p99_ms']:.2f} ms (ratio {row['ratio']:.2f}); "
-                  f"{row['misses']} of {row['ticks']} ticks missed", flush=True)
-    result = dict(machine=platform.platform(), cpus=os.cpu_count(), rows=rows)
+    for k in args.drones:
+        runs = samples[("bridge", k)]
+        bridge = column(samples, ("bridge", k), "bridge_lateness_p99_ms")
+        bare_p99 = column(samples, ("bare", k), "bare_lateness_p99_ms")
+        lateness = ratio(bridge, np.maximum(bare_p99, 1e-6))
+        slowest = [min(r["stick_rate_hz"]) for r in runs]
+        fastest = [max(r["stick_rate_hz"]) for r in runs]
+        latency = [summary([r["latency_ms"][i] for r in runs], ".1f") for i in range(3)]
+        rows.append(dict(drones=k, runs=runs, bare_lateness_p99_ms=bare_p99.tolist(),
+                         ratio=stats(lateness)))
+        print(f"{k} drones: slowest drone's sticks {summary(slowest, '.1f')} Hz (fastest "
+              f"{summary(fastest, '.1f')}); setpoint->stick p50 {latency[0]}, p99 "
+              f"{latency[1]}, max {latency[2]} ms; bridge tick lateness p99 "
+              f"{summary(bridge)} ms vs bare loop {summary(bare_p99)} ms, per round "
+              f"{summary(lateness)}; missed {summary([r['misses'] for r in runs], '.0f')} of "
+              f"{summary([r['ticks'] for r in runs], '.0f')} ticks", flush=True)
+    result = dict(machine=info, duration_s=args.duration, repeats=args.repeats, rows=rows)
     if args.json:
         with open(args.json, "w") as f:
             json.dump(result, f, indent=2)
