@@ -89,6 +89,9 @@ def test_default_gains_fly_0_to_60_ms_of_mocap_latency(name):
         assert not info["crashed"], (frames, info["crash_reason"])
         t, X = logs["true_state"]
         angle = _angles(flight, X)
+        outside = t[angle > 1.0]
+        print(f"{name}, {10 * frames} ms: largest angle {angle.max():.2f} deg, within 1 deg "
+              f"from {outside[-1] - last:.2f} s after the last waypoint")
         assert angle.max() < PEAK_DEG[name], (frames, angle.max())
         settled = t >= last + SETTLED_AFTER_S[name]
         assert angle[settled].max() < 1.0, (frames, angle[settled].max())
