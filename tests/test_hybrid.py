@@ -141,7 +141,10 @@ def test_jerk_conserves_momentum_and_loses_the_closed_form_energy(others_taut):
     lin0, ang0 = momenta(p, layout, x, taut)
     ke0 = kinetic(p, layout, x, taut)
     closing = p["l"][0] * e @ x[iom:iom + 3]
-    P = switches.compiled()["retension"](x, taut, prm, n, False, 0, switches.SWEEPS)
+    impulses = np.zeros(n)
+    switches.compiled()["retension"](x, taut, prm, n, False, np.arange(n) == 0,
+                                     switches.SWEEPS, impulses)
+    P = impulses[0]
     assert taut[0] == 1.0
     lin1, ang1 = momenta(p, layout, x, taut)
     ke1 = kinetic(p, layout, x, taut)

@@ -48,12 +48,12 @@ class HybridCables:
                 f"cable {i} tension", WitnessFunctionDirection.kPositiveThenNonPositive,
                 lambda context, i=i: float(tensions.Eval(context)[i]),
                 UnrestrictedUpdateEvent(lambda context, event, state, i=i:
-                                        self._switch(context, state, i))))
+                                        self._switch(context, state, i, False))))
             self._length_witness.append(plant.MakeWitnessFunction(
                 f"cable {i} length", WitnessFunctionDirection.kNegativeThenNonNegative,
                 lambda context, i=i: self._stretch(context, i),
                 UnrestrictedUpdateEvent(lambda context, event, state, i=i:
-                                        self._switch(context, state, i))))
+                                        self._switch(context, state, i, True))))
 
     def taut(self, context):
         """The cable modes (n; 1.0 taut, 0.0 slack)."""
@@ -77,13 +77,21 @@ class HybridCables:
         r = x[self._q + 3 * i:self._q + 3 * i + 3]
         return float(r @ r - 1.0)
 
-    def _switch(self, context, state, i):
-        """Cable i's witness fired: switches.switch, as the compiled engine does."""
+    def _switch(self, context, state, i, length):
+        """Cable i's tension witness (``length`` False) or length witness fired:
+        switches.switch, as the compiled engine does. Drake hands every witness that
+        triggered in one step to its own handler, one after another, with the same (old)
+        context and one state they all write: each reads the state the handlers before it
+        wrote, so the first one's impact (which takes in every cable at its length) is kept,
+        and a cable it already switched is left alone."""
         p = self.plant
         n = self.n
-        x = context.get_continuous_state_vector().CopyToVector()
-        taut = self.taut(context).copy()
-        jerks = context.get_discrete_state(self._jerks).CopyToVector()
+        x = state.get_continuous_state().get_vector().CopyToVector()
+        discrete = state.get_discrete_state()
+        taut = discrete.get_vector(self._taut).CopyToVector()
+        jerks = discrete.get_vector(self._jerks).CopyToVector()
+        if (taut[i] > 0.5) == length:
+            return          # a handler before this one switched cable i already
         fired = np.zeros(n, dtype=bool)
         fired[i] = True
         switches.compiled()["switch"](x, np.asarray(p._u_port.Eval(context), float), taut,

@@ -178,7 +178,7 @@ def compiled_step():
     PID compiled into it; its disk cache is dropped whenever kernel.py, pid_kernel.py or
     this file changes (model/jit.py)."""
     helpers = (*kernel.HELPERS, switches._slots, switches.slacken, switches.retension,
-               switches.settle, switches.switch,
+               switches.settle, switches.at_length_and_separating, switches.switch,
                pid_kernel.pid, _rates,
                _rk4, _fired, _switch, _fly, kernel.work_size)
     # x, integ, cmd_old, cmd_new, t_switch, period, h_max, motors, taut, env, prm, pp, n,

@@ -52,18 +52,23 @@ def slacken(x, i, n, quad_attitudes):
     x[iom], x[iom + 1], x[iom + 2] = oy * ez - oz * ey, oz * ex - ox * ez, ox * ey - oy * ex
 
 
-def retension(x, taut, prm, n, quad_attitudes, i, sweeps):
-    """Slack cable i reaches its length: the inelastic jerk, in place; returns its impulse
-    P_i (N s) along the cable (0 when its ends are not separating). ``taut`` is updated.
+def retension(x, taut, prm, n, quad_attitudes, jerking, sweeps, impulses):
+    """The slack cables flagged in ``jerking`` reach their length together: one inelastic
+    jerk, in place; ``impulses`` (n, out) gets every cable's impulse P_j (N s) along it (0
+    where its ends are not separating). ``taut`` is updated.
 
     The jerk is solved on the bodies themselves (the payload a rigid body, each quad a
     point mass), every cable that is taut or jerking being a string that can pull and not
     push: impulses P_j >= 0 such that afterwards no cable stretches (separation rate
     s_j <= 0) and a cable pulls only if it ends up just taut (P_j s_j = 0), a linear
     complementarity problem on the Delassus matrix A (s_after = s_before - A P), solved by
-    projected Gauss-Seidel (``sweeps`` passes). A taut cable whose ends now approach goes
-    slack; so the payload yanked towards one quad can slacken the others, as real strings
-    do. Momentum is kept; the kinetic energy lost is sum_j P_j s_j(before) / 2.
+    projected Gauss-Seidel (``sweeps`` passes). Its solution is unique (A is positive
+    definite), so cables that reach their length at the same instant give the same jerk
+    whatever their numbering: solved one after another, the first would take what the
+    second should share. A taut cable whose ends now approach goes slack; so the payload
+    yanked towards one quad can slacken the others, as real strings do. Linear and angular
+    momentum are kept (each impulse pair acts along its cable, through both its ends); the
+    kinetic energy lost is sum_j P_j s_j(before) / 2.
     """
     iv0, iom = _slots(n, quad_attitudes)
     iW0 = iv0 + 3
@@ -118,7 +123,7 @@ def retension(x, taut, prm, n, quad_attitudes, i, sweeps):
             va = x[iv0 + a] + R[3 * a] * tx + R[3 * a + 1] * ty + R[3 * a + 2] * tz
             vq[j, a] = va - lj * rel[a]
         sigma[j] = lj * (ex * rel[0] + ey * rel[1] + ez * rel[2])
-        active[j] = taut[j] > 0.5 or j == i
+        active[j] = taut[j] > 0.5 or jerking[j]
         bx = R[0] * ex + R[3] * ey + R[6] * ez
         by = R[1] * ex + R[4] * ey + R[7] * ez
         bz = R[2] * ex + R[5] * ey + R[8] * ez
@@ -150,7 +155,7 @@ def retension(x, taut, prm, n, quad_attitudes, i, sweeps):
         # strings damp out in milliseconds.
         more = False
         for j in range(n):
-            if not active[j] or joined[j] or j == i or P[j] > 0.0:
+            if not active[j] or joined[j] or jerking[j] or P[j] > 0.0:
                 continue
             after = sigma[j]
             for k in range(n):
@@ -194,18 +199,18 @@ def retension(x, taut, prm, n, quad_attitudes, i, sweeps):
                 x[3 + 3 * j + a] = -pos[j, a] / lj * scale
                 x[k + a] = rel[a]
             taut[j] = 0.0
-    return P[i]
-
+    for j in range(n):
+        impulses[j] = P[j]
 
 
 @functools.cache
 def compiled():
     """{"slacken", "retension", "settle", "switch"}: numba-compiled, for float64 arrays (first
     call: compile, or load the disk cache)."""
-    helpers = (*kernel.HELPERS, _slots, slacken, retension, settle)
+    helpers = (*kernel.HELPERS, _slots, slacken, retension, settle, at_length_and_separating)
     signatures = {slacken: ("void", "rw i8 i8 b1"),              # x, i, n, quad_attitudes
-                  # x, taut, prm, n, quad_attitudes, i, sweeps
-                  retension: ("f8", "rw rw ro i8 b1 i8 i8"),
+                  # x, taut, prm, n, quad_attitudes, jerking, sweeps, impulses
+                  retension: ("void", "rw rw ro i8 b1 flags i8 rw"),
                   # x, u, taut, env, prm, n, quad_attitudes, k_stab, xdot, tension, work
                   settle: ("void", "rw ro rw ro ro i8 b1 f8 rw rw rw"),
                   # ... and fired, t, jerks between k_stab and xdot
@@ -246,7 +251,10 @@ def settle(x, u, taut, env, prm, n, quad_attitudes, k_stab, xdot, tension, work)
                 continue
             vx, vy, vz = x[k], x[k + 1], x[k + 2]
             closing = rx * vx + ry * vy + rz * vz
-            if closing < -CLOSING:
+            # Only a cable whose ends are at rest along it: one closing stays slack, and one
+            # separating must be jerked (switch does), or taking it taut here would drop its
+            # separation rate with no impulse to do it, losing momentum.
+            if closing < -CLOSING or closing > CLOSING:
                 continue
             # d2/dt2 |r|^2 / 2 = |r'|^2 + r . r'' (r'' is the slack slot's xdot).
             stretch = (vx * vx + vy * vy + vz * vz
@@ -266,24 +274,40 @@ def settle(x, u, taut, env, prm, n, quad_attitudes, k_stab, xdot, tension, work)
         taut[take] = 1.0
 
 
+def at_length_and_separating(x, i, n, quad_attitudes):
+    """True when slack cable i is at its length (|r_i|^2 within AT_LENGTH of 1, or past it)
+    with its ends separating faster than CLOSING: it must jerk taut now."""
+    k = _slots(n, quad_attitudes)[1] + 3 * i
+    rx, ry, rz = x[3 + 3 * i], x[4 + 3 * i], x[5 + 3 * i]
+    return (rx * rx + ry * ry + rz * rz >= 1.0 - AT_LENGTH
+            and rx * x[k] + ry * x[k + 1] + rz * x[k + 2] > CLOSING)
+
+
 def switch(x, u, taut, env, prm, n, quad_attitudes, k_stab, fired, t, jerks, xdot, tension,
            work):
     """Make the switches ``fired`` asks for at state x, time t (s), in place, under input u
-    (the plant's): a taut cable goes slack, a slack one jerks taut (recorded in jerks
-    (JERK_FIELDS n): count, largest impulse N s, time s, impulse N s of the last); then
+    (the plant's): every fired taut cable goes slack; every slack cable at its length with
+    its ends separating, fired or not (all that reached it within the isolation of the
+    switching instant), jerks taut in one impact (retension), each jerk recorded in jerks
+    (JERK_FIELDS n: count, largest impulse N s, time s, impulse N s of the last); then
     ``settle`` picks the modes of the cables at their length. Both engines switch through
     here."""
+    jerking = np.zeros(n, dtype=np.bool_)
     for i in range(n):
-        if not fired[i]:
-            continue
         if taut[i] > 0.5:
-            slacken(x, i, n, quad_attitudes)
-            taut[i] = 0.0
-            continue
-        impulse = retension(x, taut, prm, n, quad_attitudes, i, SWEEPS)
-        j = JERK_FIELDS * i
-        jerks[j] += 1.0
-        jerks[j + 1] = max(jerks[j + 1], impulse)
-        jerks[j + 2] = t
-        jerks[j + 3] = impulse
+            if fired[i]:
+                slacken(x, i, n, quad_attitudes)
+                taut[i] = 0.0
+        elif fired[i] or at_length_and_separating(x, i, n, quad_attitudes):
+            jerking[i] = True
+    if jerking.any():
+        impulses = np.zeros(n)
+        retension(x, taut, prm, n, quad_attitudes, jerking, SWEEPS, impulses)
+        for i in range(n):
+            if jerking[i]:
+                j = JERK_FIELDS * i
+                jerks[j] += 1.0
+                jerks[j + 1] = max(jerks[j + 1], impulses[i])
+                jerks[j + 2] = t
+                jerks[j + 3] = impulses[i]
     settle(x, u, taut, env, prm, n, quad_attitudes, k_stab, xdot, tension, work)
