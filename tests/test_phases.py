@@ -103,6 +103,9 @@ def test_rod_metrics_report_liftoff_jerks_and_touchdowns(rod):
         assert all(times["climb"] < e["time_s"] < times["flight"] + 1.0 for e in mine)
     # PAC/CAC are judged in flight only: there the cables stay taut and near hover.
     assert m["min_tension_N"] > 0.05 and m["max_cable_error"] < 0.01
+    # ... and so is the follower's offset: the strip's length behind the leader, as in the
+    # air (test_simulate; -0.689 m when the time on the floor was averaged in).
+    np.testing.assert_allclose(m["leader_follower_offset_m"][0], [-0.60, 0.0, 0.0], atol=0.01)
 
 
 def test_triangle_starts_on_the_floor_at_O_as_the_paper_does():

@@ -57,8 +57,8 @@ def flight_metrics(layout, params, logs, info, floor_z=0.0):
         ground = ground_metrics(layout, params, logs, floor_z)
         flying = logs["phase"][1][:, 0].round() == FLIGHT
         if flying.any():
-            psi_q, psi_R, tilt, tension = psi_q[flying], psi_R[flying], tilt[flying], \
-                tension[flying]
+            psi_q, psi_R, tilt, tension, xq = psi_q[flying], psi_R[flying], tilt[flying], \
+                tension[flying], xq[flying]
             last = t[flying] >= t[flying][-1] - 1.0
     offsets = [(xq[:, i] - xq[:, 0]).mean(axis=0).tolist() for i in range(1, params.n)]
     axis = collinear_spin_axis(params.arrays()["rho"])
