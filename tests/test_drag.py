@@ -71,7 +71,8 @@ def test_gusts_are_seeded_and_have_the_asked_statistics():
     # 2000 s of gusts below 0.5 Hz hold some 6000 independent samples: the mean's standard
     # error is ~1 % of the spread and the spread's ~1 % of itself (measured off by 6e-4 m/s
     # and 0.19 %); the bounds are 5 of those.
-    np.testing.assert_allclose(a.mean(axis=0), settings.velocity, atol=0.05)
+    np.testing.assert_array_less(np.abs(a.mean(axis=0) - settings.velocity),
+                                 0.05 * np.asarray(settings.gust_std))     # per axis
     np.testing.assert_allclose(a.std(axis=0), settings.gust_std, rtol=0.05)
     # Gusts, not noise: white noise of that spread would change by sqrt(2) std between
     # samples; gusts below 0.5 Hz change by far less in 0.05 s.
