@@ -139,6 +139,12 @@ class SimulationSettings:
     tilt_margin_deg: float = 10.0
     # A cable slack (tension < 0) for longer than this has crashed, s.
     max_slack_s: float = 0.05
+    # Two taut cables closer than this have crossed and tangle: a crash, m.
+    cable_contact_m: float = 0.01
+    # A drone less than this high above its own taut cable's attachment point has the cable
+    # in its rotors: a crash, m. (Two drones' rotor discs overlapping, or a drone's rotors
+    # reaching the payload or another drone's cable, are crashes too: model/crash.py.)
+    cable_clearance_m: float = 0.1
 
 
 @dataclass
@@ -260,7 +266,8 @@ class Scenario:
         except ValueError as e:
             raise ScenarioError(str(e)) from None
         sim = self.simulation
-        for name in ("duration", "log_period", "max_slack_s"):
+        for name in ("duration", "log_period", "max_slack_s", "cable_contact_m",
+                     "cable_clearance_m"):
             if not getattr(sim, name) > 0:
                 raise ScenarioError(f"simulation.{name}: must be positive, got "
                                     f"{getattr(sim, name)!r}")

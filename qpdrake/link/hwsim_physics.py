@@ -84,7 +84,9 @@ class HwsimPhysics:
         # Resting on the floor is no crash; hitting it too fast is (as in simulation), and
         # a slack cable is physics here, not a crash.
         self.rules = CrashRules(params, self.layout, floor_z=self.floor_z,
-                                tilt_margin_deg=sim.tilt_margin_deg,
+                                tilt_margin_deg=sim.tilt_margin_deg, collisions=True,
+                                cable_contact_m=sim.cable_contact_m,
+                                cable_clearance_m=sim.cable_clearance_m,
                                 floor_depth=self.floor.crash_depth(sim.max_touchdown_speed))
         self.released_at = None         # wall time the physics started
         self.flight_t = 0.0

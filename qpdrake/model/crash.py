@@ -2,26 +2,152 @@
 hardware simulator (link.hwsim) and the plant's own SlackCableMonitor all judge by these.
 
 A flight has crashed when its state is non-finite, the payload or a quad is below the
-floor, a quad is tilted past its limit (plus a margin), or a cable has been slack
-(tension < 0, where the taut-cable model stops being valid) for longer than allowed.
+floor, a quad is tilted past its limit (plus a margin), a cable has been slack (tension
+< 0, where the taut-cable model stops being valid) for longer than allowed, or the
+mechanism has run into itself as real drones would (``geometry``):
+
+- two drones' rotor discs overlap (centres closer than the sum of their rotor radii);
+- a drone's rotors reach the payload's body (the box of its half extents);
+- a drone's rotors reach another drone's taut cable;
+- two taut cables touch (closer than ``cable_contact_m``): they have crossed and tangle;
+- a drone is less than ``cable_clearance_m`` above its own taut cable's attachment point:
+  the cable leaves it sideways or from above, into its rotors.
+
+Cables are straight only when taut; a slack one's shape is unknown (the model is massless),
+so the cable rules judge taut cables only.
 """
 
 import functools
+from math import sqrt
 
 import numpy as np
 
 from . import jit, kernel, poses
+from .kernel import rotation
 from .poses import FRAME_PER_BODY, measure
 
+# geometry's out entries, in order (the metrics' closest_approach_m keys).
+APPROACHES = ("drone_drone", "drone_payload", "drone_cable", "cable_cable",
+              "drone_above_attachment")
+GEOMETRY_SIZE = 2 * len(APPROACHES)        # + the pair or drone behind each
 
-def crash_screen(x, rho, length, n, frame, floor_limit, cos_max_tilt):
+
+def _segment_distance(p1, q1, p2, q2):
+    """Distance between segments p1-q1 and p2-q2 (3-vectors), m (the closest points'
+    parameters clamped to [0, 1], Ericson's Real-Time Collision Detection, 5.1.9)."""
+    d1x, d1y, d1z = q1[0] - p1[0], q1[1] - p1[1], q1[2] - p1[2]
+    d2x, d2y, d2z = q2[0] - p2[0], q2[1] - p2[1], q2[2] - p2[2]
+    rx, ry, rz = p1[0] - p2[0], p1[1] - p2[1], p1[2] - p2[2]
+    a = d1x * d1x + d1y * d1y + d1z * d1z
+    e = d2x * d2x + d2y * d2y + d2z * d2z
+    f = d2x * rx + d2y * ry + d2z * rz
+    c = d1x * rx + d1y * ry + d1z * rz
+    b = d1x * d2x + d1y * d2y + d1z * d2z
+    denom = a * e - b * b
+    s = 0.0
+    if denom > 1e-18 * a * e:
+        s = min(max((b * f - c * e) / denom, 0.0), 1.0)
+    t = (b * s + f) / e
+    if t < 0.0:
+        t = 0.0
+        s = min(max(-c / a, 0.0), 1.0)
+    elif t > 1.0:
+        t = 1.0
+        s = min(max((b - c) / a, 0.0), 1.0)
+    dx = rx + d1x * s - d2x * t
+    dy = ry + d1y * s - d2y * t
+    dz = rz + d1z * s - d2z * t
+    return sqrt(dx * dx + dy * dy + dz * dz)
+
+
+def _point_segment_distance(p, a, b):
+    """Distance from point p to the segment a-b (3-vectors), m."""
+    dx, dy, dz = b[0] - a[0], b[1] - a[1], b[2] - a[2]
+    px, py, pz = p[0] - a[0], p[1] - a[1], p[2] - a[2]
+    along = dx * dx + dy * dy + dz * dz
+    t = 0.0 if along <= 0.0 else min(max((px * dx + py * dy + pz * dz) / along, 0.0), 1.0)
+    ex, ey, ez = px - t * dx, py - t * dy, pz - t * dz
+    return sqrt(ex * ex + ey * ey + ez * ez)
+
+
+def geometry(x, rho, length, radius, extents, n, out):
+    """out (GEOMETRY_SIZE) = how close the mechanism in state x (StateLayout with quad
+    attitudes, either cable mode) comes to running into itself, m, in APPROACHES order:
+    the smallest gap between two drones' rotor discs, between a rotor disc and the
+    payload's box, between a rotor disc and another drone's taut cable, between two taut
+    cables (attached at distinct points), and the lowest height of a drone above its own
+    taut cable's attachment point (inf where there is no such pair); then who: the drones
+    of the first, the drone of the second, the drone and cable of the third, the cables of
+    the fourth, the drone of the fifth (i + n j for a pair; -1 for none). rho (3n), length
+    (n), radius (n, the rotor radii) and extents (3, the payload's half extents), m."""
+    iq0 = 3 + 3 * n
+    R = np.empty(9)
+    rotation(x, iq0, R)
+    attach = np.empty((n, 3))
+    quad = np.empty((n, 3))
+    taut = np.empty(n, dtype=np.bool_)
+    for i in range(n):
+        sx, sy, sz = x[3 + 3 * i], x[4 + 3 * i], x[5 + 3 * i]
+        norm = sqrt(sx * sx + sy * sy + sz * sz)
+        taut[i] = norm >= 1.0 - 1e-6
+        inv = 1.0 / max(norm, 1.0)
+        for a in range(3):
+            attach[i, a] = x[a] + R[3 * a] * rho[3 * i] + R[3 * a + 1] * rho[3 * i + 1] + \
+                R[3 * a + 2] * rho[3 * i + 2]
+            quad[i, a] = attach[i, a] - length[i] * x[3 + 3 * i + a] * inv
+    for k in range(GEOMETRY_SIZE):
+        out[k] = np.inf if k < len(APPROACHES) else -1.0
+    for i in range(n):
+        for j in range(i + 1, n):
+            dx, dy, dz = quad[i, 0] - quad[j, 0], quad[i, 1] - quad[j, 1], quad[i, 2] - quad[j, 2]
+            gap = sqrt(dx * dx + dy * dy + dz * dz) - radius[i] - radius[j]
+            if gap < out[0]:
+                out[0], out[5] = gap, i + n * j
+        # The payload's box, in its own frame: the distance from it to the drone's centre.
+        ox = 0.0
+        for a in range(3):
+            local = (R[a] * (quad[i, 0] - x[0]) + R[3 + a] * (quad[i, 1] - x[1])
+                     + R[6 + a] * (quad[i, 2] - x[2]))
+            excess = max(abs(local) - extents[a], 0.0)
+            ox += excess * excess
+        gap = sqrt(ox) - radius[i]
+        if gap < out[1]:
+            out[1], out[6] = gap, i
+        if taut[i]:
+            height = quad[i, 2] - attach[i, 2]
+            if height < out[4]:
+                out[4], out[9] = height, i
+        for j in range(n):
+            if j == i or not taut[j]:
+                continue
+            gap = _point_segment_distance(quad[i], quad[j], attach[j]) - radius[i]
+            if gap < out[2]:
+                out[2], out[7] = gap, i + n * j
+            if j > i and taut[i]:
+                ax, ay, az = attach[i, 0] - attach[j, 0], attach[i, 1] - attach[j, 1], \
+                    attach[i, 2] - attach[j, 2]
+                if ax * ax + ay * ay + az * az < 1e-18:
+                    continue         # cables meeting at one attachment point do so by design
+                gap = _segment_distance(quad[i], attach[i], quad[j], attach[j])
+                if gap < out[3]:
+                    out[3], out[8] = gap, i + n * j
+
+
+def crash_screen(x, rho, length, n, frame, floor_limit, cos_max_tilt, radius, extents,
+                 limits, near):
     """True when state x may break a rule CrashRules.check_state judges: a non-finite
     entry, a body below floor_limit (m, world z; -inf: no floor rule), a quad whose thrust
-    axis' vertical component is below cos_max_tilt[i] (-2: no tilt rule). The same
-    arithmetic as check_state's, as a scalar loop compiled once: a flight's every logged
-    step passes through it, and check_state only words the reason when it says True."""
+    axis' vertical component is below cos_max_tilt[i] (-2: no tilt rule), or a closest
+    approach (``geometry``, into ``near``) below its limit (limits: 5, m, APPROACHES
+    order; -inf: no such rule). The same arithmetic as check_state's, as a scalar loop
+    compiled once: a flight's every logged step passes through it, and check_state only
+    words the reason when it says True."""
     for k in range(x.shape[0]):
         if not (abs(x[k]) < np.inf):
+            return True
+    geometry(x, rho, length, radius, extents, n, near)
+    for k in range(len(limits)):
+        if near[k] < limits[k]:
             return True
     measure(x, rho, length, n, frame)
     for b in range(n + 1):
@@ -38,9 +164,18 @@ def crash_screen(x, rho, length, n, frame, floor_limit, cos_max_tilt):
 @functools.cache
 def _compiled_screen():
     """crash_screen compiled by numba (first call: compile, or load the disk cache)."""
-    return jit.compiled(crash_screen, (measure, poses.rotation),
+    return jit.compiled(crash_screen, (measure, poses.rotation, geometry, _segment_distance,
+                                       _point_segment_distance),
                         sources=(kernel.__file__, poses.__file__),
-                        signature=jit.signature("b1", "ro ro ro i8 rw f8 ro"))
+                        signature=jit.signature("b1", "ro ro ro i8 rw f8 ro ro ro ro rw"))
+
+
+@functools.cache
+def compiled_geometry():
+    """geometry compiled by numba (the metrics' closest approaches run it every frame)."""
+    return jit.compiled(geometry, (poses.rotation, _segment_distance, _point_segment_distance),
+                        sources=(kernel.__file__,),
+                        signature=jit.signature("void", "ro ro ro ro ro i8 rw"))
 
 
 class CrashRules:
@@ -49,11 +184,14 @@ class CrashRules:
     params: SystemParams; layout: the StateLayout of the states it is given.
     floor_z (m, world z) or None for no floor rule; tilt_margin_deg (deg past each quad's
     ``max_tilt_deg``) or None for no tilt rule; max_slack_s (s): how long a cable may stay
-    slack (0: not at all).
+    slack (0: not at all); cable_contact_m and cable_clearance_m (m, module docstring) or
+    None: without them, and with ``collisions`` False, the mechanism's running into itself
+    is not judged (a bare plant's slack monitor).
     """
 
     def __init__(self, params, layout, floor_z=None, tilt_margin_deg=None, max_slack_s=0.0,
-                 floor_depth=0.0):
+                 floor_depth=0.0, collisions=False, cable_contact_m=None,
+                 cable_clearance_m=None):
         self._p = params.arrays()
         self.layout = layout
         self.n = params.n
@@ -70,10 +208,28 @@ class CrashRules:
         self.max_slack_s = float(max_slack_s)
         self._slack_since = {}
         self._screen = _compiled_screen()
+        self._geometry = compiled_geometry()
+        off = -np.inf
+        # The closest approaches' limits (m, APPROACHES order); -inf: not judged.
+        self.limits = np.array([0.0, 0.0, 0.0,
+                                off if cable_contact_m is None else float(cable_contact_m),
+                                off if cable_clearance_m is None else float(cable_clearance_m)])
+        if not collisions:
+            self.limits[:3] = off
+        self._radius = np.ascontiguousarray([q.rotor_radius for q in params.quads], float)
+        self._extents = np.ascontiguousarray(params.payload.half_extents, float)
+        self._near = np.empty(GEOMETRY_SIZE)
         self._screen_args = (
             -np.inf if floor_z is None else float(floor_z) - self.floor_depth,
             np.full(self.n, -2.0) if self._cos_max_tilt is None else
-            np.ascontiguousarray(self._cos_max_tilt, float))
+            np.ascontiguousarray(self._cos_max_tilt, float), self._radius, self._extents,
+            self.limits, self._near)
+
+    def approaches(self, x):
+        """The closest approaches of state x (m, APPROACHES order, ``geometry``), a new array."""
+        self._geometry(np.ascontiguousarray(x, float), self._rho, self._l, self._radius,
+                       self._extents, self.n, self._near)
+        return self._near[:len(APPROACHES)].copy()
 
     def check_state(self, x):
         """Why the state vector ``x`` is a crash (a sentence), or None."""
@@ -102,6 +258,28 @@ class CrashRules:
             for i in np.flatnonzero(up < self._cos_max_tilt):
                 tilt = np.degrees(np.arccos(np.clip(up[i], -1.0, 1.0)))
                 return f"quad {i} tilted {tilt:.1f} deg, past its limit"
+        return self._collision(x)
+
+    def _collision(self, x):
+        """The first rule of the mechanism running into itself that x breaks, worded."""
+        near = self.approaches(x)
+        who = self._near[len(APPROACHES):].astype(int)
+        n = self.n
+        pair = lambda k: (who[k] % n, who[k] // n)        # noqa: E731
+        if near[0] < self.limits[0]:
+            i, j = pair(0)
+            return f"quads {i} and {j} collided: their rotor discs overlap by {-near[0]:.3f} m"
+        if near[1] < self.limits[1]:
+            return f"quad {who[1]}'s rotors hit the payload ({-near[1]:.3f} m into its box)"
+        if near[2] < self.limits[2]:
+            i, j = pair(2)
+            return f"quad {i}'s rotors hit cable {j} ({-near[2]:.3f} m into the rotor disc)"
+        if near[3] < self.limits[3]:
+            i, j = pair(3)
+            return f"cables {i} and {j} crossed ({near[3]:.4f} m apart)"
+        if near[4] < self.limits[4]:
+            return (f"quad {who[4]} only {near[4]:.3f} m above its own cable's attachment "
+                    f"point (less than {self.limits[4]:g} m): its cable is in its rotors")
         return None
 
     def slack(self, t, tension):

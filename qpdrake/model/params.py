@@ -65,6 +65,9 @@ class PayloadParams:
     attachment_points: list[list[float]] = field(default_factory=list)
     # Air drag on the payload (presets give the paper's strip and plate theirs).
     drag: AirDrag = field(default_factory=AirDrag)
+    # Half the size of a box about the centre of mass, along the body axes, that holds the
+    # payload's body, m (zeros: a point); the crash rules keep the drones' rotors out of it.
+    half_extents: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
 
 
 @dataclass
@@ -106,6 +109,9 @@ class QuadParams:
     attitude_pid: AttitudePidGains = field(default_factory=AttitudePidGains)
     # Air drag on the quad's airframe and rotors (presets.plutox_quad gives an estimate).
     drag: AirDrag = field(default_factory=AirDrag)
+    # How far the rotors reach from the centre of mass (the rotor discs' outer edge), m:
+    # the crash rules keep other drones, cables and the payload outside it.
+    rotor_radius: float = 0.09
 
 
 @dataclass
@@ -239,6 +245,9 @@ def _validate_system(p):
                 raise ParameterError(f"payload.attachment_points[{i}]: duplicates "
                                      f"attachment_points[{j}] ({rho[i].tolist()})")
     _validate_drag(p.payload.drag, "payload.drag")
+    extents = _matrix(p.payload.half_extents, (3,), "payload.half_extents")
+    if np.any(extents < 0):
+        raise ParameterError(f"payload.half_extents: must be >= 0 m, got {extents.tolist()}")
     n = len(pts)
     if len(p.quads) != n:
         raise ParameterError(f"quads: {len(p.quads)} given but payload.attachment_points "
@@ -253,6 +262,7 @@ def _validate_system(p):
         mm = _matrix(q.max_moment, (3,), f"quads[{i}].max_moment")
         if np.any(mm <= 0):
             raise ParameterError(f"quads[{i}].max_moment: must be positive, got {mm.tolist()}")
+        _positive(q.rotor_radius, f"quads[{i}].rotor_radius")
         tilt = _positive(q.max_tilt_deg, f"quads[{i}].max_tilt_deg")
         if tilt >= 90:
             raise ParameterError(f"quads[{i}].max_tilt_deg: must be below 90, got {tilt}")

@@ -88,6 +88,7 @@ def mdf_strip_payload(mass=0.024, length=0.60, width=0.015, thickness=0.003):
         inertia=_box_inertia(mass, length, width, thickness),
         attachment_points=[[half, 0.0, 0.0], [-half, 0.0, 0.0]],
         drag=strip_drag(length, width, thickness),
+        half_extents=[half, 0.5 * width, 0.5 * thickness],
     )
 
 
@@ -114,6 +115,9 @@ def regular_polygon_payload(n, mass, side, thickness=0.003, name=None):
         inertia=np.diag([jxy, jxy, jz + 0.0]).tolist(),
         attachment_points=np.round(corners, 15).tolist(),
         drag=plate_drag(area, thickness, n * side),
+        # The box about the plate's corners (its centre is the centre of mass).
+        half_extents=[float(np.abs(corners[:, 0]).max()), float(np.abs(corners[:, 1]).max()),
+                      0.5 * thickness],
     )
 
 
@@ -126,7 +130,8 @@ def box_payload(mass, size, attachment_points, name="box"):
     """A solid box of the given size (lx, ly, lz, m) with chosen attachment points (body frame)."""
     lx, ly, lz = size
     return PayloadParams(name=name, mass=mass, inertia=_box_inertia(mass, lx, ly, lz),
-                         attachment_points=[list(map(float, p)) for p in attachment_points])
+                         attachment_points=[list(map(float, p)) for p in attachment_points],
+                         half_extents=[0.5 * lx, 0.5 * ly, 0.5 * lz])
 
 
 def point_payload(mass, inertia, attachment_points, name="payload"):
@@ -163,6 +168,8 @@ def plutox_quad():
       - max moment: arm 0.046 m x the thrust of two motors for roll/pitch,
         yaw from rotor drag at about 1/5 of that;
       - max tilt: the firmware's 20 deg maximum-inclination setting;
+      - rotor radius: the 13 cm frame's half diagonal (0.065 m) plus a propeller radius
+        of about 0.025 m, 0.09 m (an estimate; measure a lab's own);
       - attitude PID: placed at 25 rad/s (roll, pitch) and 8 rad/s (yaw), damping
         0.8 (attitude_pid_for_bandwidth), since the firmware's own gains are in
         firmware units that no public source maps to N m/rad;
@@ -182,6 +189,7 @@ def plutox_quad():
         max_thrust=0.95,
         max_moment=[0.011, 0.011, 0.0022],
         max_tilt_deg=20.0,
+        rotor_radius=0.09,
         attitude_pid=attitude_pid_for_bandwidth(inertia),
         drag=AirDrag(linear=[0.012, 0.012, 0.0133],
                      quadratic=[0.5 * AIR_DENSITY * CD_END * 0.13 * 0.03] * 2

@@ -8,7 +8,7 @@ import numpy as np
 
 from ..control.envelope import LIMITS
 from ..control.phases import FLIGHT, PHASE_NAMES
-from ..model import dynamics
+from ..model import crash, dynamics
 from ..model.switches import JERK_FIELDS
 from ..design.controllability import collinear_spin_axis
 
@@ -79,10 +79,31 @@ def flight_metrics(layout, params, logs, info, floor_z=0.0):
         payload_error_note=None if axis is None else (
             f"the payload's spin about its axis {np.round(axis, 6).tolist()} is "
             "uncontrollable (collinear attachment points) and excluded: Psi_R0 = 1 - a . R0 a"),
+        **approach_metrics(params, X),
         **cable_metrics(t, modes, logs.get("cable_jerks")),
         **envelope_metrics(logs.get("envelope")),
         **ground,
     )
+
+
+def approach_metrics(params, X):
+    """closest_approach_m: {rule: the closest the flight came to it, m} over the states X,
+    for each rule of the mechanism running into itself (model.crash.APPROACHES: rotor discs
+    apart, rotors from the payload, rotors from another drone's taut cable, taut cables
+    apart, a drone's height above its own taut cable's attachment); None where the flight
+    never had such a pair."""
+    geometry = crash.compiled_geometry()
+    p = params.arrays()
+    args = (np.ascontiguousarray(p["rho"], float).ravel(), np.ascontiguousarray(p["l"], float),
+            np.ascontiguousarray([q.rotor_radius for q in params.quads], float),
+            np.ascontiguousarray(params.payload.half_extents, float), params.n)
+    out = np.empty(crash.GEOMETRY_SIZE)
+    near = np.full(len(crash.APPROACHES), np.inf)
+    for x in X:
+        geometry(np.ascontiguousarray(x, float), *args, out)
+        np.minimum(near, out[:len(near)], out=near)
+    return dict(closest_approach_m={name: float(v) if np.isfinite(v) else None
+                                    for name, v in zip(crash.APPROACHES, near)})
 
 
 def envelope_metrics(log):

@@ -39,7 +39,9 @@ class CrashMonitor:
         contact = settings.floor_contact
         self.rules = CrashRules(flight.params, flight.layout, floor_z=settings.floor_z,
                                 tilt_margin_deg=settings.tilt_margin_deg,
-                                max_slack_s=settings.max_slack_s,
+                                max_slack_s=settings.max_slack_s, collisions=True,
+                                cable_contact_m=settings.cable_contact_m,
+                                cable_clearance_m=settings.cable_clearance_m,
                                 # Real drones rest on a real floor, whatever the scenario's
                                 # simulated contact says.
                                 floor_depth=contact.crash_depth(settings.max_touchdown_speed)
