@@ -27,6 +27,7 @@ from .model.truth import TruthSettings
 from .model.yaml_files import check_fields
 from .model.hover import HoverInfeasibleError, hover_equilibrium
 from .pilot.human_input import Waypoint, waypoint_trajectory
+from .pilot.random_sticks import RandomSticks
 from .link.mavwire import LinkConfigError
 from .link.settings import HardwareSettings, HwsimSettings, LinkRates
 from .sim.mocap import MocapSettings
@@ -90,14 +91,18 @@ class SystemSpec:
 
 @dataclass
 class PilotInput:
-    """Who flies the leader: the pilot model through waypoints, or a recorded flight."""
+    """Who flies the leader: the pilot model through waypoints, a recorded flight, or a
+    pilot slamming the sticks at random."""
 
-    # "pilot_model" (PD through `waypoints`, see `leader`) or "recorded" (`recorded_file`).
+    # "pilot_model" (PD through `waypoints`, see `leader`), "recorded" (`recorded_file`) or
+    # "random_sticks" (`random_sticks`: the envelope's adversary, pilot/random_sticks.py).
     kind: str = "pilot_model"
     # Payload targets and switch times for the pilot model; empty holds `target`.
     waypoints: list[Waypoint] = field(default_factory=list)
     # CSV of stick samples (human_input.py), relative to the scenario file's folder.
     recorded_file: str = ""
+    # The random pilot's seed, duration and holds (kind random_sticks).
+    random_sticks: RandomSticks = field(default_factory=RandomSticks)
 
 
 ENGINES = ("compiled", "drake")
@@ -252,9 +257,13 @@ class Scenario:
             raise ScenarioError(f"target: expected 3 numbers (m), got {self.target!r}")
         if self.vehicles not in ("sim", "hardware"):
             raise ScenarioError(f"vehicles: expected 'sim' or 'hardware', got {self.vehicles!r}")
-        if self.pilot.kind not in ("pilot_model", "recorded"):
-            raise ScenarioError("pilot.kind: expected 'pilot_model' or 'recorded', got "
-                                f"{self.pilot.kind!r}")
+        if self.pilot.kind not in ("pilot_model", "recorded", "random_sticks"):
+            raise ScenarioError("pilot.kind: expected 'pilot_model', 'recorded' or "
+                                f"'random_sticks', got {self.pilot.kind!r}")
+        try:
+            self.pilot.random_sticks.check()
+        except ValueError as e:
+            raise ScenarioError(str(e)) from None
         if self.pilot.kind == "recorded":
             if not self.pilot.recorded_file:
                 raise ScenarioError("pilot.recorded_file: needed when pilot.kind is 'recorded'")

@@ -17,6 +17,7 @@ from pydrake.systems.primitives import PassThrough, TrajectorySource
 from pydrake.trajectories import PiecewisePolynomial
 
 from ..control.leader import make_leader_pilot
+from ..model.hover import hover_equilibrium
 from ..model.state import StateLayout
 
 RECORDED_COLUMNS = ("t", "roll", "pitch", "yaw", "thrust")
@@ -115,17 +116,18 @@ def recorded_trajectory(path):
 
 
 class ClockedTarget(LeafSystem):
-    """The pilot model's waypoint target (3, m) on the flight's pilot clock rather than the
-    simulation's time: with take-off (control.phases) the waypoints count from the moment
-    PAC/CAC engage, however long the take-off took.
+    """A trajectory on the flight's pilot clock rather than the simulation's time: with
+    take-off (control.phases) the pilot model's waypoints (and a random pilot's sticks)
+    count from the moment PAC/CAC engage, however long the take-off took.
 
-    Input ``pilot_clock`` (1, s); output ``target`` (3, m, world)."""
+    Input ``pilot_clock`` (1, s); output ``name`` (the trajectory's rows; ``target``, 3, m,
+    world, for the waypoints)."""
 
-    def __init__(self, trajectory):
+    def __init__(self, trajectory, name="target"):
         super().__init__()
         self.trajectory = trajectory
         self._clock = self.DeclareVectorInputPort("pilot_clock", 1)
-        self.DeclareVectorOutputPort("target", 3, self._calc,
+        self.DeclareVectorOutputPort(name, trajectory.rows(), self._calc,
                                      prerequisites_of_calc={self._clock.ticket()})
 
     def _calc(self, context, output):
@@ -135,7 +137,10 @@ class ClockedTarget(LeafSystem):
 
 def pilot_land_time(scenario):
     """Pilot-clock time (s) the timeline lands at: ``phases.land_after_s`` after the pilot
-    model's last waypoint; None for a recorded pilot (its own sticks decide)."""
+    model's last waypoint or the random pilot's last hold; None for a recorded pilot (its
+    own sticks decide)."""
+    if scenario.pilot.kind == "random_sticks":
+        return scenario.pilot.random_sticks.duration_s + scenario.phases.land_after_s
     if scenario.pilot.kind != "pilot_model":
         return None
     last = scenario.pilot.waypoints[-1].time if scenario.pilot.waypoints else 0.0
@@ -153,7 +158,18 @@ def make_human_input(scenario, params):
     """
     builder = DiagramBuilder()
     size = StateLayout(params.n, quad_attitudes=True).size
-    if scenario.pilot.kind == "recorded":
+    if scenario.pilot.kind == "random_sticks":
+        hover = float(hover_equilibrium(params, check_thrust_limits=False).thrusts[0])
+        path = scenario.pilot.random_sticks.trajectory(hover)
+        if scenario.phases.enabled:
+            sticks = builder.AddNamedSystem("random_sticks", ClockedTarget(path, "commands"))
+            builder.ExportInput(sticks.get_input_port(), "pilot_clock")
+        else:
+            sticks = builder.AddNamedSystem("random_sticks", TrajectorySource(path))
+        sink = builder.AddNamedSystem("measured_state", PassThrough(size))
+        builder.ExportInput(sink.get_input_port(), "measured_state")
+        builder.ExportOutput(sticks.get_output_port(), "commands")
+    elif scenario.pilot.kind == "recorded":
         sticks = builder.AddNamedSystem(
             "recorded_input", TrajectorySource(recorded_trajectory(scenario.pilot.recorded_file)))
         # A recording ignores the vehicles; the port is kept so the wiring never changes.

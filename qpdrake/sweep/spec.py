@@ -9,6 +9,7 @@
         truth.cable_length_scale: {normal: [1.0, 0.05]}
         mocap.latency_frames: {choice: [0, 1, 2, 3]}
         leader.natural_frequency: {grid: [[1, 1, 1.5], [2, 2, 3]]}
+        pilot.random_sticks.seed: {integers: [0, 999999]}     # a whole number, inclusive
 
 A parameter's key is a scenario field path (dots between names); its value is set on top
 of the scenario (and its --scenario_text) for each sample. Grid parameters combine as a
@@ -25,7 +26,7 @@ from pydrake.common.yaml import yaml_dump, yaml_load
 
 from .roa import RegionSettings
 
-KINDS = ("uniform", "normal", "choice", "grid")
+KINDS = ("uniform", "normal", "choice", "grid", "integers")
 
 
 class SweepError(ValueError):
@@ -38,7 +39,8 @@ class Parameter:
 
     path: str          # scenario field path, e.g. "truth.payload_mass_scale"
     kind: str          # one of KINDS
-    values: list       # [lo, hi] (uniform), [mean, std] (normal), the options (choice, grid)
+    values: list       # [lo, hi] (uniform, and integers: whole numbers, both inclusive),
+                       # [mean, std] (normal), the options (choice, grid)
 
 
 @dataclass
@@ -78,6 +80,8 @@ class SweepSpec:
                 v = float(rng.uniform(p.values[0], p.values[1]))
             elif p.kind == "normal":
                 v = float(rng.normal(p.values[0], p.values[1]))
+            elif p.kind == "integers":
+                v = int(rng.integers(p.values[0], p.values[1] + 1))
             else:
                 v = p.values[int(rng.integers(len(p.values)))]
             out[p.path] = v
@@ -137,8 +141,8 @@ def _parameter(where, path, spec):
         raise SweepError(f"{where}: {path!r} is not a scenario field path (names joined by dots)")
     if not isinstance(spec, dict) or len(spec) != 1 or next(iter(spec)) not in KINDS:
         raise SweepError(f"{where}.{path}: expected one of {{uniform: [lo, hi]}}, "
-                         f"{{normal: [mean, std]}}, {{choice: [...]}}, {{grid: [...]}}; got "
-                         f"{spec!r}")
+                         f"{{normal: [mean, std]}}, {{choice: [...]}}, {{grid: [...]}}, "
+                         f"{{integers: [lo, hi]}}; got {spec!r}")
     kind, values = next(iter(spec.items()))
     here = f"{where}.{path}.{kind}"
     if not isinstance(values, list) or not values:
@@ -152,6 +156,10 @@ def _parameter(where, path, spec):
         if kind == "normal" and not values[1] > 0:
             raise SweepError(f"{here}: the standard deviation must be positive, got {values[1]!r}")
         values = [float(v) for v in values]
+    if kind == "integers":
+        if len(values) != 2 or not all(isinstance(v, int) and not isinstance(v, bool)
+                                       for v in values) or not values[0] <= values[1]:
+            raise SweepError(f"{here}: expected two whole numbers lo <= hi, got {values!r}")
     return Parameter(path=path, kind=kind, values=values)
 
 
