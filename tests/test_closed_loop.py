@@ -83,13 +83,13 @@ def test_design_model_gains_alone_destabilise_the_attitude_loop():
 def _nonlinear_vs_linear(eps, duration=3.0):
     import scipy.linalg
     from pydrake.systems.analysis import ResetIntegratorFromFlags, Simulator
-    from qpdrake.design.full_loop import _full_tangent
+    from qpdrake.design.full_loop import full_tangent
     scenario = load_scenario(DEFAULT_SCENARIO_FILE, "two_quad_rod")
     params = scenario.system.build()
     gains, _ = resolve_gains(scenario, params)
     loop = build_closed_loop(scenario, params, gains)
     A, _ = linearize_closed_loop(loop, scenario.target)
-    T, S = _full_tangent(loop.diagram, loop.plant)
+    T, S = full_tangent(loop.diagram, loop.plant)
     simulator = Simulator(loop.diagram)
     context = simulator.get_mutable_context()
     plant = loop.plant

@@ -160,7 +160,8 @@ def test_the_closest_approaches_agree_with_a_sampled_geometry():
 def test_a_flight_that_collides_is_a_crash_and_hwsim_judges_alike():
     """The triangle's quads, 0.6 m apart at hover, come within 0.54 m of each other in its
     square: with rotors reaching 0.275 m instead of 0.09 that is a collision, which the
-    flight's crash monitor reports; hwsim's physics judges by the same rules."""
+    flight's crash monitor reports (the envelope off: on, its spacing limit prevents it);
+    hwsim's physics judges by the same rules."""
     import dataclasses
     from qpdrake.design.analysis import resolve_gains
     from qpdrake.flight import fly
@@ -172,7 +173,13 @@ def test_a_flight_that_collides_is_a_crash_and_hwsim_judges_alike():
     for q in params.quads:
         q.rotor_radius = 0.275
     big = dataclasses.replace(scenario, system=SystemSpec(preset="custom", custom=params))
-    info = fly(big, gains=gains, progress=False)[2]
+    # With the envelope on, its spacing limit keeps the quads apart and the square flies.
+    _, logs, info = fly(big, gains=gains, progress=False)
+    assert not info["crashed"], info["crash_reason"]
+    from qpdrake.control.envelope import LIMITS
+    assert logs["envelope"][1][:, LIMITS.index("spacing")].any()
+    off = dataclasses.replace(big, envelope=dataclasses.replace(big.envelope, enabled=False))
+    info = fly(off, gains=gains, progress=False)[2]
     assert info["crashed"] and "collided: their rotor discs overlap" in info["crash_reason"]
     assert info["crash_time_s"] > 1.0, info                   # not at the hover start
     hwsim = HwsimPhysics(big, params)

@@ -208,10 +208,15 @@ def test_deadman_release_and_device_loss_descend_gently(vpad, tmp_path, lost):
     vz = x[:, np.flatnonzero(log["state_names"] == "v0.z")[0]]
     late = (t > 4.0) & (t < 5.0)
     assert np.all(np.abs(vz[late] + 0.2) < 0.05), vz[late]        # sinking at 0.2 m/s
-    after = cmd_t > 5.05
+    # From about 5.4 s (the payload near 0.45 m) the envelope's floor limit takes over and
+    # stops the sink above its clearance (docs/envelope.md).
+    after = (cmd_t > 5.05) & (cmd_t < 5.35)
     if lost:
         assert len(whats) == 2                                   # stays released
-        assert np.all(cmd[after, 0] == 0.0) and np.all(vz[t > 6.0] < -0.1)
+        assert np.all(cmd[after, 0] == 0.0) and np.all(vz[(t > 5.0) & (t < 5.35)] < -0.1)
+        assert metrics["envelope_active_s"]["floor"] > 0.0
+        floor = scenario.envelope.floor_clearance_m + scenario.simulation.floor_z
+        assert x[:, 2].min() > floor                             # held above the clearance
     else:
         # Sticks back: the leader banks right as the stick says (hands-off throttle holds
         # hover thrust, so the sink the release gave is the person's to stop).

@@ -208,7 +208,9 @@ def test_rod_hovers_ten_minutes_after_its_square_spinning(drag_scale):
 
 def test_plain_errors_lose_the_spinning_rod():
     """The same ten minutes on the paper's plain errors, in a vacuum: once the spin has
-    turned the rod far enough, it reaches the follower and the loop diverges (the issue's
-    crash, 'cable slack')."""
+    turned the rod far enough, it reaches the follower and the loop diverges: the issue's
+    crash was 'cable slack'; the crash rules (model/crash.py) now end it a moment before,
+    when the diverging follower comes down onto its own cable's attachment."""
     (flight, logs, info), _ = _square_then_spinning_hover("plain", 0.0, 568.0)
-    assert info["crashed"] and "slack" in info["crash_reason"], info
+    reason = info["crash_reason"] or ""
+    assert info["crashed"] and ("slack" in reason or "its cable is in its rotors" in reason), info

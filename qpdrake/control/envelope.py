@@ -1,44 +1,62 @@
-"""Envelope protection: limits on what the person (or the pilot model) may ask of the leader.
+"""Envelope protection: the limits on what the person (or the pilot model) may ask of the
+leader hold for every pilot input, by construction.
 
 The leader's command [roll_d, pitch_d, yaw_d (rad), thrust_d (N)] passes through
-``Envelope`` on its way to the drones, whoever made it (gamepad, keyboard, pilot model,
-a recorded flight). Inside the envelope it passes untouched, bit for bit; outside, it is
-limited continuously, so a person pushing against a limit feels it fade rather than hit a
-wall (docs/envelope.md gives the limits and the analysis behind them):
+``Envelope`` on its way to the drones, whoever made it (gamepad, keyboard, pilot model, a
+recorded flight). It is a predictive safety filter (a reference governor with a braking
+backup, docs/envelope.md): every frame it asks the closed loop's linear model
+(design/envelope_model.py) "if this command were sent for one frame and the leader then
+braked, would every limit hold over the horizon?", and sends
 
-- lean: the thrust axis's tilt asked, at most ``max_lean_deg`` and at most the lean of
-  ``max_accel_mps2`` (atan(a / g)); the lean vector is scaled, its direction kept;
-- lean rate: at most ``max_lean_rate_deg_s`` between two commands (a stick slammed from
-  one side to the other is spread over a few frames);
-- speed: above ``fade_from`` of ``max_speed_mps`` (the horizontal speed of the whole
-  mechanism's centre of mass, from the measured state: the payload's own speed swings with
-  its cables, and feeding that swing back to the leader would excite it) the part of the
-  lean that would speed it up fades, to nothing at the limit; beyond it the envelope leans
-  back, asking ``brake_rate`` times the excess as a deceleration;
-- climb and sink: the same on the vertical thrust, against ``max_climb_mps`` and
-  ``max_sink_mps``.
+    v = brake + kappa (pilot - brake),    kappa in [0, 1] the largest for which they do.
 
-The output is fed through (the command of this frame, limited against the last one sent,
-kept in discrete state), so protection adds no delay.
+kappa = 1 (the command inside the safe set) sends the pilot's own floats, bit for bit.
+kappa = 0, the braking command itself, always passes on the model: last frame's check
+covered sending the command then and braking from now. The limits:
+
+- lean: the tilt asked, at most ``max_lean_deg`` and the lean of ``max_accel_mps2``
+  (atan(a / g)); the lean vector is scaled, its direction kept;
+- lean rate: at most ``max_lean_rate_deg_s`` between two commands;
+- yaw rate: the leader's heading asked turns at most ``max_yaw_rate_deg_s`` (the model
+  takes the leader's heading as given: a leader turning at the gamepad's 60 deg/s leans
+  its push round with it and spun the triangle to 48 deg/s where the model said 31);
+- speed: the horizontal speed of the whole mechanism's centre of mass at most
+  ``max_speed_mps`` (a 16-gon inside the circle);
+- climb and sink: its vertical speed within ``max_climb_mps`` and ``max_sink_mps``;
+- floor: the payload's centre and its attachment points at least ``floor_clearance_m``
+  above the floor (or, below that, never lower than they are);
+- geofence: the payload and every quad inside ``geofence_x_m``, ``geofence_y_m`` and
+  under ``ceiling_m`` (the lab's volume);
+- spacing: every two quads at least ``spacing_margin_m`` more apart than their rotor
+  discs reach, measured along the line between them now (never more than their
+  distance): braking hard, a follower swings on towards the leader;
+- payload rate: the payload's angular velocity at most ``max_payload_rate_deg_s`` about
+  each of its axes it can turn (or, beyond that, never faster than braking from now would
+  turn it). This one keeps the
+  flight where the linear model the others are predicted on holds
+  (design/envelope_model.py says what broke without it).
+
+The speeds are those of the centre of mass: the payload's own velocity swings with its
+cables, and feeding that swing back to the leader excites it.
 """
+
 
 import functools
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
 
 from ..model import jit
-from ..model.hover import hover_equilibrium
 from ..model.state import StateLayout
+from .envelope_filter import (_LEAN, G, LIMITS, NO_FLOOR, _compiled_protect, _model_args,
+                              out_size, pack_limits)
 from .phases import FLIGHT
 
-# Which limit acted on a command (the ``active`` output's entries).
-LIMITS = ("lean", "lean_rate", "speed", "climb")
-# The gravity the limits are stated in (a lean of atan(a / G) gives an acceleration a), m/s^2.
-G = 9.81
+__all__ = ["LIMITS", "EnvelopeSettings", "EnvelopeModel", "Envelope", "com_velocity"]
+
 
 
 @dataclass
@@ -52,30 +70,67 @@ class EnvelopeSettings:
     max_lean_deg: float = 8.0
     # Fastest change of the lean asked between commands, deg/s.
     max_lean_rate_deg_s: float = 300.0
+    # Fastest turn of the leader's heading asked, deg/s.
+    max_yaw_rate_deg_s: float = 20.0
     # Largest horizontal acceleration asked, m/s^2 (caps the lean at atan(a / g)).
     max_accel_mps2: float = 1.5
-    # Largest horizontal speed of the payload, m/s.
+    # Largest horizontal speed of the mechanism's centre of mass, m/s.
     max_speed_mps: float = 1.2
-    # Largest climb and sink rates of the payload, m/s.
+    # Largest climb and sink rates of the mechanism's centre of mass, m/s.
     max_climb_mps: float = 0.6
     max_sink_mps: float = 0.6
-    # Where the fading starts, as a fraction of each speed limit, in (0, 1).
-    fade_from: float = 0.8
-    # Beyond a speed limit, the deceleration asked per m/s of excess, 1/s.
-    brake_rate: float = 2.0
+    # How high above the floor (simulation.floor_z) the payload's centre and attachment
+    # points stay, m.
+    floor_clearance_m: float = 0.2
+    # The lab's volume the payload and every quad stay in: x and y ranges (m, world) and
+    # the ceiling (m).
+    geofence_x_m: list[float] = field(default_factory=lambda: [-4.0, 4.0])
+    geofence_y_m: list[float] = field(default_factory=lambda: [-4.0, 4.0])
+    ceiling_m: float = 3.0
+    # How much farther apart than their rotor discs reach every two quads stay, m.
+    spacing_margin_m: float = 0.05
+    # Fastest the payload may turn about each of its own axes, deg/s (where the linear
+    # prediction holds; docs/envelope.md).
+    max_payload_rate_deg_s: float = 45.0
+    # The braking backup leans the leader back by brake_rate x its own speed / g, 1/s (at the
+    # speed limit that is 8.4 deg, inside the lean limit; design/envelope_model.py).
+    brake_rate: float = 1.2
+    # How far ahead the check looks, s (braking from the speed limit takes 3 to 3.5 s to
+    # take out 95 % of it).
+    horizon_s: float = 4.0
+    # The speeds the prediction plans for are this fraction below the limits above: the
+    # linear model errs at the envelope's edge (the rod at full stick overshot the plan by
+    # 11 % with none, docs/envelope.md).
+    model_margin: float = 0.15
+    # The positions the prediction plans for (floor, geofence, ceiling) stay this much
+    # inside the limits above, m: the linear model's error in where the payload and the
+    # quads go, measured over the any_pilot sweep (docs/envelope.md).
+    model_margin_m: float = 0.15
 
     def check(self, where="envelope"):
         """Raise ValueError naming the field when a value is out of range; returns self."""
-        for name in ("max_lean_deg", "max_lean_rate_deg_s", "max_accel_mps2", "max_speed_mps",
-                     "max_climb_mps", "max_sink_mps", "brake_rate"):
+        for name in ("max_lean_deg", "max_lean_rate_deg_s", "max_yaw_rate_deg_s",
+                     "max_accel_mps2", "max_speed_mps",
+                     "max_climb_mps", "max_sink_mps", "brake_rate", "horizon_s",
+                     "floor_clearance_m", "ceiling_m", "spacing_margin_m",
+                     "max_payload_rate_deg_s"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ValueError(f"{where}.{name}: must be a positive number, got {v!r}")
         if not 0 < self.max_lean_deg < 45:
             raise ValueError(f"{where}.max_lean_deg: must be in (0, 45) deg, got "
                              f"{self.max_lean_deg!r}")
-        if not 0 < self.fade_from < 1:
-            raise ValueError(f"{where}.fade_from: must be in (0, 1), got {self.fade_from!r}")
+        if not (isinstance(self.model_margin_m, (int, float))
+                and 0 <= self.model_margin_m < 1.0):
+            raise ValueError(f"{where}.model_margin_m: must be in [0, 1) m, got "
+                             f"{self.model_margin_m!r}")
+        if not 0 <= self.model_margin < 0.5:
+            raise ValueError(f"{where}.model_margin: must be in [0, 0.5), got "
+                             f"{self.model_margin!r}")
+        for name in ("geofence_x_m", "geofence_y_m"):
+            v = getattr(self, name)
+            if not (len(v) == 2 and all(math.isfinite(float(a)) for a in v) and v[0] < v[1]):
+                raise ValueError(f"{where}.{name}: expected [lowest, highest] in m, got {v!r}")
         return self
 
     def lean_limit(self, g=G):
@@ -83,101 +138,29 @@ class EnvelopeSettings:
         return min(math.radians(self.max_lean_deg), math.atan(self.max_accel_mps2 / g))
 
 
-def _fade(speed, limit, fade_from):
-    """1 below fade_from x limit, falling linearly to 0 at the limit, 0 beyond."""
-    start = fade_from * limit
-    if speed <= start:
-        return 1.0
-    return max(0.0, (limit - speed) / (limit - start))
+@dataclass
+class EnvelopeModel:
+    """The closed loop's answer to the leader's command, as the envelope reads it
+    (design.envelope_model makes it; every array there is documented)."""
+
+    period: float            # the command period it was sampled at, s
+    frames: np.ndarray       # (K,) the predicted frame numbers
+    x_hover: np.ndarray      # the plant state it was linearized at (plant layout)
+    S: np.ndarray            # (nz, plant size): plant state deviation -> reduced state
+    C: np.ndarray            # (m, nz): reduced state -> outputs (deviation)
+    P: np.ndarray            # (K, m, nz): outputs after each predicted frame, per state
+    Q: np.ndarray            # (K, m, 3): ... per first command's deviation from braking
+    y_hover: np.ndarray      # (m,) the outputs at hover
+    brake: np.ndarray        # (3, nz): the braking command's deviation, per state
+    pairs: np.ndarray        # (p, 2): every two quads (i, j)
+    apart: np.ndarray        # (p, 3): the unit vector from quad j to quad i at hover
+    reach: np.ndarray        # (p,): how far their rotor discs reach together, m
+    hover_thrust: float      # the leader's hover thrust, N
+    n: int                   # quads
+    braking_radius: float    # spectral radius of the loop braking, per frame (< 1)
+    rate_axes: np.ndarray    # (3,) 1 for each payload body axis the leader's command turns
 
 
-# limit_kernel's limits vector: envelope_limits(settings, dt) packs it.
-_SPEED, _FADE, _BRAKE, _LEAN, _LEAN_STEP, _CLIMB, _SINK = range(7)
-
-
-def envelope_limits(settings, dt, g=G):
-    """The settings as limit_kernel reads them: [max speed (m/s), fade_from, brake_rate
-    (1/s), lean allowed (rad), lean step allowed per command (rad), max climb, max sink
-    (m/s)]; dt (s) the command period."""
-    return np.array([settings.max_speed_mps, settings.fade_from, settings.brake_rate,
-                     settings.lean_limit(g), math.radians(settings.max_lean_rate_deg_s) * dt,
-                     settings.max_climb_mps, settings.max_sink_mps])
-
-
-def limit_command(cmd, previous, v, settings, hover_thrust, dt, g=G):
-    """(limited [roll, pitch, yaw, thrust], which LIMITS acted (4 floats, 0 or 1)) for the
-    leader's command ``cmd`` given the last command sent ``previous`` (None: none yet) and
-    the mechanism's centre-of-mass velocity v (m/s, world); hover_thrust (N) the leader's,
-    dt (s) the command period. A command inside every limit comes back as the same floats.
-    limit_kernel in plain Python: the Envelope runs the same source compiled."""
-    out = np.empty(8)
-    limit_kernel(np.asarray(cmd, float), np.zeros(4) if previous is None else
-                 np.asarray(previous, float), previous is not None, np.asarray(v, float),
-                 envelope_limits(settings, dt, g), float(hover_thrust), g, out)
-    return tuple(float(c) for c in out[:4]), [float(a) for a in out[4:]]
-
-
-def limit_kernel(cmd, previous, has_previous, v, lim, hover_thrust, g, out):
-    """out[0:4] = the command ``cmd`` limited (limit_command), out[4:8] = which LIMITS acted;
-    lim from envelope_limits. A scalar loop, compiled for the Envelope (it runs every frame)."""
-    roll, pitch, yaw, thrust = cmd[0], cmd[1], cmd[2], cmd[3]
-    a_lean, a_rate, a_speed, a_climb = 0.0, 0.0, 0.0, 0.0
-    new_roll, new_pitch, new_thrust = roll, pitch, thrust
-    # Speed: the horizontal acceleration asked, in the command's yaw frame, is about
-    # g (pitch, -roll); its part along the payload's motion fades near the limit.
-    c, s = math.cos(yaw), math.sin(yaw)
-    vx, vy = c * v[0] + s * v[1], -s * v[0] + c * v[1]
-    speed = math.hypot(vx, vy)
-    limit, fade_from = lim[_SPEED], lim[_FADE]
-    if speed > fade_from * limit:
-        ux, uy = vx / speed, vy / speed
-        ax, ay = g * pitch, -g * roll
-        along = ax * ux + ay * uy
-        target = along * _fade(speed, limit, fade_from) if along > 0 else along
-        if speed > limit:
-            target -= lim[_BRAKE] * (speed - limit)
-        if target != along:
-            ax, ay = ax + (target - along) * ux, ay + (target - along) * uy
-            new_roll, new_pitch = -ay / g, ax / g
-            a_speed = 1.0
-    # Lean: scaled, direction kept.
-    lean = math.hypot(new_roll, new_pitch)
-    most = lim[_LEAN]
-    if lean > most:
-        new_roll, new_pitch = new_roll * most / lean, new_pitch * most / lean
-        a_lean = 1.0
-    # Lean rate against the last command sent.
-    if has_previous:
-        dr, dp = new_roll - previous[0], new_pitch - previous[1]
-        step = math.hypot(dr, dp)
-        most = lim[_LEAN_STEP]
-        if step > most:
-            new_roll, new_pitch = previous[0] + dr * most / step, previous[1] + dp * most / step
-            a_rate = 1.0
-    # Climb and sink: the vertical thrust above (below) hover fades near the limits.
-    tilt = math.cos(roll) * math.cos(pitch)
-    excess = thrust * tilt - hover_thrust
-    vz = v[2]
-    climb, sink = lim[_CLIMB], lim[_SINK]
-    target = excess
-    if vz > fade_from * climb:
-        if excess > 0:
-            target = excess * _fade(vz, climb, fade_from)
-        if vz > climb:
-            target -= hover_thrust / g * lim[_BRAKE] * (vz - climb)
-    elif -vz > fade_from * sink:
-        if excess < 0:
-            target = excess * _fade(-vz, sink, fade_from)
-        if -vz > sink:
-            target += hover_thrust / g * lim[_BRAKE] * (-vz - sink)
-    if target != excess:
-        new_thrust = thrust + (target - excess) / tilt
-        a_climb = 1.0
-    out[4], out[5], out[6], out[7] = a_lean, a_rate, a_speed, a_climb
-    if a_lean + a_rate + a_speed + a_climb == 0.0:
-        out[0], out[1], out[2], out[3] = roll, pitch, yaw, thrust
-    else:
-        out[0], out[1], out[2], out[3] = new_roll, new_pitch, yaw, new_thrust
 
 
 def com_velocity(x, n, m0, quad_mass, m_l, m_rho, out):
@@ -210,44 +193,33 @@ def com_velocity(x, n, m0, quad_mass, m_l, m_rho, out):
     out[0], out[1], out[2] = px / total, py / total, pz / total
 
 
-def envelope_step(x, n, m0, quad_mass, m_l, m_rho, cmd, previous, has_previous, lim,
-                  hover_thrust, g, out):
-    """limit_kernel on the centre of mass's velocity in state x (com_velocity): the
-    Envelope's whole frame in one compiled call; out (8) as limit_kernel's."""
-    v = np.empty(3)
-    com_velocity(x, n, m0, quad_mass, m_l, m_rho, v)
-    limit_kernel(cmd, previous, has_previous, v, lim, hover_thrust, g, out)
-
-
 @functools.cache
-def _compiled():
-    """(com_velocity, envelope_step) compiled by numba (first call: compile, or load the
-    disk cache)."""
-    return (jit.compiled(com_velocity, signature=jit.signature("void", "ro i8 f8 f8 ro ro rw")),
-            jit.compiled(envelope_step, helpers=(com_velocity, limit_kernel, _fade),
-                         signature=jit.signature("void", "ro i8 f8 f8 ro ro ro ro b1 ro f8 f8 rw")))
+def _compiled_com():
+    """com_velocity compiled by numba (first call: compile, or load the disk cache)."""
+    return jit.compiled(com_velocity, signature=jit.signature("void", "ro i8 f8 f8 ro ro rw"))
 
 
 class Envelope(LeafSystem):
     """The leader's command limited to the envelope (module docstring).
 
     Input ``commands`` (4): [roll_d, pitch_d, yaw_d (rad), thrust_d (N)] from the pilot;
-    input ``measured_state`` (plant layout, quad attitudes): the centre of mass's velocity
-    is read from it.
-    Optional input ``phase`` (1, control.phases): outside the flight phase FlightPhases flies
-    the leader itself and the pilot's command goes nowhere, so it passes unlimited and
-    nothing is reported acting. Output ``commands`` (4): the same, limited; output
-    ``active`` (4, LIMITS order): 1 where that limit acted on the last command sent, for the
-    live readout and the metrics.
-    ``period`` (s) and ``offset`` (s): when the drones' link samples the commands, so the
-    last command sent is remembered at exactly those instants.
+    input ``measured_state`` (plant layout, quad attitudes): the state the prediction
+    starts from. Optional input ``phase`` (1, control.phases): outside the flight phase
+    FlightPhases flies the leader itself and the pilot's command goes nowhere, so it passes
+    unlimited and nothing is reported acting. Output ``commands`` (4): the same, limited;
+    output ``active`` (len(LIMITS), LIMITS order): 1 where that limit acted on the last command sent,
+    for the live readout and the metrics.
+    ``model``: the EnvelopeModel of the designed loop (design.envelope_model); ``period``
+    (s) and ``offset`` (s): when the drones' link samples the commands, so the last
+    command sent is remembered at exactly those instants; ``floor_z`` (m): the floor.
     """
 
-    def __init__(self, params, settings, period, offset=0.0):
+    def __init__(self, params, settings, period, model, offset=0.0, floor_z=0.0):
         super().__init__()
         self.settings = settings.check()
         self.period = float(period)
-        self.hover = float(hover_equilibrium(params, check_thrust_limits=False).thrusts[0])
+        self.model = model
+        self.floor_z = float(floor_z)
         self.layout = StateLayout(params.n, quad_attitudes=True)
         layout = self.layout
         p = params.arrays()
@@ -255,20 +227,29 @@ class Envelope(LeafSystem):
         self._com_args = (float(p["m0"]), float(p["m"].sum()),
                           np.ascontiguousarray(p["m"] * p["l"]),
                           np.ascontiguousarray(p["m"] @ p["rho"]))
-        self._com, self._step = _compiled()     # compiled or loaded now, never in a frame
-        self._lim = envelope_limits(self.settings, self.period, G)
-        self._out = np.empty(8)
+        self._com = _compiled_com()             # compiled or loaded now, never in a frame
+        self._protect = _compiled_protect()
+        self._model_args = _model_args(model)
+        self._lim = pack_limits(self.settings, model, self.floor_z, self.period)
+        self._seen, self._sent = np.empty(layout.size), np.empty(out_size(params.n))
         self._cmd = self.DeclareVectorInputPort("commands", 4)
         self._state = self.DeclareVectorInputPort("measured_state", layout.size)
         self._phase = self.DeclareVectorInputPort("phase", 1).get_index()
+        size = 4 + 1 + len(LIMITS) + params.n + 1
         # What the update remembers, one group (one copy per frame): the last command sent
-        # (4), whether one was (1: 0 none yet, 1 since), which limits acted on it (4).
-        self._memory = self.DeclareDiscreteState(BasicVector(np.zeros(9)))
+        # (4), whether one was (1: 0 none yet, 1 since), which limits acted on it (one per
+        # LIMITS), the payload's and each attachment's floor reference (n + 1, m; NO_FLOOR
+        # outside the flight phase).
+        self._flags = slice(5, 5 + len(LIMITS))
+        self._refs = slice(5 + len(LIMITS), size)
+        initial = np.zeros(size)
+        initial[self._refs] = NO_FLOOR
+        self._memory = self.DeclareDiscreteState(BasicVector(initial))
         # The link reads the output and the update remembers it at the same instant, from the
         # same context: Drake's cache computes it once for both (it depends on everything).
         self._result = self.DeclareCacheEntry(
             "the memory after this command: [limited command, 1, limits acting]",
-            ValueProducer(allocate=lambda: AbstractValue.Make(np.zeros(9)),
+            ValueProducer(allocate=lambda: AbstractValue.Make(initial.copy()),
                           calc=lambda context, value: value.set_value(self._limit(context))))
         self.DeclarePeriodicDiscreteUpdateEvent(self.period, float(offset), self._update)
         self.DeclareVectorOutputPort("commands", 4, self._calc_commands)
@@ -286,24 +267,32 @@ class Envelope(LeafSystem):
         """The memory after the command in ``context`` is sent (see _memory), a new array."""
         phase = self.EvalVectorInput(context, self._phase)
         cmd = self._cmd.Eval(context)
-        out = np.zeros(9)
+        out = np.zeros(self._refs.stop)
         out[4] = 1.0
         if phase is not None and round(phase.GetAtIndex(0)) != FLIGHT:
+            # FlightPhases flies the leader itself and the pilot's command goes nowhere, but
+            # it is the one the flight phase's first frame may send (the phase and this
+            # update change at the same instant): its lean is held to the limit here too.
             out[:4] = cmd
+            lean, most = math.hypot(cmd[0], cmd[1]), self._lim[_LEAN]
+            if lean > most:
+                out[0], out[1] = cmd[0] * most / lean, cmd[1] * most / lean
+            out[self._refs] = NO_FLOOR
             return out
         memory = context.get_discrete_state(self._memory).get_value()
-        limited = self._out
-        self._step(np.ascontiguousarray(self._state.Eval(context), float), self.n,
-                   *self._com_args, np.ascontiguousarray(cmd, float), memory[:4],
-                   memory[4] > 0.5, self._lim, self.hover, G, limited)
-        out[:4], out[5:] = limited[:4], limited[4:]
+        sent = self._sent
+        self._protect(np.ascontiguousarray(cmd, float),
+                      np.ascontiguousarray(self._state.Eval(context), float), memory[:4],
+                      memory[4] > 0.5, np.ascontiguousarray(memory[self._refs]), self.n,
+                      *self._model_args, self._lim, self._seen, sent)
+        out[:4], out[5:] = sent[:4], sent[4:]
         return out
 
     def _calc_commands(self, context, output):
         output.SetFromVector(self._result.Eval(context)[:4])
 
     def _calc_active(self, context, output):
-        output.SetFromVector(context.get_discrete_state(self._memory).get_value()[5:])
+        output.SetFromVector(context.get_discrete_state(self._memory).get_value()[self._flags])
 
     def _update(self, context, discrete_state):
         discrete_state.get_mutable_vector(self._memory).SetFromVector(self._result.Eval(context))

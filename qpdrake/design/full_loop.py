@@ -18,14 +18,16 @@ from .coordinates import MinimalLayout
 from .linearize import TangentMap
 
 
-def _hover_context(diagram, plant, target):
+def hover_context(diagram, plant, target):
+    """A default context of ``diagram`` with ``plant`` at hover at ``target`` (m)."""
     context = diagram.CreateDefaultContext()
     plant.SetState(plant.GetMyMutableContextFromRoot(context), plant.HoverState(x0=target))
     return context
 
 
-def _full_tangent(diagram, plant):
-    """Tangent map of the whole diagram state: the plant's map, identity elsewhere."""
+def full_tangent(diagram, plant):
+    """(T, S): the tangent map of the whole diagram state (the plant's map, identity on the
+    other systems' states: reduced -> full) and its pseudo-inverse (full -> reduced)."""
     tangent = TangentMap(plant.layout)
     offsets, start = {}, 0
     for system in diagram.GetSystems():
@@ -69,14 +71,14 @@ def linearize_vehicles(params, target=(0.0, 0.0, 1.0)):
     plant, pid = add_plant_and_pids(builder, params)
     builder.ExportInput(pid.GetInputPort("commands"), "commands")
     diagram = builder.Build()
-    context = _hover_context(diagram, plant, target)
+    context = hover_context(diagram, plant, target)
     hover = hover_equilibrium(params, check_thrust_limits=False)
     commands = np.zeros((params.n, 4))
     commands[:, 3] = hover.thrusts
     diagram.get_input_port().FixValue(context, commands.ravel())
     lin = Linearize(diagram, context, input_port_index=diagram.get_input_port().get_index(),
                     output_port_index=OutputPortSelection.kNoOutput)
-    T, S = _full_tangent(diagram, plant)
+    T, S = full_tangent(diagram, plant)
     A, B = S @ lin.A() @ T, S @ lin.B()
     # The plant is added first, so its states lead the diagram's state vector.
     return VehiclesLinearization(
@@ -87,10 +89,10 @@ def linearize_vehicles(params, target=(0.0, 0.0, 1.0)):
 
 def linearize_closed_loop(loop, target):
     """Reduced A of the full closed loop at hover (Drake AutoDiff Linearize + tangent map)."""
-    context = _hover_context(loop.diagram, loop.plant, target)
+    context = hover_context(loop.diagram, loop.plant, target)
     lin = Linearize(loop.diagram, context, input_port_index=InputPortSelection.kNoInput,
                     output_port_index=OutputPortSelection.kNoOutput)
-    T, S = _full_tangent(loop.diagram, loop.plant)
+    T, S = full_tangent(loop.diagram, loop.plant)
     A = S @ lin.A() @ T
     invariance = float(np.max(np.abs(lin.A() @ T - T @ A)))
     return A, invariance

@@ -66,3 +66,32 @@ region_of_attraction:
     pilot.waypoints: {choice: [[]]}
     simulation.duration: {choice: [10.0]}
   region_of_attraction: {parameter: truth.initial_cable_angle_deg, recovered_error: 0.01, rate: 0.8}
+
+any_pilot:
+  description: >-
+    The envelope's adversary (docs/envelope.md): a pilot slamming every stick (roll, pitch,
+    yaw, throttle) to full deflection one way or the other, or back to the centre, in holds
+    of 0.2 to 2 s for 20 s (pilot.kind random_sticks, a new sequence per sample), then letting
+    go. Fly it on two_quad_rod_airborne and three_quad_triangle_airborne (in the air) and on
+    two_quad_rod and three_quad_triangle (from the floor: the sticks start when PAC/CAC
+    engage). A quarter of the flights are on the Drake engine (the choice lists it once in
+    four). The report counts the crashes and every envelope limit broken.
+  samples: 260
+  seed: 11
+  parameters:
+    pilot.kind: {choice: [random_sticks]}
+    pilot.random_sticks.seed: {integers: [0, 999999]}
+    simulation.engine: {choice: [compiled, compiled, compiled, drake]}
+
+rounding:
+  description: >-
+    Whether a verdict hangs on rounding: the scenario flown 20 times, each start (hover or
+    floor) with the payload nudged by 1e-9 m in a seeded direction, as another CPU's last
+    bits would. Every flight should end the same way (all fly, or all crash at the same
+    moment); the report's spread of each metric shows how far 1e-9 carries. Fly it on each
+    of the paper's scenarios.
+  samples: 20
+  seed: 13
+  parameters:
+    truth.initial_nudge_m: {choice: [1.0e-9]}
+    truth.seed: {integers: [0, 999999]}

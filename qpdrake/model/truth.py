@@ -62,6 +62,10 @@ class TruthSettings:
     # and the payload by the other, each about a horizontal axis drawn from the seed, deg.
     initial_cable_angle_deg: float = 0.0
     initial_payload_angle_deg: float = 0.0
+    # The start (hover or floor) with the payload moved by this much along a direction drawn
+    # from the seed, m: a rounding-sized nudge (1e-9) shows whether a verdict hangs on the
+    # last bits of a number (another CPU, another order of sums).
+    initial_nudge_m: float = 0.0
     # Seed of the link's losses and the start's axes: the same on every machine.
     seed: int = 0
 
@@ -93,6 +97,9 @@ class TruthSettings:
             if s.shape != (n,) or not np.all(s > 0):
                 raise ParameterError(f"{where}.cable_length_scales: expected {n} positive "
                                      f"numbers, got {self.cable_length_scales!r}")
+        if not (np.isfinite(self.initial_nudge_m) and 0 <= self.initial_nudge_m <= 0.1):
+            raise ParameterError(f"{where}.initial_nudge_m: must be in [0, 0.1] m, got "
+                                 f"{self.initial_nudge_m!r}")
         for name in ("initial_cable_angle_deg", "initial_payload_angle_deg"):
             v = getattr(self, name)
             if not np.isfinite(v) or not 0 <= v < 90:
@@ -152,6 +159,18 @@ class TruthSettings:
         st = copy.deepcopy(state)
         st.R0 = tilt(self.initial_payload_angle_deg) @ st.R0
         st.q = np.array([tilt(self.initial_cable_angle_deg) @ q for q in st.q])
+        return st
+
+    def nudge(self, state):
+        """The start ``state`` (PlantState) with the payload moved by ``initial_nudge_m``
+        along a seeded direction (upwards, so a floor start stays out of the floor); a new
+        PlantState, or ``state`` itself with no nudge."""
+        if not self.initial_nudge_m:
+            return state
+        direction = np.random.default_rng([self.seed, 2]).normal(size=3)
+        direction[2] = abs(direction[2])
+        st = copy.deepcopy(state)
+        st.x0 = st.x0 + self.initial_nudge_m * direction / np.linalg.norm(direction)
         return st
 
     def link_faults(self):

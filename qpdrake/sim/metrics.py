@@ -42,9 +42,10 @@ def performance(layout, params, states, modes=None):
     return np.array(psi_q), np.array(psi_R), np.array(xq), np.array(tilt)
 
 
-def flight_metrics(layout, params, logs, info, floor_z=0.0):
+def flight_metrics(layout, params, logs, info, floor_z=0.0, envelope=None):
     """metrics.json's content (names and units in docs/outputs.md); floor_z (m) for the
-    touchdowns of a flight with take-off and landing."""
+    touchdowns of a flight with take-off and landing; envelope (EnvelopeSettings, or None)
+    for how near the flight came to its floor clearance and geofence."""
     t, X = logs["true_state"]
     modes = logs["cable_taut"][1] if "cable_taut" in logs else None
     psi_q, psi_R, xq, tilt = performance(layout, params, X, modes)
@@ -61,6 +62,8 @@ def flight_metrics(layout, params, logs, info, floor_z=0.0):
                 tension[flying], xq[flying]
             last = t[flying] >= t[flying][-1] - 1.0
     offsets = [(xq[:, i] - xq[:, 0]).mean(axis=0).tolist() for i in range(1, params.n)]
+    flying = logs["phase"][1][:, 0].round() == FLIGHT if "phase" in logs else \
+        np.ones(len(t), bool)
     axis = collinear_spin_axis(params.arrays()["rho"])
     return dict(
         duration_s=info["duration_s"],
@@ -80,6 +83,8 @@ def flight_metrics(layout, params, logs, info, floor_z=0.0):
             f"the payload's spin about its axis {np.round(axis, 6).tolist()} is "
             "uncontrollable (collinear attachment points) and excluded: Psi_R0 = 1 - a . R0 a"),
         **approach_metrics(params, X),
+        **envelope_reach(layout, params, t, X, logs.get("commands"), flying, floor_z,
+                         envelope),
         **cable_metrics(t, modes, logs.get("cable_jerks")),
         **envelope_metrics(logs.get("envelope")),
         **ground,
@@ -104,6 +109,60 @@ def approach_metrics(params, X):
         np.minimum(near, out[:len(near)], out=near)
     return dict(closest_approach_m={name: float(v) if np.isfinite(v) else None
                                     for name, v in zip(crash.APPROACHES, near)})
+
+
+def envelope_reach(layout, params, t, X, commands, flying, floor_z, envelope):
+    """How near the flight came to the envelope's limits, over phase flight when there are
+    phases (docs/outputs.md): the centre of mass's largest horizontal speed, climb and sink
+    (m/s), the largest lean asked of the leader (its command, deg) and the largest it flew
+    (deg), the payload's fastest turn about any of its own axes (deg/s); with ``envelope``
+    also how far the payload (its centre and attachment points) went below the floor
+    clearance once it had reached it (m; negative: the margin kept; None if it never
+    reached it) and how far any body went outside the geofence (m; negative: the margin
+    kept)."""
+    p = params.arrays()
+    m = p["m"]
+    X = X[flying] if flying.any() else X[:0]
+    v, heights, bodies, tilt, rate = [], [], [], [], []
+    for x in X:
+        st = layout.unpack(x)
+        vq = dynamics.quad_velocities(p, st)
+        v.append((p["m0"] * st.v0 + (m[:, None] * vq).sum(axis=0)) / (p["m0"] + m.sum()))
+        heights.append(min(st.x0[2], (st.x0 + p["rho"] @ st.R0.T)[:, 2].min()) - floor_z)
+        bodies.append(np.vstack([st.x0, dynamics.quad_positions(p, st)]))
+        tilt.append(np.degrees(np.arccos(np.clip(st.R[0][2, 2], -1.0, 1.0))))
+        rate.append(np.degrees(np.abs(st.Omega0).max()))
+    out = dict(max_com_speed_mps=None, max_climb_mps=None, max_sink_mps=None,
+               max_lean_asked_deg=None, max_leader_tilt_deg=None, max_payload_rate_deg_s=None,
+               floor_clearance_lost_m=None, geofence_excess_m=None)
+    if not len(X):
+        return out
+    v = np.array(v)
+    out.update(max_com_speed_mps=float(np.hypot(v[:, 0], v[:, 1]).max()),
+               max_climb_mps=float(max(v[:, 2].max(), 0.0)),
+               max_sink_mps=float(max(-v[:, 2].min(), 0.0)),
+               max_leader_tilt_deg=float(max(tilt)), max_payload_rate_deg_s=float(max(rate)))
+    if commands is not None:
+        # The leader's command (the log's first four entries) where the flight was flying.
+        tc, c = commands
+        at = np.clip(np.searchsorted(t, tc, side="right") - 1, 0, len(t) - 1)
+        c = c[flying[at]]
+        if len(c):
+            out["max_lean_asked_deg"] = float(np.degrees(np.hypot(c[:, 0], c[:, 1]).max()))
+    if envelope is not None:
+        # A clearance is lost only once it was had: a payload climbing from the floor is
+        # below it by design (the envelope then holds it to the highest it has been).
+        heights = np.array(heights)
+        had = np.maximum.accumulate(heights) >= envelope.floor_clearance_m
+        if had.any():
+            out["floor_clearance_lost_m"] = float(envelope.floor_clearance_m
+                                                  - heights[had].min())
+        b = np.array(bodies)
+        (x0, x1), (y0, y1) = envelope.geofence_x_m, envelope.geofence_y_m
+        excess = np.stack([x0 - b[..., 0], b[..., 0] - x1, y0 - b[..., 1], b[..., 1] - y1,
+                           b[..., 2] - envelope.ceiling_m])
+        out["geofence_excess_m"] = float(excess.max())
+    return out
 
 
 def envelope_metrics(log):

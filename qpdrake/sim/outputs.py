@@ -124,7 +124,7 @@ def write_outputs(folder, scenario_name, flight, logs, info, replay=True):
     scenario itself is written one layer up (flight.write_outputs)."""
     os.makedirs(folder, exist_ok=True)
     layout = flight.layout
-    metrics = flight_metrics(layout, flight.params, logs, info, flight.floor_z)
+    metrics = flight_metrics(layout, flight.params, logs, info, flight.floor_z, flight.envelope)
     metrics["scenario"] = scenario_name
     # phase_events: take-off and landing; the rest: hardware only
     for key in ("phase_events", "preflight_wall_s", "link", "safety_events", "safety_log",

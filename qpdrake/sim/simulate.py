@@ -19,6 +19,7 @@ from pydrake.systems.primitives import LogVectorOutput, Multiplexer, ZeroOrderHo
 from ..control.loop import connect_followers
 from ..control.phases import FlightPhases, floor_start_state
 from ..control.envelope import Envelope
+from ..design.envelope_model import envelope_model
 from ..model import jit
 from ..pilot.human_input import make_human_input, pilot_land_time
 from .monitors import CrashMonitor, report_compilations
@@ -43,6 +44,7 @@ class FlightDiagram:
     hardware: bool = False
     phases: object = None   # the FlightPhases system (take-off and landing), or None
     floor_z: float = 0.0    # the floor's height, m (touchdowns are judged against it)
+    envelope: object = None  # the EnvelopeSettings the leader is protected by, or None
 
 
 def assemble_flight(scenario, params, gains, vehicles, hardware=False, human=None, extras=None):
@@ -64,9 +66,12 @@ def assemble_flight(scenario, params, gains, vehicles, hardware=False, human=Non
         # Between the pilot and the leader, remembering what was sent at the instants the
         # link samples (compiled vehicles: at the frame; else compute_delay_s after it).
         compiled = vehicles.HasOutputPort("applied_commands")
+        period = 1.0 / scenario.command_rate_hz
+        model = envelope_model(params, gains, scenario.envelope, period, scenario.target,
+                               scenario.thrust_map, scenario.pac_cac)
         envelope = builder.AddNamedSystem("envelope", Envelope(
-            params, scenario.envelope, 1.0 / scenario.command_rate_hz,
-            0.0 if compiled else scenario.compute_delay_s))
+            params, scenario.envelope, period, model,
+            0.0 if compiled else scenario.compute_delay_s, scenario.simulation.floor_z))
         builder.Connect(human.GetOutputPort("commands"), envelope.GetInputPort("commands"))
         builder.Connect(vehicles.GetOutputPort("measured_state"),
                         envelope.GetInputPort("measured_state"))
@@ -144,7 +149,8 @@ def assemble_flight(scenario, params, gains, vehicles, hardware=False, human=Non
     return FlightDiagram(diagram=diagram, vehicles=vehicles, plant=plant, link=link,
                          mux=commands, params=world, gains=gains, loggers=loggers, phases=phases,
                          floor_z=scenario.simulation.floor_z,
-                         layout=vehicles.layout if hardware else plant.layout, hardware=hardware)
+                         layout=vehicles.layout if hardware else plant.layout, hardware=hardware,
+                         envelope=scenario.envelope if envelope is not None else None)
 
 
 def run_simulation(flight, scenario, progress=True, initial_state=None, realtime_rate=0.0,
@@ -173,6 +179,8 @@ def run_simulation(flight, scenario, progress=True, initial_state=None, realtime
     else:
         # truth.initial_*_angle_deg disturb the hover start (a region-of-attraction sweep).
         start = initial_state or scenario.truth.disturb(plant.HoverState(x0=where))
+    if initial_state is None:
+        start = scenario.truth.nudge(start)
     plant.SetState(plant.GetMyMutableContextFromRoot(context), start, taut=start.taut)
     bar = Progress(sim_settings.duration) if progress else None
     monitor = CrashMonitor(flight, sim_settings, bar)

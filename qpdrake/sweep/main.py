@@ -23,7 +23,7 @@ def sweep_command(args):
     try:
         spec = load_sweep(sweep_file, args.sweep_name, args.sweep_text)
         # The nominal scenario must load; a sample's own errors are its rows.
-        load_scenario(scenario_file, args.scenario_name, args.scenario_text)
+        nominal = load_scenario(scenario_file, args.scenario_name, args.scenario_text)
     except (SweepError, ScenarioError) as e:
         print(f"qpdrake sweep: {e}", file=sys.stderr)
         return 2
@@ -33,13 +33,20 @@ def sweep_command(args):
         rows = run_sweep(args.output_dir, scenario_file, args.scenario_name, spec,
                          scenario_text=args.scenario_text, scheduler=args.scheduler,
                          workers=args.workers, progress=not args.quiet)
+        # Seeds drawn per sample (integers) are tabled by nobody: a range of them means nothing.
         summary = write_report(os.path.join(args.output_dir, "runs.parquet"), args.output_dir,
-                               [p.path for p in spec.parameters],
+                               [p.path for p in spec.parameters if p.kind != "integers"],
                                grids=[p.path for p in spec.grids],
                                choices=[p.path for p in spec.parameters if p.kind == "choice"],
                                rerun_command=lambda row: rerun_command(
                                    args.output_dir, args.scenario_name, spec, row["sample"]),
                                title=f"sweep {spec.name} of {args.scenario_name}")
+        if nominal.envelope.enabled:
+            from .report import limits_section
+            text, summary["envelope_limits"] = limits_section(list(rows.values()),
+                                                              nominal.envelope)
+            with open(os.path.join(args.output_dir, "report.md"), "a") as f:
+                f.write(text)
         if spec.region is not None:
             from .roa import write_region
             text, region = write_region(args.output_dir, list(rows.values()), spec.region)

@@ -304,3 +304,51 @@ def write_report(runs_path, output_dir, parameters, grids=(), rerun_command=None
     return {"samples": len(rows), **counts, "success_rate": rate,
             "success_interval": tuple(float(x) for x in interval),
             "worst": [rows[i]["sample"] for i in worst], "by_parameter": by_parameter}
+
+
+# The any_pilot sweep's verdict (diagrams/sweeps.yaml): a flight breaks a limit when its
+# centre of mass goes more than SPEED_TOLERANCE over a speed limit, the leader is asked to
+# lean past the lean limit, the payload loses more than FLOOR_TOLERANCE_M of the floor
+# clearance it had reached, or any body leaves the geofence.
+SPEED_TOLERANCE = 0.1
+FLOOR_TOLERANCE_M = 0.01
+
+
+def limits_section(rows, envelope):
+    """(markdown, summary dict) of how near the flights came to the envelope's limits
+    (EnvelopeSettings ``envelope``) and how many broke one (SPEED_TOLERANCE above)."""
+    ran = [r for r in rows if _is_null(r.get("error")) and r.get("max_com_speed_mps") is not None]
+    lean = math.degrees(envelope.lean_limit())
+    checks = [("speed", "max_com_speed_mps", (1 + SPEED_TOLERANCE) * envelope.max_speed_mps,
+               "m/s"),
+              ("climb", "max_climb_mps", (1 + SPEED_TOLERANCE) * envelope.max_climb_mps, "m/s"),
+              ("sink", "max_sink_mps", (1 + SPEED_TOLERANCE) * envelope.max_sink_mps, "m/s"),
+              ("lean asked", "max_lean_asked_deg", lean + 1e-9, "deg"),
+              ("floor clearance lost", "floor_clearance_lost_m", FLOOR_TOLERANCE_M, "m"),
+              ("outside the geofence", "geofence_excess_m", 0.0, "m")]
+    md = ["", "## Envelope limits", "",
+          f"Over the {len(ran)} flights that ran: a limit is broken by a centre of mass more "
+          f"than {round(100 * SPEED_TOLERANCE)} % over a speed limit, a lean asked past "
+          f"{lean:.2f} deg, more than {100 * FLOOR_TOLERANCE_M:g} cm of the floor clearance "
+          "lost, or a body outside the geofence.", "",
+          "| limit | bound | largest reached | flights over it | first samples |",
+          "|---|---|---|---|---|"]
+    summary, broken = {}, set()
+    for name, column, bound, unit in checks:
+        values = [(r.get(column), r["sample"]) for r in ran if r.get(column) is not None]
+        over = [k for v, k in values if v > bound]
+        broken.update(over)
+        largest = max((v for v, _ in values), default=None)
+        summary[name] = dict(bound=bound, largest=largest, over=len(over))
+        md.append(f"| {name} | {_fmt(bound)} {unit} | {_fmt(largest)} {unit} | {len(over)} | "
+                  f"{', '.join(map(str, over[:5])) or '-'} |")
+    tilt = [r.get("max_leader_tilt_deg") for r in ran if r.get("max_leader_tilt_deg") is not None]
+    rate = [r.get("max_payload_rate_deg_s") for r in ran
+            if r.get("max_payload_rate_deg_s") is not None]
+    md += ["", f"Flights breaking any limit: **{len(broken)}** of {len(ran)}. The leader flew "
+           f"a tilt of at most {_fmt(max(tilt, default=None))} deg (its onboard loop's answer "
+           f"to the lean asked); the payload turned at most {_fmt(max(rate, default=None))} "
+           f"deg/s about one of its axes (the envelope's {envelope.max_payload_rate_deg_s:g} "
+           "deg/s keeps the prediction's model valid and is not a limit of the verdict).", ""]
+    summary["broken"] = len(broken)
+    return "\n".join(md), summary

@@ -28,7 +28,9 @@ from .spec import flow, nest
 # The metrics a row keeps (metrics.json's names and units, docs/outputs.md).
 METRICS = ("duration_s", "max_cable_error", "max_payload_error", "final_cable_error",
            "final_payload_error", "min_tension_N", "max_tilt_deg", "crash_time_s",
-           "max_touchdown_speed_mps")
+           "max_touchdown_speed_mps", "max_com_speed_mps", "max_climb_mps", "max_sink_mps",
+           "max_lean_asked_deg", "max_leader_tilt_deg", "max_payload_rate_deg_s",
+           "floor_clearance_lost_m", "geofence_excess_m")
 PARQUET_EVERY_S = 5.0
 
 
@@ -63,7 +65,8 @@ def run_sample(nominal_file, scenario_name, spec, k):
     try:
         scenario = load_scenario(nominal_file, scenario_name, sample_text(spec, k))
         flight, logs, info = fly(scenario, progress=False)
-        m = flight_metrics(flight.layout, flight.params, logs, info, flight.floor_z)
+        m = flight_metrics(flight.layout, flight.params, logs, info, flight.floor_z,
+                           flight.envelope)
         row.update(crashed=bool(m["crashed"]), crash_reason=m["crash_reason"],
                    **{name: m.get(name) for name in METRICS})
     except Exception as e:                  # noqa: BLE001 - a sample's failure is a result
