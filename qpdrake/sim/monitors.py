@@ -31,7 +31,11 @@ class CrashMonitor:
 
     flight: a FlightDiagram; settings: the scenario's SimulationSettings (floor_z,
     tilt_margin_deg, max_slack_s, log_period); progress: called with the time at each step.
-    On hardware there is no tension sensor, so the slack rule is left out there.
+    On hardware there is no tension sensor, so the slack rule is left out there, and so are
+    the rules of the mechanism running into itself: the ground's state is built from mocap
+    poses, in which every cable reads as taut and straight, so a drone landing beside the
+    slack payload would read as its cable in its rotors. hwsim, which knows its cables'
+    modes, judges those rules itself (link/hwsim_physics.py, the same rule set).
     """
 
     def __init__(self, flight, settings, progress=None):
@@ -39,9 +43,12 @@ class CrashMonitor:
         contact = settings.floor_contact
         self.rules = CrashRules(flight.params, flight.layout, floor_z=settings.floor_z,
                                 tilt_margin_deg=settings.tilt_margin_deg,
-                                max_slack_s=settings.max_slack_s, collisions=True,
-                                cable_contact_m=settings.cable_contact_m,
-                                cable_clearance_m=settings.cable_clearance_m,
+                                max_slack_s=settings.max_slack_s,
+                                collisions=not flight.hardware,
+                                cable_contact_m=None if flight.hardware
+                                else settings.cable_contact_m,
+                                cable_clearance_m=None if flight.hardware
+                                else settings.cable_clearance_m,
                                 # Real drones rest on a real floor, whatever the scenario's
                                 # simulated contact says.
                                 floor_depth=contact.crash_depth(settings.max_touchdown_speed)
