@@ -7,7 +7,8 @@ floor, a quad is tilted past its limit (plus a margin), a cable has been slack (
 mechanism has run into itself as real drones would (``geometry``):
 
 - two drones' rotor discs overlap (centres closer than the sum of their rotor radii);
-- a drone's rotors reach the payload's body (the box of its half extents);
+- a drone's rotors reach the payload's body (the box of its half extents), unless the drone
+  rests on the floor (``REST_M``);
 - a drone's rotors reach another drone's taut cable;
 - two taut cables touch (closer than ``cable_contact_m``): they have crossed and tangle;
 - a drone is less than ``cable_clearance_m`` above its own taut cable's attachment point:
@@ -30,6 +31,11 @@ from .poses import FRAME_PER_BODY, measure
 APPROACHES = ("drone_drone", "drone_payload", "drone_cable", "cable_cable",
               "drone_above_attachment")
 GEOMETRY_SIZE = 2 * len(APPROACHES)        # + the pair or drone behind each
+# A drone whose centre is less than this above the floor rests on it (m): its rotors are in
+# its frame's plane above its legs, and a payload lying on the floor beside it meets its
+# frame, not its discs. Its rotors' distance to the payload is a sphere's, and drones set
+# down beside the rod (blind descents in hwsim) came 1 to 8 mm "into" it that way.
+REST_M = 0.02
 
 
 def _segment_distance(p1, q1, p2, q2):
@@ -70,7 +76,7 @@ def _point_segment_distance(p, a, b):
     return sqrt(ex * ex + ey * ey + ez * ez)
 
 
-def geometry(x, rho, length, radius, extents, n, out):
+def geometry(x, rho, length, radius, extents, n, rest_z, out):
     """out (GEOMETRY_SIZE) = how close the mechanism in state x (StateLayout with quad
     attitudes, either cable mode) comes to running into itself, m, in APPROACHES order:
     the smallest gap between two drones' rotor discs, between a rotor disc and the
@@ -79,7 +85,9 @@ def geometry(x, rho, length, radius, extents, n, out):
     taut cable's attachment point (inf where there is no such pair); then who: the drones
     of the first, the drone of the second, the drone and cable of the third, the cables of
     the fourth, the drone of the fifth (i + n j for a pair; -1 for none). rho (3n), length
-    (n), radius (n, the rotor radii) and extents (3, the payload's half extents), m."""
+    (n), radius (n, the rotor radii) and extents (3, the payload's half extents), m. A drone
+    whose centre is at or below rest_z (m, world z; -inf: none) rests on the floor and its
+    rotors are not judged against the payload (REST_M says why)."""
     iq0 = 3 + 3 * n
     R = np.empty(9)
     rotation(x, iq0, R)
@@ -104,15 +112,16 @@ def geometry(x, rho, length, radius, extents, n, out):
             if gap < out[0]:
                 out[0], out[5] = gap, i + n * j
         # The payload's box, in its own frame: the distance from it to the drone's centre.
-        ox = 0.0
-        for a in range(3):
-            local = (R[a] * (quad[i, 0] - x[0]) + R[3 + a] * (quad[i, 1] - x[1])
-                     + R[6 + a] * (quad[i, 2] - x[2]))
-            excess = max(abs(local) - extents[a], 0.0)
-            ox += excess * excess
-        gap = sqrt(ox) - radius[i]
-        if gap < out[1]:
-            out[1], out[6] = gap, i
+        if quad[i, 2] > rest_z:
+            ox = 0.0
+            for a in range(3):
+                local = (R[a] * (quad[i, 0] - x[0]) + R[3 + a] * (quad[i, 1] - x[1])
+                         + R[6 + a] * (quad[i, 2] - x[2]))
+                excess = max(abs(local) - extents[a], 0.0)
+                ox += excess * excess
+            gap = sqrt(ox) - radius[i]
+            if gap < out[1]:
+                out[1], out[6] = gap, i
         if taut[i]:
             height = quad[i, 2] - attach[i, 2]
             if height < out[4]:
@@ -134,18 +143,18 @@ def geometry(x, rho, length, radius, extents, n, out):
 
 
 def crash_screen(x, rho, length, n, frame, floor_limit, cos_max_tilt, radius, extents,
-                 limits, near):
+                 rest_z, limits, near):
     """True when state x may break a rule CrashRules.check_state judges: a non-finite
     entry, a body below floor_limit (m, world z; -inf: no floor rule), a quad whose thrust
     axis' vertical component is below cos_max_tilt[i] (-2: no tilt rule), or a closest
     approach (``geometry``, into ``near``) below its limit (limits: 5, m, APPROACHES
-    order; -inf: no such rule). The same arithmetic as check_state's, as a scalar loop
+    order; -inf: no such rule; rest_z as geometry's). The same arithmetic as check_state's, as a scalar loop
     compiled once: a flight's every logged step passes through it, and check_state only
     words the reason when it says True."""
     for k in range(x.shape[0]):
         if not (abs(x[k]) < np.inf):
             return True
-    geometry(x, rho, length, radius, extents, n, near)
+    geometry(x, rho, length, radius, extents, n, rest_z, near)
     for k in range(len(limits)):
         if near[k] < limits[k]:
             return True
@@ -161,13 +170,18 @@ def crash_screen(x, rho, length, n, frame, floor_limit, cos_max_tilt, radius, ex
     return False
 
 
+def rest_height(floor_z):
+    """geometry's rest_z for a floor at floor_z (m, world z; None: no floor, -inf)."""
+    return -np.inf if floor_z is None else float(floor_z) + REST_M
+
+
 @functools.cache
 def _compiled_screen():
     """crash_screen compiled by numba (first call: compile, or load the disk cache)."""
     return jit.compiled(crash_screen, (measure, poses.rotation, geometry, _segment_distance,
                                        _point_segment_distance),
                         sources=(kernel.__file__, poses.__file__),
-                        signature=jit.signature("b1", "ro ro ro i8 rw f8 ro ro ro ro rw"))
+                        signature=jit.signature("b1", "ro ro ro i8 rw f8 ro ro ro f8 ro rw"))
 
 
 @functools.cache
@@ -175,7 +189,7 @@ def compiled_geometry():
     """geometry compiled by numba (the metrics' closest approaches run it every frame)."""
     return jit.compiled(geometry, (poses.rotation, _segment_distance, _point_segment_distance),
                         sources=(kernel.__file__,),
-                        signature=jit.signature("void", "ro ro ro ro ro i8 rw"))
+                        signature=jit.signature("void", "ro ro ro ro ro i8 f8 rw"))
 
 
 class CrashRules:
@@ -219,16 +233,17 @@ class CrashRules:
         self._radius = np.ascontiguousarray([q.rotor_radius for q in params.quads], float)
         self._extents = np.ascontiguousarray(params.payload.half_extents, float)
         self._near = np.empty(GEOMETRY_SIZE)
+        self._rest_z = rest_height(floor_z)
         self._screen_args = (
             -np.inf if floor_z is None else float(floor_z) - self.floor_depth,
             np.full(self.n, -2.0) if self._cos_max_tilt is None else
             np.ascontiguousarray(self._cos_max_tilt, float), self._radius, self._extents,
-            self.limits, self._near)
+            self._rest_z, self.limits, self._near)
 
     def approaches(self, x):
         """The closest approaches of state x (m, APPROACHES order, ``geometry``), a new array."""
         self._geometry(np.ascontiguousarray(x, float), self._rho, self._l, self._radius,
-                       self._extents, self.n, self._near)
+                       self._extents, self.n, self._rest_z, self._near)
         return self._near[:len(APPROACHES)].copy()
 
     def check_state(self, x):

@@ -82,7 +82,7 @@ def flight_metrics(layout, params, logs, info, floor_z=0.0, envelope=None):
         payload_error_note=None if axis is None else (
             f"the payload's spin about its axis {np.round(axis, 6).tolist()} is "
             "uncontrollable (collinear attachment points) and excluded: Psi_R0 = 1 - a . R0 a"),
-        **approach_metrics(params, X),
+        **approach_metrics(params, X, floor_z),
         **envelope_reach(layout, params, t, X, logs.get("commands"), flying, floor_z,
                          envelope),
         **cable_metrics(t, modes, logs.get("cable_jerks")),
@@ -91,17 +91,19 @@ def flight_metrics(layout, params, logs, info, floor_z=0.0, envelope=None):
     )
 
 
-def approach_metrics(params, X):
+def approach_metrics(params, X, floor_z=None):
     """closest_approach_m: {rule: the closest the flight came to it, m} over the states X,
     for each rule of the mechanism running into itself (model.crash.APPROACHES: rotor discs
     apart, rotors from the payload, rotors from another drone's taut cable, taut cables
     apart, a drone's height above its own taut cable's attachment); None where the flight
-    never had such a pair."""
+    never had such a pair. floor_z (m, world z; None: no floor): drones resting on it are
+    not judged against the payload (model.crash.REST_M)."""
     geometry = crash.compiled_geometry()
     p = params.arrays()
     args = (np.ascontiguousarray(p["rho"], float).ravel(), np.ascontiguousarray(p["l"], float),
             np.ascontiguousarray([q.rotor_radius for q in params.quads], float),
-            np.ascontiguousarray(params.payload.half_extents, float), params.n)
+            np.ascontiguousarray(params.payload.half_extents, float), params.n,
+            crash.rest_height(floor_z))
     out = np.empty(crash.GEOMETRY_SIZE)
     near = np.full(len(crash.APPROACHES), np.inf)
     for x in X:
