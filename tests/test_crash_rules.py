@@ -3,9 +3,10 @@ states, near and past every rule's threshold, check_state with the screen gives 
 its full Python path gives."""
 
 import numpy as np
+import pytest
 
 from helpers import random_state
-from qpdrake.model.crash import CrashRules
+from qpdrake.model.crash import REST_M, CrashRules
 from qpdrake.model.state import StateLayout
 from qpdrake.scenario import load_scenario
 
@@ -103,7 +104,8 @@ def test_every_rule_of_the_mechanism_running_into_itself_is_a_crash():
     rules, layout = _rules(tri)
     st = _hover(tri)
     p = tri.arrays()
-    for drop, crash in ((0.35, False), (0.45, True)):       # the quad 0.15 or 0.05 m up
+    # The quad 0.15 m up, or 0.1 mm above its attachment: its (flat) disc in the plate.
+    for drop, crash in ((0.35, False), (0.4999, True)):
         st.q = st.q.copy()
         st.q[0] = np.array([0.0, 0.0, -(0.5 - drop) / 0.5])  # a slack slot: |r| < 1
         why = rules.check_state(layout.pack(st, taut=[0, 1, 1]))
@@ -125,6 +127,49 @@ def test_every_rule_of_the_mechanism_running_into_itself_is_a_crash():
     assert why.startswith("quad 1's rotors hit cable 2"), why
 
 
+def _sampled_disc_gap(c, R, radius, x0, R0, h):
+    """A rotor disc's gap to the payload's box by brute force: the disc (centre c, plane
+    normal to R's third column) sampled on 400 rings x 400 angles, each point's distance to
+    the box by its clamp in the box's frame; where the disc reaches into the box, the
+    sphere round its centre (as model.crash words it)."""
+    r = np.linspace(0.0, radius, 400)[:, None, None]
+    a = np.linspace(0.0, 2 * np.pi, 400, endpoint=False)[None, :, None]
+    pts = (c + r * (np.cos(a) * R[:, 0] + np.sin(a) * R[:, 1])).reshape(-1, 3)
+    local = (pts - x0) @ R0
+    gap = np.linalg.norm(np.maximum(np.abs(local) - h, 0.0), axis=1).min()
+    if gap > 1e-6:
+        return gap
+    return np.linalg.norm(np.maximum(np.abs((c - x0) @ R0) - h, 0.0)) - radius
+
+
+def test_a_rotor_disc_is_flat_against_the_payload():
+    """A level drone 6 cm above the rod lying on the floor, its centre 3 cm beyond the
+    rod's end, is 5.85 cm clear of its top (its disc's plane; the sphere round its centre read 1 mm into
+    the box, the blind descents' false crashes); the same drone at the rod's height, 3 cm
+    beyond its end, has its disc 6 cm into it (the sphere's depth), and one resting on the
+    floor (model.crash.REST_M) is not judged."""
+    params = load_scenario(scenario_name="two_quad_rod_airborne").system.build()
+    rules, layout = _rules(params)
+    half = params.payload.half_extents[0]
+    st = _hover(params)
+    st.x0 = np.array([0.0, 0.0, 0.0])
+    st.R0 = np.identity(3)
+    st.R = np.array([np.identity(3)] * params.n)
+    l, rho = params.arrays()["l"], params.arrays()["rho"]
+
+    def gap(quad0):
+        st.q = st.q.copy()
+        st.q[0] = (rho[0] - quad0) / l[0]
+        assert np.linalg.norm(st.q[0]) < 1                     # a slack cable
+        return rules.approaches(layout.pack(st, taut=[0, 1]))[1]
+    np.testing.assert_allclose(gap([half + 0.03, 0.0, 0.06]), 0.0585, atol=1e-6)
+    np.testing.assert_allclose(gap([half + 0.03, 0.0, 0.021]), 0.0195, atol=1e-6)
+    assert gap([half + 0.03, 0.0, 0.0015]) == pytest.approx(0.03 - 0.09, abs=1e-6)
+    rest = CrashRules(params, layout, floor_z=0.0015 - REST_M, collisions=True)
+    st.q[0] = (rho[0] - np.array([half + 0.03, 0.0, 0.0015])) / l[0]
+    assert rest.approaches(layout.pack(st, taut=[0, 1]))[1] > 0.0
+
+
 def test_the_closest_approaches_agree_with_a_sampled_geometry():
     """model.crash.geometry against the same distances found by brute force here (every
     segment sampled at 2001 points, the payload's box by its clamp), on random states."""
@@ -143,16 +188,16 @@ def test_the_closest_approaches_agree_with_a_sampled_geometry():
         cable = [quad[i] + s * (attach[i] - quad[i]) for i in range(n)]
         dd = min(np.linalg.norm(quad[i] - quad[j]) - radius[i] - radius[j]
                  for i in range(n) for j in range(i + 1, n))
-        local = (quad - x0) @ R0
-        dp = min(np.linalg.norm(np.maximum(np.abs(local[i]) - h, 0.0)) - radius[i]
-                 for i in range(n))
+        dp = min(_sampled_disc_gap(quad[i], st.R[i], radius[i], x0, R0, h) for i in range(n))
         dc = min(np.linalg.norm(cable[j] - quad[i], axis=1).min() - radius[i]
                  for i in range(n) for j in range(n) if j != i)
         cc = min(np.linalg.norm(cable[i][:, None] - cable[j][None, ::20], axis=2).min()
                  for i in range(n) for j in range(i + 1, n))
         up = min(quad[:, 2] - attach[:, 2])
         got = rules.approaches(layout.pack(st))
-        np.testing.assert_allclose(got[:3], [dd, dp, dc], atol=3e-4)
+        np.testing.assert_allclose(got[[0, 2]], [dd, dc], atol=3e-4)
+        # The disc sampled 400 x 400 in polar steps finds gaps at most ~1 mm too wide.
+        assert got[1] <= dp + 1e-9 and dp - got[1] < 1.5e-3, (got[1], dp)
         assert got[3] <= cc + 1e-12 and cc - got[3] < 0.02        # sampled coarser
         assert got[4] == np.float64(up) or abs(got[4] - up) < 1e-12
 

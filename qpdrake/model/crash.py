@@ -32,10 +32,58 @@ APPROACHES = ("drone_drone", "drone_payload", "drone_cable", "cable_cable",
               "drone_above_attachment")
 GEOMETRY_SIZE = 2 * len(APPROACHES)        # + the pair or drone behind each
 # A drone whose centre is less than this above the floor rests on it (m): its rotors are in
-# its frame's plane above its legs, and a payload lying on the floor beside it meets its
-# frame, not its discs. Its rotors' distance to the payload is a sphere's, and drones set
-# down beside the rod (blind descents in hwsim) came 1 to 8 mm "into" it that way.
+# its frame's plane above its legs (the model puts the drone's centre on the floor), and a
+# payload lying on the floor beside it meets its frame, not its discs.
 REST_M = 0.02
+# Alternating projections between a rotor disc and the payload's box: at most this many,
+# stopping when a round moves the pair less than _DISC_TOL_M (m).
+_DISC_ROUNDS, _DISC_TOL_M = 64, 1e-7
+
+
+def _disc_box_gap(c, R, radius, x0, R0, extents):
+    """The gap between a drone's rotor disc (centre c, 3; its plane normal to the thrust
+    axis, column 3 of the row-major R, 9; radius m) and the payload's box (centre x0, row-major
+    R0, half extents), m: their distance when apart, else minus how far the disc's centre's
+    sphere reaches into the box (the depth the crash reason words). The disc is flat: a drone
+    6 cm above the rod lying on the floor, its cable slack beside the attachment (a blind
+    descent), is 6 cm clear, where the sphere round its centre read 1 mm into the box.
+    Alternating projections (disc, box: both convex) converge to the closest pair."""
+    nx, ny, nz = R[2], R[5], R[8]
+    # The box point nearest the centre: the sphere's gap, and the projections' start.
+    bx, by, bz = _box_clamp(c[0], c[1], c[2], x0, R0, extents)
+    dx, dy, dz = bx - c[0], by - c[1], bz - c[2]
+    sphere = sqrt(dx * dx + dy * dy + dz * dz) - radius
+    px, py, pz = c[0], c[1], c[2]
+    for _ in range(_DISC_ROUNDS):
+        # Onto the disc: drop the normal part, cap the radial one at the radius.
+        vx, vy, vz = bx - c[0], by - c[1], bz - c[2]
+        vn = vx * nx + vy * ny + vz * nz
+        vx, vy, vz = vx - vn * nx, vy - vn * ny, vz - vn * nz
+        r = sqrt(vx * vx + vy * vy + vz * vz)
+        if r > radius:
+            vx, vy, vz = vx * radius / r, vy * radius / r, vz * radius / r
+        px, py, pz = c[0] + vx, c[1] + vy, c[2] + vz
+        qx, qy, qz = _box_clamp(px, py, pz, x0, R0, extents)
+        moved = abs(qx - bx) + abs(qy - by) + abs(qz - bz)
+        bx, by, bz = qx, qy, qz
+        if moved < _DISC_TOL_M:
+            break
+    dx, dy, dz = bx - px, by - py, bz - pz
+    gap = sqrt(dx * dx + dy * dy + dz * dz)
+    return gap if gap > 1e-6 else sphere
+
+
+def _box_clamp(px, py, pz, x0, R0, extents):
+    """The point of the payload's box (centre x0, row-major R0, half extents) nearest p."""
+    lx = R0[0] * (px - x0[0]) + R0[3] * (py - x0[1]) + R0[6] * (pz - x0[2])
+    ly = R0[1] * (px - x0[0]) + R0[4] * (py - x0[1]) + R0[7] * (pz - x0[2])
+    lz = R0[2] * (px - x0[0]) + R0[5] * (py - x0[1]) + R0[8] * (pz - x0[2])
+    lx = min(max(lx, -extents[0]), extents[0])
+    ly = min(max(ly, -extents[1]), extents[1])
+    lz = min(max(lz, -extents[2]), extents[2])
+    return (x0[0] + R0[0] * lx + R0[1] * ly + R0[2] * lz,
+            x0[1] + R0[3] * lx + R0[4] * ly + R0[5] * lz,
+            x0[2] + R0[6] * lx + R0[7] * ly + R0[8] * lz)
 
 
 def _segment_distance(p1, q1, p2, q2):
@@ -79,17 +127,17 @@ def _point_segment_distance(p, a, b):
 def geometry(x, rho, length, radius, extents, n, rest_z, out):
     """out (GEOMETRY_SIZE) = how close the mechanism in state x (StateLayout with quad
     attitudes, either cable mode) comes to running into itself, m, in APPROACHES order:
-    the smallest gap between two drones' rotor discs, between a rotor disc and the
-    payload's box, between a rotor disc and another drone's taut cable, between two taut
-    cables (attached at distinct points), and the lowest height of a drone above its own
-    taut cable's attachment point (inf where there is no such pair); then who: the drones
-    of the first, the drone of the second, the drone and cable of the third, the cables of
-    the fourth, the drone of the fifth (i + n j for a pair; -1 for none). rho (3n), length
-    (n), radius (n, the rotor radii) and extents (3, the payload's half extents), m. A drone
-    whose centre is at or below rest_z (m, world z; -inf: none) rests on the floor and its
-    rotors are not judged against the payload (REST_M says why)."""
+    the smallest gap between two drones' rotor discs, between a rotor disc (flat,
+    _disc_box_gap) and the payload's box, between a rotor disc and another drone's taut
+    cable, between two taut cables (attached at distinct points), and the lowest height of
+    a drone above its own taut cable's attachment point (inf where there is no such pair);
+    then who: the drones of the first, the drone of the second, the drone and cable of the
+    third, the cables of the fourth, the drone of the fifth (i + n j for a pair; -1 for
+    none). rho (3n), length (n), radius (n, the rotor radii) and extents (3, the payload's
+    half extents), m. A drone whose centre is at or below rest_z (m, world z; -inf: none)
+    rests on the floor and its rotors are not judged against the payload (REST_M)."""
     iq0 = 3 + 3 * n
-    R = np.empty(9)
+    R, Ri = np.empty(9), np.empty(9)
     rotation(x, iq0, R)
     attach = np.empty((n, 3))
     quad = np.empty((n, 3))
@@ -111,15 +159,9 @@ def geometry(x, rho, length, radius, extents, n, rest_z, out):
             gap = sqrt(dx * dx + dy * dy + dz * dz) - radius[i] - radius[j]
             if gap < out[0]:
                 out[0], out[5] = gap, i + n * j
-        # The payload's box, in its own frame: the distance from it to the drone's centre.
-        if quad[i, 2] > rest_z:
-            ox = 0.0
-            for a in range(3):
-                local = (R[a] * (quad[i, 0] - x[0]) + R[3 + a] * (quad[i, 1] - x[1])
-                         + R[6 + a] * (quad[i, 2] - x[2]))
-                excess = max(abs(local) - extents[a], 0.0)
-                ox += excess * excess
-            gap = sqrt(ox) - radius[i]
+        if quad[i, 2] > rest_z:             # the rotor disc against the payload's box
+            rotation(x, iq0 + 4 + 4 * i, Ri)
+            gap = _disc_box_gap(quad[i], Ri, radius[i], x, R, extents)
             if gap < out[1]:
                 out[1], out[6] = gap, i
         if taut[i]:
@@ -179,7 +221,7 @@ def rest_height(floor_z):
 def _compiled_screen():
     """crash_screen compiled by numba (first call: compile, or load the disk cache)."""
     return jit.compiled(crash_screen, (measure, poses.rotation, geometry, _segment_distance,
-                                       _point_segment_distance),
+                                       _point_segment_distance, _disc_box_gap, _box_clamp),
                         sources=(kernel.__file__, poses.__file__),
                         signature=jit.signature("b1", "ro ro ro i8 rw f8 ro ro ro f8 ro rw"))
 
@@ -187,7 +229,8 @@ def _compiled_screen():
 @functools.cache
 def compiled_geometry():
     """geometry compiled by numba (the metrics' closest approaches run it every frame)."""
-    return jit.compiled(geometry, (poses.rotation, _segment_distance, _point_segment_distance),
+    return jit.compiled(geometry, (poses.rotation, _segment_distance, _point_segment_distance,
+                                   _disc_box_gap, _box_clamp),
                         sources=(kernel.__file__,),
                         signature=jit.signature("void", "ro ro ro ro ro i8 f8 rw"))
 
