@@ -147,7 +147,8 @@ def test_a_rotor_disc_is_flat_against_the_payload():
     rod's end, is 5.85 cm clear of its top (its disc's plane; the sphere round its centre read 1 mm into
     the box, the blind descents' false crashes); the same drone at the rod's height, 3 cm
     beyond its end, has its disc 6 cm into it (the sphere's depth), and one resting on the
-    floor (model.crash.REST_M) is not judged."""
+    floor (model.crash.REST_M) is not judged, nor its height above an attachment resting
+    there."""
     params = load_scenario(scenario_name="two_quad_rod_airborne").system.build()
     rules, layout = _rules(params)
     half = params.payload.half_extents[0]
@@ -165,9 +166,16 @@ def test_a_rotor_disc_is_flat_against_the_payload():
     np.testing.assert_allclose(gap([half + 0.03, 0.0, 0.06]), 0.0585, atol=1e-6)
     np.testing.assert_allclose(gap([half + 0.03, 0.0, 0.021]), 0.0195, atol=1e-6)
     assert gap([half + 0.03, 0.0, 0.0015]) == pytest.approx(0.03 - 0.09, abs=1e-6)
-    rest = CrashRules(params, layout, floor_z=0.0015 - REST_M, collisions=True)
+    rest = CrashRules(params, layout, floor_z=0.0015 - REST_M, collisions=True,
+                      cable_clearance_m=0.1)
     st.q[0] = (rho[0] - np.array([half + 0.03, 0.0, 0.0015])) / l[0]
     assert rest.approaches(layout.pack(st, taut=[0, 1]))[1] > 0.0
+    # Its cable taut along the floor, the drone landing 4 cm up beside the rod: no crash
+    # with the rod on the floor, its cable in its rotors with the rod 2 mm higher.
+    st.q[0] = _tilted([-np.sqrt(l[0] ** 2 - 0.04 ** 2), 0.0, -0.04])
+    assert rest.check_state(layout.pack(st)) is None
+    st.x0 = np.array([0.0, 0.0, 0.002])
+    assert "its cable is in its rotors" in rest.check_state(layout.pack(st))
 
 
 def test_the_closest_approaches_agree_with_a_sampled_geometry():

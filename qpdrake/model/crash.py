@@ -11,8 +11,9 @@ mechanism has run into itself as real drones would (``geometry``):
   rests on the floor (``REST_M``);
 - a drone's rotors reach another drone's taut cable;
 - two taut cables touch (closer than ``cable_contact_m``): they have crossed and tangle;
-- a drone is less than ``cable_clearance_m`` above its own taut cable's attachment point:
-  the cable leaves it sideways or from above, into its rotors.
+- a drone is less than ``cable_clearance_m`` above its own taut cable's attachment point
+  (one not resting on the floor, ``REST_M``): the cable leaves it sideways or from above,
+  into its rotors.
 
 Cables are straight only when taut; a slack one's shape is unknown (the model is massless),
 so the cable rules judge taut cables only.
@@ -33,7 +34,9 @@ APPROACHES = ("drone_drone", "drone_payload", "drone_cable", "cable_cable",
 GEOMETRY_SIZE = 2 * len(APPROACHES)        # + the pair or drone behind each
 # A drone whose centre is less than this above the floor rests on it (m): its rotors are in
 # its frame's plane above its legs (the model puts the drone's centre on the floor), and a
-# payload lying on the floor beside it meets its frame, not its discs.
+# payload lying on the floor beside it meets its frame, not its discs. An attachment point
+# that near the floor rests on it: a drone landing beside the payload comes down to it, its
+# cable taut along the floor (a lossy hwsim descent: 3.8 cm above it), not into its rotors.
 REST_M = 0.02
 # Alternating projections between a rotor disc and the payload's box: at most this many,
 # stopping when a round moves the pair less than _DISC_TOL_M (m).
@@ -135,7 +138,8 @@ def geometry(x, rho, length, radius, extents, n, rest_z, out):
     third, the cables of the fourth, the drone of the fifth (i + n j for a pair; -1 for
     none). rho (3n), length (n), radius (n, the rotor radii) and extents (3, the payload's
     half extents), m. A drone whose centre is at or below rest_z (m, world z; -inf: none)
-    rests on the floor and its rotors are not judged against the payload (REST_M)."""
+    rests on the floor and its rotors are not judged against the payload, nor a drone's
+    height above an attachment point resting there (REST_M)."""
     iq0 = 3 + 3 * n
     R, Ri = np.empty(9), np.empty(9)
     rotation(x, iq0, R)
@@ -164,7 +168,7 @@ def geometry(x, rho, length, radius, extents, n, rest_z, out):
             gap = _disc_box_gap(quad[i], Ri, radius[i], x, R, extents)
             if gap < out[1]:
                 out[1], out[6] = gap, i
-        if taut[i]:
+        if taut[i] and attach[i, 2] > rest_z:    # (on the floor the drone lands beside it)
             height = quad[i, 2] - attach[i, 2]
             if height < out[4]:
                 out[4], out[9] = height, i
