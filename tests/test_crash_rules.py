@@ -144,11 +144,11 @@ def _sampled_disc_gap(c, R, radius, x0, R0, h):
 
 def test_a_rotor_disc_is_flat_against_the_payload():
     """A level drone 6 cm above the rod lying on the floor, its centre 3 cm beyond the
-    rod's end, is 5.85 cm clear of its top (its disc's plane; the sphere round its centre read 1 mm into
-    the box, the blind descents' false crashes); the same drone at the rod's height, 3 cm
-    beyond its end, has its disc 6 cm into it (the sphere's depth), and one resting on the
-    floor (model.crash.REST_M) is not judged, nor its height above an attachment resting
-    there."""
+    rod's end, is 5.85 cm clear of its top (its disc's plane; the sphere round its centre
+    reaches into the box: the blind descents' false crashes); the same drone at the rod's
+    height, 3 cm beyond its end, has its disc 6 cm into it (the sphere's depth), and one
+    resting on the floor (model.crash.REST_M) is not judged, nor its height above an
+    attachment resting there."""
     params = load_scenario(scenario_name="two_quad_rod_airborne").system.build()
     rules, layout = _rules(params)
     half = params.payload.half_extents[0]

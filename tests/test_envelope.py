@@ -12,7 +12,7 @@ import math
 import numpy as np
 import pytest
 
-from qpdrake.control.envelope import LIMITS, EnvelopeSettings, _compiled_com
+from qpdrake.control.envelope import LIMITS, EnvelopeSettings
 from qpdrake.control.envelope_filter import NO_FLOOR, protect
 from qpdrake.design.analysis import resolve_gains
 from qpdrake.design.envelope_model import envelope_model, output_slices
@@ -316,28 +316,31 @@ def test_the_live_readout_names_the_limits_acting():
 
 
 def test_the_centre_of_mass_velocity_is_the_plants_own_kinematics():
-    """The compiled centre-of-mass velocity (a scalar loop over the state vector) against
-    the momentum summed from dynamics.quad_velocities, at random states of n = 2, 3, 5."""
+    """dynamics.com_velocity (what the envelope's model and the metrics call the mechanism's
+    speed) is the time derivative of its centre of mass's position, taken by central
+    differences along the plant kernel's own state derivative, at random states of n = 2,
+    3, 5 (the position kinematics do not depend on the inputs)."""
     from helpers import hoverable_asymmetric_system, random_state
 
     from qpdrake.model import dynamics
     from qpdrake.model.state import StateLayout
     rng = np.random.default_rng(4)
-    com = _compiled_com()
     for n in (2, 3, 5):
         params = hoverable_asymmetric_system(n, seed=n)
         layout = StateLayout(n, quad_attitudes=True)
         p = params.arrays()
-        for _ in range(5):
-            st = random_state(rng, n)
-            x = layout.pack(st)
+
+        def com(x):
             st = layout.unpack(x)
-            want = (p["m0"] * st.v0 + p["m"] @ dynamics.quad_velocities(p, st)) / (
+            return (p["m0"] * st.x0 + p["m"] @ dynamics.quad_positions(p, st)) / (
                 p["m0"] + p["m"].sum())
-            got = np.empty(3)
-            com(x, n, float(p["m0"]), float(p["m"].sum()), np.ascontiguousarray(p["m"] * p["l"]),
-                np.ascontiguousarray(p["m"] @ p["rho"]), got)
-            np.testing.assert_allclose(got, want, rtol=0, atol=1e-12)
+        for _ in range(5):
+            x = layout.pack(random_state(rng, n))
+            xdot = dynamics.state_derivative(p, layout, x, np.zeros(4 * n), 0.0)
+            h = 1e-6
+            want = (com(x + h * xdot) - com(x - h * xdot)) / (2 * h)
+            np.testing.assert_allclose(dynamics.com_velocity(p, layout.unpack(x)), want,
+                                       rtol=0, atol=1e-8)
 
 
 def test_the_model_outputs_what_it_says():

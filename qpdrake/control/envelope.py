@@ -41,7 +41,6 @@ cables, and feeding that swing back to the leader excites it.
 """
 
 
-import functools
 import math
 from dataclasses import dataclass, field
 
@@ -49,13 +48,12 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
 
-from ..model import jit
 from ..model.state import StateLayout
 from .envelope_filter import (_LEAN, G, LIMITS, NO_FLOOR, _compiled_protect, _model_args,
                               out_size, pack_limits)
 from .phases import FLIGHT
 
-__all__ = ["LIMITS", "EnvelopeSettings", "EnvelopeModel", "Envelope", "com_velocity"]
+__all__ = ["LIMITS", "EnvelopeSettings", "EnvelopeModel", "Envelope"]
 
 
 
@@ -163,42 +161,6 @@ class EnvelopeModel:
 
 
 
-def com_velocity(x, n, m0, quad_mass, m_l, m_rho, out):
-    """out (3) = the centre of mass's velocity (m/s, world) of the mechanism in state x
-    (StateLayout with quad attitudes): its momentum over its mass, with sum m_i x_i' =
-    M_q v0 + R0 (Omega0 x sum m_i rho_i) - sum m_i l_i omega_i x q_i (as
-    dynamics.quad_velocities, summed). m_l (n): m_i l_i; m_rho (3): sum m_i rho_i. A scalar
-    loop, compiled (it runs every frame)."""
-    iq0, iv0 = 3 + 3 * n, 7 + 7 * n
-    w, a, b, c = x[iq0], x[iq0 + 1], x[iq0 + 2], x[iq0 + 3]
-    inv = 1.0 / math.sqrt(w * w + a * a + b * b + c * c)
-    w, a, b, c = w * inv, a * inv, b * inv, c * inv
-    Wx, Wy, Wz = x[iv0 + 3], x[iv0 + 4], x[iv0 + 5]
-    tx = Wy * m_rho[2] - Wz * m_rho[1]
-    ty = Wz * m_rho[0] - Wx * m_rho[2]
-    tz = Wx * m_rho[1] - Wy * m_rho[0]
-    px = (1 - 2 * (b * b + c * c)) * tx + 2 * (a * b - w * c) * ty + 2 * (a * c + w * b) * tz
-    py = 2 * (a * b + w * c) * tx + (1 - 2 * (a * a + c * c)) * ty + 2 * (b * c - w * a) * tz
-    pz = 2 * (a * c - w * b) * tx + 2 * (b * c + w * a) * ty + (1 - 2 * (a * a + b * b)) * tz
-    total = m0 + quad_mass
-    px, py, pz = px + total * x[iv0], py + total * x[iv0 + 1], pz + total * x[iv0 + 2]
-    for i in range(n):
-        qx, qy, qz = x[3 + 3 * i], x[4 + 3 * i], x[5 + 3 * i]
-        k = m_l[i] / math.sqrt(qx * qx + qy * qy + qz * qz)
-        j = iv0 + 6 + 3 * i
-        ox, oy, oz = x[j], x[j + 1], x[j + 2]
-        px -= k * (oy * qz - oz * qy)
-        py -= k * (oz * qx - ox * qz)
-        pz -= k * (ox * qy - oy * qx)
-    out[0], out[1], out[2] = px / total, py / total, pz / total
-
-
-@functools.cache
-def _compiled_com():
-    """com_velocity compiled by numba (first call: compile, or load the disk cache)."""
-    return jit.compiled(com_velocity, signature=jit.signature("void", "ro i8 f8 f8 ro ro rw"))
-
-
 class Envelope(LeafSystem):
     """The leader's command limited to the envelope (module docstring).
 
@@ -207,8 +169,8 @@ class Envelope(LeafSystem):
     starts from. Optional input ``phase`` (1, control.phases): outside the flight phase
     FlightPhases flies the leader itself and the pilot's command goes nowhere, so it passes
     unlimited and nothing is reported acting. Output ``commands`` (4): the same, limited;
-    output ``active`` (len(LIMITS), LIMITS order): 1 where that limit acted on the last command sent,
-    for the live readout and the metrics.
+    output ``active`` (len(LIMITS), LIMITS order): 1 where that limit acted on the last
+    command sent, for the live readout and the metrics.
     ``model``: the EnvelopeModel of the designed loop (design.envelope_model); ``period``
     (s) and ``offset`` (s): when the drones' link samples the commands, so the last
     command sent is remembered at exactly those instants; ``floor_z`` (m): the floor.
@@ -222,13 +184,8 @@ class Envelope(LeafSystem):
         self.floor_z = float(floor_z)
         self.layout = StateLayout(params.n, quad_attitudes=True)
         layout = self.layout
-        p = params.arrays()
         self.n = params.n
-        self._com_args = (float(p["m0"]), float(p["m"].sum()),
-                          np.ascontiguousarray(p["m"] * p["l"]),
-                          np.ascontiguousarray(p["m"] @ p["rho"]))
-        self._com = _compiled_com()             # compiled or loaded now, never in a frame
-        self._protect = _compiled_protect()
+        self._protect = _compiled_protect()     # compiled or loaded now, never in a frame
         self._model_args = _model_args(model)
         self._lim = pack_limits(self.settings, model, self.floor_z, self.period)
         self._seen, self._sent = np.empty(layout.size), np.empty(out_size(params.n))
@@ -256,12 +213,6 @@ class Envelope(LeafSystem):
         self.DeclareVectorOutputPort(
             "active", len(LIMITS), self._calc_active,
             prerequisites_of_calc={self.discrete_state_ticket(self._memory)})
-
-    def velocity(self, x):
-        """The centre of mass's velocity (m/s, world, 3) of the mechanism in state x."""
-        out = np.empty(3)
-        self._com(np.ascontiguousarray(x, float), self.n, *self._com_args, out)
-        return out
 
     def _limit(self, context):
         """The memory after the command in ``context`` is sent (see _memory), a new array."""

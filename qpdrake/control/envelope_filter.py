@@ -16,6 +16,9 @@ from ..model import jit
 LIMITS = ("lean", "lean_rate", "speed", "climb", "floor", "geofence", "spacing",
           "payload_rate", "yaw_rate")
 _N_LIMITS = len(LIMITS)
+# Each limit's flag in protect_kernel's out (after the command's 4), LIMITS order.
+(_LEAN_FLAG, _LEAN_RATE_FLAG, _SPEED_FLAG, _CLIMB_FLAG, _FLOOR_FLAG, _FENCE_FLAG,
+ _SPACING_FLAG, _RATE_FLAG, _YAW_RATE_FLAG) = range(_N_LIMITS)
 # The gravity the limits are stated in (a lean of atan(a / G) gives an acceleration a), m/s^2.
 G = 9.81
 # The speed limit's 16-gon, inside the circle: its sides' normals and their distance.
@@ -44,10 +47,11 @@ def out_size(n):
 
 
 def pack_limits(settings, model, floor_z, dt, g=G):
-    """protect_kernel's limits vector: the lean (rad), lean and yaw steps per command (rad), the
-    planned speed, climb and sink (m/s), the floor's clearance height (m), the geofence
-    x and y ranges and ceiling (m, each model_margin_m inside the settings'), the spacing margin (m), the leader's hover thrust
-    (N) and the payload's planned angular rate (rad/s); dt (s) the command period."""
+    """protect_kernel's limits vector: the lean (rad), lean and yaw steps per command (rad),
+    the planned speed, climb and sink (m/s), the floor's clearance height (m), the geofence
+    x and y ranges and ceiling (m, each model_margin_m inside the settings'), the spacing
+    margin (m), the leader's hover thrust (N) and the payload's planned angular rate
+    (rad/s); dt (s) the command period."""
     plan = 1.0 - settings.model_margin
     lim = np.empty(_LIM_SIZE)
     lim[_LEAN] = settings.lean_limit(g)
@@ -148,7 +152,7 @@ def protect_kernel(cmd, x, prev, has_prev, floor_ref, n, S, x_hover, C, P, Q, y_
         turn = math.atan2(math.sin(turn), math.cos(turn))
         if abs(turn) > lim[_YAW_STEP]:
             yaw = prev[2] + math.copysign(lim[_YAW_STEP], turn)
-            out[4 + 8] = 1.0
+            out[4 + _YAW_RATE_FLAG] = 1.0
     c, s = math.cos(yaw), math.sin(yaw)
     # The pilot's tilt about the world's axes (the acceleration asked, g (pitch, -roll) in
     # the command's yaw frame, turned into the world's).
@@ -158,7 +162,7 @@ def protect_kernel(cmd, x, prev, has_prev, floor_ref, n, S, x_hover, C, P, Q, y_
     clamped = lean > lim[_LEAN]
     if clamped:
         rw, pw = rw * lim[_LEAN] / lean, pw * lim[_LEAN] / lean
-        out[4] = 1.0
+        out[4 + _LEAN_FLAG] = 1.0
     for k in range(seen.shape[0]):
         seen[k] = seen[k] - x_hover[k]
     z = np.dot(S, seen)
@@ -183,9 +187,10 @@ def protect_kernel(cmd, x, prev, has_prev, floor_ref, n, S, x_hover, C, P, Q, y_
         dvx, dvy, dvz = D[base], D[base + 1], D[base + 2]
         for j in range(_SPEED_SIDES):
             cj, sj = _DIRECTIONS_C[j], _DIRECTIONS_S[j]
-            _check(lim[_SPEED] - (cj * vx + sj * vy), cj * dvx + sj * dvy, 2, state)
-        _check(lim[_CLIMB] - vz, dvz, 3, state)
-        _check(lim[_SINK] + vz, -dvz, 3, state)
+            _check(lim[_SPEED] - (cj * vx + sj * vy), cj * dvx + sj * dvy, _SPEED_FLAG,
+                   state)
+        _check(lim[_CLIMB] - vz, dvz, _CLIMB_FLAG, state)
+        _check(lim[_SINK] + vz, -dvz, _CLIMB_FLAG, state)
         # Below the clearance a body is held near the highest it has been, which never
         # goes down: a bound that follows the body ("never lower than now, less a slack")
         # lets it creep by the slack every frame (5 mm a frame lost 12 cm of clearance to a
@@ -193,18 +198,18 @@ def protect_kernel(cmd, x, prev, has_prev, floor_ref, n, S, x_hover, C, P, Q, y_
         for b_ in range(n + 1):           # the payload's centre, then its attachments
             k = 5 if b_ == 0 else 5 + b_
             floor = out[flags + b_] - FLOOR_ALLOWANCE_M
-            _check((Y[base + k] + y_hover[k]) - floor, -D[base + k], 4, state)
+            _check((Y[base + k] + y_hover[k]) - floor, -D[base + k], _FLOOR_FLAG, state)
         for b_ in range(n + 1):           # the payload, then each quad
             k = 3 if b_ == 0 else quads0 + 3 * (b_ - 1)
             ux, uy, uz = Y[base + k] + y_hover[k], Y[base + k + 1] + y_hover[k + 1], \
                 Y[base + k + 2] + y_hover[k + 2]
             dux, duy, duz = D[base + k], D[base + k + 1], D[base + k + 2]
             nx, ny, hz = now[k], now[k + 1], now[k + 2]
-            _check(max(lim[_X_HI], nx) - ux, dux, 5, state)
-            _check(ux - min(lim[_X_LO], nx), -dux, 5, state)
-            _check(max(lim[_Y_HI], ny) - uy, duy, 5, state)
-            _check(uy - min(lim[_Y_LO], ny), -duy, 5, state)
-            _check(max(lim[_CEILING], hz) - uz, duz, 5, state)
+            _check(max(lim[_X_HI], nx) - ux, dux, _FENCE_FLAG, state)
+            _check(ux - min(lim[_X_LO], nx), -dux, _FENCE_FLAG, state)
+            _check(max(lim[_Y_HI], ny) - uy, duy, _FENCE_FLAG, state)
+            _check(uy - min(lim[_Y_LO], ny), -duy, _FENCE_FLAG, state)
+            _check(max(lim[_CEILING], hz) - uz, duz, _FENCE_FLAG, state)
         for p_ in range(pairs.shape[0]):
             i, j = int(pairs[p_, 0]), int(pairs[p_, 1])
             ki, kj = quads0 + 3 * i, quads0 + 3 * j
@@ -221,7 +226,7 @@ def protect_kernel(cmd, x, prev, has_prev, floor_ref, n, S, x_hover, C, P, Q, y_
             dsep = (ex * (D[base + ki] - D[base + kj]) + ey * (D[base + ki + 1] - D[base + kj + 1])
                     + ez * (D[base + ki + 2] - D[base + kj + 2]))
             least = min(reach[p_] + lim[_SPACING], sep_now)
-            _check(sep - least, -dsep, 6, state)
+            _check(sep - least, -dsep, _SPACING_FLAG, state)
         for a in range(3):                # the payload's rates, body axes it can turn
             if rate_axes[a] < 0.5 or f >= rate_frames:
                 continue
@@ -231,8 +236,8 @@ def protect_kernel(cmd, x, prev, has_prev, floor_ref, n, S, x_hover, C, P, Q, y_
             # is the backup's and always allowed.
             w, dw = Y[base + k] + y_hover[k], D[base + k]
             most = max(lim[_RATE], abs(w))
-            _check(most - w, dw, 7, state)
-            _check(most + w, -dw, 7, state)
+            _check(most - w, dw, _RATE_FLAG, state)
+            _check(most + w, -dw, _RATE_FLAG, state)
     kappa, binding = state[0], int(state[2])
     if binding >= 0:
         out[4 + binding] = 1.0
@@ -241,7 +246,7 @@ def protect_kernel(cmd, x, prev, has_prev, floor_ref, n, S, x_hover, C, P, Q, y_
         lean = math.sqrt(rw * rw + pw * pw)
         if lean > lim[_LEAN]:
             rw, pw = rw * lim[_LEAN] / lean, pw * lim[_LEAN] / lean
-            out[4] = 1.0
+            out[4 + _LEAN_FLAG] = 1.0
         thrust = lim[_HOVER] + bk[2] + kappa * d2
     new_roll, new_pitch = roll, pitch
     if clamped or kappa < 1.0:
@@ -253,7 +258,7 @@ def protect_kernel(cmd, x, prev, has_prev, floor_ref, n, S, x_hover, C, P, Q, y_
         if step > lim[_LEAN_STEP]:
             new_roll = prev[0] + dr * lim[_LEAN_STEP] / step
             new_pitch = prev[1] + dp * lim[_LEAN_STEP] / step
-            out[5] = 1.0
+            out[4 + _LEAN_RATE_FLAG] = 1.0
     acted = False
     for k in range(4, flags):
         acted = acted or out[k] > 0.5
@@ -269,7 +274,8 @@ def _compiled_protect():
     return jit.compiled(protect_kernel, helpers=(as_modelled, _third_column,
                                                  _check),
                         signature=jit.signature(
-                            "void", "ro ro ro b1 ro i8 ro2 ro ro2 ro2 ro2 ro ro2 ro2 ro ro2 ro ro rw rw"))
+                            "void",
+                            "ro ro ro b1 ro i8 ro2 ro ro2 ro2 ro2 ro ro2 ro2 ro ro2 ro ro rw rw"))
 
 
 def _model_args(model):

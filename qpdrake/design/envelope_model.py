@@ -64,9 +64,7 @@ def outputs(params, layout, x):
     """The model's outputs of a full plant state x (module docstring)."""
     p = params.arrays()
     st = layout.unpack(x)
-    m = p["m"]
-    vq = dynamics.quad_velocities(p, st)
-    v = (p["m0"] * st.v0 + (m[:, None] * vq).sum(axis=0)) / (p["m0"] + m.sum())
+    v = dynamics.com_velocity(p, st)
     attach_z = (st.x0 + p["rho"] @ st.R0.T)[:, 2]
     return np.concatenate([v, st.x0, attach_z, dynamics.quad_positions(p, st).ravel(),
                            st.Omega0])

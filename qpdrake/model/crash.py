@@ -47,9 +47,9 @@ def _disc_box_gap(c, R, radius, x0, R0, extents):
     """The gap between a drone's rotor disc (centre c, 3; its plane normal to the thrust
     axis, column 3 of the row-major R, 9; radius m) and the payload's box (centre x0, row-major
     R0, half extents), m: their distance when apart, else minus how far the disc's centre's
-    sphere reaches into the box (the depth the crash reason words). The disc is flat: a drone
-    6 cm above the rod lying on the floor, its cable slack beside the attachment (a blind
-    descent), is 6 cm clear, where the sphere round its centre read 1 mm into the box.
+    sphere reaches into the box (the depth the crash reason words). The disc is flat: a level
+    drone 6 cm above the rod lying on the floor, beside its end (a blind descent, its cable
+    slack), is 5.85 cm clear of it, where the sphere round its centre reaches into it.
     Alternating projections (disc, box: both convex) converge to the closest pair."""
     nx, ny, nz = R[2], R[5], R[8]
     # The box point nearest the centre: the sphere's gap, and the projections' start.
@@ -194,9 +194,9 @@ def crash_screen(x, rho, length, n, frame, floor_limit, cos_max_tilt, radius, ex
     entry, a body below floor_limit (m, world z; -inf: no floor rule), a quad whose thrust
     axis' vertical component is below cos_max_tilt[i] (-2: no tilt rule), or a closest
     approach (``geometry``, into ``near``) below its limit (limits: 5, m, APPROACHES
-    order; -inf: no such rule; rest_z as geometry's). The same arithmetic as check_state's, as a scalar loop
-    compiled once: a flight's every logged step passes through it, and check_state only
-    words the reason when it says True."""
+    order; -inf: no such rule; rest_z as geometry's). The same arithmetic as check_state's,
+    as a scalar loop compiled once: a flight's every logged step passes through it, and
+    check_state only words the reason when it says True."""
     for k in range(x.shape[0]):
         if not (abs(x[k]) < np.inf):
             return True

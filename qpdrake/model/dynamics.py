@@ -62,6 +62,12 @@ def quad_velocities(p, st):
     return st.v0 + cross(st.Omega0, p["rho"]) @ st.R0.T - p["l"][:, None] * rel
 
 
+def com_velocity(p, st):
+    """The whole mechanism's centre-of-mass velocity (3, m/s, world): its linear momentum
+    over its mass."""
+    return (p["m0"] * st.v0 + p["m"] @ quad_velocities(p, st)) / (p["m0"] + p["m"].sum())
+
+
 def energy(p, st):
     """Total mechanical energy (J): kinetic of payload and quads plus gravity potential."""
     xq, vq = quad_positions(p, st), quad_velocities(p, st)

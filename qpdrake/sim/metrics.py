@@ -123,13 +123,11 @@ def envelope_reach(layout, params, t, X, commands, flying, floor_z, envelope):
     reached it) and how far any body went outside the geofence (m; negative: the margin
     kept)."""
     p = params.arrays()
-    m = p["m"]
     X = X[flying] if flying.any() else X[:0]
     v, heights, bodies, tilt, rate = [], [], [], [], []
     for x in X:
         st = layout.unpack(x)
-        vq = dynamics.quad_velocities(p, st)
-        v.append((p["m0"] * st.v0 + (m[:, None] * vq).sum(axis=0)) / (p["m0"] + m.sum()))
+        v.append(dynamics.com_velocity(p, st))
         heights.append(min(st.x0[2], (st.x0 + p["rho"] @ st.R0.T)[:, 2].min()) - floor_z)
         bodies.append(np.vstack([st.x0, dynamics.quad_positions(p, st)]))
         tilt.append(np.degrees(np.arccos(np.clip(st.R[0][2, 2], -1.0, 1.0))))
