@@ -3,7 +3,7 @@
 For K drones (1, 2, 4, 8 by default) in one `pluto-bridge` process it runs, each in
 its own process, on loopback:
 
-- K simulated PlutoX firmwares (``pluto_sim.PlutoFirmware``, polled at 1 kHz), which
+- K simulated PlutoX firmwares (``pluto_firmware.PlutoFirmware``, polled at 1 kHz), which
   record every stick frame with its arrival time;
 - the K bridges (``pluto_bridge.run``, the code `qpdrake pluto-bridge` runs);
 - a stand-in ground station here: it arms every drone and sends setpoints at 100 Hz,
@@ -53,8 +53,8 @@ WARMUP_S = 3.0
 
 _FIRMWARE = r"""
 import json, sys, time
-from qpdrake.link.pluto_profile import PlutoProfile
-from qpdrake.link.pluto_sim import PlutoFirmware
+from qpdrake.bridges.pluto_profile import PlutoProfile
+from qpdrake.hwsim.pluto_firmware import PlutoFirmware
 from qpdrake.scenario import DEFAULT_SCENARIO_FILE, load_scenario
 ports, duration, out = json.loads(sys.argv[1]), float(sys.argv[2]), sys.argv[3]
 quad = load_scenario(DEFAULT_SCENARIO_FILE, "two_quad_rod").system.build().quads[0]
@@ -81,8 +81,8 @@ json.dump(dict(frames=log), open(out, "w"))
 
 _BRIDGES = r"""
 import json, sys
-from qpdrake.link.pluto_bridge import PlutoBridge, run
-from qpdrake.link.pluto_profile import PlutoProfile
+from qpdrake.bridges.pluto_bridge import PlutoBridge, run
+from qpdrake.bridges.pluto_profile import PlutoProfile
 spec = json.loads(sys.argv[1])
 key = bytes.fromhex(spec["key"])
 bridges = [PlutoBridge(i, PlutoProfile(), ("127.0.0.1", u), i + 1, ("127.0.0.1", spec["ground"]),
@@ -102,7 +102,7 @@ def _start(code, *args):
 def measure(k, duration, folder):
     from qpdrake.link import messages as msgs
     from qpdrake.link.mavwire import MavEndpoint
-    from qpdrake.link.pluto_profile import PlutoProfile
+    from qpdrake.bridges.pluto_profile import PlutoProfile
     tcp = free_tcp_ports(k)
     udp = free_udp_ports(k + 1)
     key = os.urandom(32)

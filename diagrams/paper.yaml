@@ -1,1 +1,1 @@
-../qpdrake/diagrams/paper.yaml
+../qpdrake/scenarios/paper.yaml

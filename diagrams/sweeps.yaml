@@ -1,1 +1,1 @@
-../qpdrake/diagrams/sweeps.yaml
+../qpdrake/scenarios/sweeps.yaml

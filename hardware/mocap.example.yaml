@@ -4,7 +4,7 @@
 # Run it:  .venv/bin/qpdrake mocap-bridge --scenario_file hardware/lab_network.yaml \
 #               --scenario_name lab_two_quad_rod --config my_mocap.yaml [--output_dir out/mocap]
 #
-# The mocap bridge (qpdrake/link/mocap_bridge.py) is built on the PyPI package
+# The mocap bridge (qpdrake/bridges/mocap_bridge.py) is built on the PyPI package
 # `motioncapture` (one Python API over Vicon, OptiTrack, Qualisys, VRPN and a mock
 # stream). Each frame it reads every rigid body's pose from the mocap software and sends
 # the ground station one ATT_POS_MOCAP per body: MAVLink 2, signed, over UDP, exactly

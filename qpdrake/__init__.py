@@ -3,13 +3,16 @@
 The package is layered along the data flow (docs/architecture.md); each layer imports
 only from those before it:
 
+    common   what is not physics: typed YAML file loading, the compiled kernels' cache
     model    parameters, presets, state layout, equations of motion, plant, hover,
              onboard attitude PID, crash rules
     control  thrust map, follower (PAC + CAC) and leader controllers, loop assembly
     design   linearization, controllability, gain design, full-loop verification
     pilot    who flies the leader: pilot model, recorded sticks, gamepad, keyboard
     sim      simulated vehicles, mocap, simulation, monitors, metrics, outputs, replay
-    link     the real link: signed MAVLink, hardware vehicles, safety, hwsim, bridges
+    link     the ground's real link: signed MAVLink, hardware vehicles, safety, ground run
+    bridges  to the drones (PlutoX over MSP) and the motion capture
+    hwsim    the realtime hardware simulator and its firmware models
     top      scenario, flight (sim or hardware), live flight, command line
 
 The names below are the public API; import them from ``qpdrake`` directly.

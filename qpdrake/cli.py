@@ -325,7 +325,7 @@ def _fly(args):
 
 
 def _hwsim(args):
-    from .link.hwsim import parse_cut, serve
+    from .hwsim.server import parse_cut, serve
     from .link.mavwire import LinkConfigError
     scenario, status = _load_or_report(args)
     if scenario is None:
@@ -344,7 +344,7 @@ def _hwsim(args):
 
 def _pluto_bridge(args):
     import math
-    from .link.pluto_bridge import make_bridges, run
+    from .bridges.pluto_bridge import make_bridges, run
     scenario, status = _load_or_report(args)
     if scenario is None:
         return status
@@ -368,7 +368,7 @@ def _pluto_bridge(args):
 
 def _mocap_bridge(args):
     import math
-    from .link.mocap_bridge import MocapError, load_mocap_config, serve
+    from .bridges.mocap_bridge import MocapError, load_mocap_config, serve
     scenario, status = _load_or_report(args)
     if scenario is None:
         return status

@@ -12,8 +12,6 @@ Swapping simulated vehicles for hardware is the scenario's ``vehicles`` field on
 import os
 
 from .design.analysis import resolve_gains
-from .link.ground import fly_hardware
-from .link.hardware_vehicles import HardwareVehicles
 from .scenario import dump_scenario, with_gains
 from .sim import outputs
 from .sim.simulate import assemble_flight, run_simulation
@@ -26,6 +24,9 @@ def make_vehicles(scenario, params):
     made of the scenario's true world (``truth.apply(params)``), never of ``params``
     itself unless the truth is nominal."""
     if scenario.vehicles == "hardware":
+        # The link's sockets are imported only when a flight uses them (import qpdrake opens
+        # none).
+        from .link.hardware_vehicles import HardwareVehicles
         return HardwareVehicles(params, scenario.hardware, scenario.link_rates()), True
     params = scenario.truth.apply(params)
     sim = scenario.simulation
@@ -62,6 +63,7 @@ def fly(scenario, gains=None, progress=True, initial_state=None, flight=None, re
     (link.ground), always in realtime."""
     flight = flight or build_diagram(scenario, gains)
     if flight.hardware:
+        from .link.ground import fly_hardware
         return fly_hardware(flight, scenario, progress=progress, keyboard=keyboard,
                             monitor_hook=monitor_hook)
     return run_simulation(flight, scenario, progress=progress, initial_state=initial_state,

@@ -24,12 +24,11 @@ from .design.gains import FollowerGains, GainDesignSettings, LeaderModel
 from .model.floor import FloorContact
 from .control.envelope import EnvelopeSettings
 from .model.truth import TruthSettings
-from .model.yaml_files import check_fields
+from .common.yaml_files import check_fields
 from .model.hover import HoverInfeasibleError, hover_equilibrium
 from .pilot.human_input import Waypoint, waypoint_trajectory
 from .pilot.random_sticks import RandomSticks
-from .link.mavwire import LinkConfigError
-from .link.settings import HardwareSettings, HwsimSettings, LinkRates
+from .link.settings import HardwareSettings, HwsimSettings, LinkConfigError, LinkRates
 from .sim.mocap import MocapSettings
 from .model.params import ParameterError, SystemParams
 from .model.presets import (make_system, paper_rod_system, paper_triangle_system, plutox_quad,
@@ -37,7 +36,7 @@ from .model.presets import (make_system, paper_rod_system, paper_triangle_system
 
 # The paper's scenarios, shipped inside the package (importlib.resources finds them in an
 # installed wheel as in the repository, where diagrams/paper.yaml links to the same file).
-DEFAULT_SCENARIO_FILE = str(importlib.resources.files("qpdrake").joinpath("diagrams",
+DEFAULT_SCENARIO_FILE = str(importlib.resources.files("qpdrake").joinpath("scenarios",
                                                                    "paper.yaml"))
 
 

@@ -159,7 +159,7 @@ def _report(entry):
 
 def assert_flew(flight, crash_ok=False):
     """What every two-process flight must show, stalled or not: nothing compiled in a
-    frame (model/jit.py), and, unless ``crash_ok``, no crash on either side."""
+    frame (common/jit.py), and, unless ``crash_ok``, no crash on either side."""
     assert flight.metrics["kernels_compiled_in_flight"] == 0, flight.metrics
     assert flight.hwsim["kernels_compiled_in_flight"] == 0, flight.hwsim
     if not crash_ok:

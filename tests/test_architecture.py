@@ -13,7 +13,7 @@ import pytest
 
 ROOT = pathlib.Path(__file__).resolve().parents[1] / "qpdrake"
 # Lowest first; the modules directly in qpdrake/ are the top layer.
-LAYERS = ["model", "control", "design", "pilot", "sim", "link"]
+LAYERS = ["common", "model", "control", "design", "pilot", "sim", "link", "bridges", "hwsim"]
 TOP = len(LAYERS)
 # Folders of the top layer: what flies whole scenarios (qpdrake.flight) many times.
 TOP_FOLDERS = ["sweep"]
@@ -128,10 +128,27 @@ def test_the_cycle_check_finds_a_cycle():
 
 def test_the_layer_walk_sees_function_level_imports():
     targets = {t for t, _ in GRAPH["qpdrake.cli"]}
-    assert "qpdrake.link.hwsim" in targets      # imported inside a command's function
+    assert "qpdrake.hwsim.server" in targets      # imported inside a command's function
 
 
 @pytest.mark.parametrize("name", sorted(MODULES))
 def test_module_size(name):
     lines = len(MODULES[name].read_text().splitlines())
     assert lines <= MAX_LINES, f"{name}: {lines} lines (split it along its seams)"
+
+
+def test_importing_the_package_opens_no_link():
+    # `import qpdrake` (a notebook, a sweep worker) must not load the wire, pymavlink, the
+    # bridges or hwsim: they come in only when a hardware flight or command uses them.
+    import subprocess
+    import sys
+    code = ("import sys, qpdrake; print(' '.join(m for m in sys.modules if m == 'pymavlink' "
+            "or m.split('.')[:2] in (['qpdrake', 'hwsim'], ['qpdrake', 'bridges']) "
+            "or m in ('qpdrake.link.mavwire', 'qpdrake.link.hardware_vehicles', "
+            "'qpdrake.link.ground')))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.split() == []
+    # ... and the check sees them once they are used.
+    code = code.replace("import sys, qpdrake;", "import sys, qpdrake, qpdrake.hwsim.server;")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert {"pymavlink", "qpdrake.link.mavwire", "qpdrake.hwsim.server"} <= set(out.stdout.split())

@@ -218,7 +218,7 @@ def test_a_flight_that_collides_is_a_crash_and_hwsim_judges_alike():
     import dataclasses
     from qpdrake.design.analysis import resolve_gains
     from qpdrake.flight import fly
-    from qpdrake.link.hwsim_physics import HwsimPhysics
+    from qpdrake.hwsim.physics import HwsimPhysics
     from qpdrake.scenario import SystemSpec
     scenario = load_scenario(scenario_name="three_quad_triangle_airborne")
     params = scenario.system.build()

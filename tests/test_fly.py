@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from qpdrake.live_flight import fly_live
-from qpdrake.model.jit import COMPILING_NOTICE
+from qpdrake.common.jit import COMPILING_NOTICE
 from qpdrake.pilot.gamepad import Gamepad, GamepadError, sdl
 from qpdrake.scenario import DEFAULT_SCENARIO_FILE, load_scenario
 from qpdrake.flight import fly
@@ -380,7 +380,7 @@ def test_keyboard_flight_through_a_pty(tmp_path):
     metrics = json.loads(stdout[stdout.index("{"):])
     assert metrics["stopped_by"] == "key 'q'" and not metrics["crashed"]
     with open(os.path.join(out, "metrics.json")) as f:      # a realtime loop never compiles
-        assert json.load(f)["kernels_compiled_in_flight"] == 0     # (model/jit.py)
+        assert json.load(f)["kernels_compiled_in_flight"] == 0     # (common/jit.py)
     log = np.load(os.path.join(out, "trajectory.npz"))
     assert 1.0 < log["true_state"][-1, 0] < 2.2                    # ~5 s at 0.3 m/s forward
     events = json.load(open(os.path.join(out, "input_events.json")))

@@ -186,7 +186,7 @@ def test_the_lab_network_example_loads():
     assert [a for a, _ in s.hardware.drone_links(2)] == [("10.42.0.11", 14555),
                                                         ("10.42.0.12", 14555)]
     # Each drone's bridge on its own machine, each PlutoX at its own WiFi's 192.168.4.1.
-    from qpdrake.link.pluto_profile import PlutoProfileError, drone_profiles, load_pluto_profile
+    from qpdrake.bridges.pluto_profile import PlutoProfileError, drone_profiles, load_pluto_profile
     profile = load_pluto_profile(os.path.join(here, os.pardir, "hardware", "profiles",
                                               "plutox.yaml"))
     for i in range(2):

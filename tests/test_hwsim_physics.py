@@ -1,8 +1,8 @@
-"""hwsim's physics (link/hwsim_physics.py) flies the scenario's true world, not the model."""
+"""hwsim's physics (hwsim/physics.py) flies the scenario's true world, not the model."""
 
 import numpy as np
 
-from qpdrake.link.hwsim_physics import HwsimPhysics
+from qpdrake.hwsim.physics import HwsimPhysics
 from qpdrake.model.hover import hover_equilibrium
 from qpdrake.scenario import DEFAULT_SCENARIO_FILE, load_scenario
 

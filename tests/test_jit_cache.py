@@ -1,4 +1,4 @@
-"""model/jit.py: an edit in any file behind a compiled kernel is seen at once (its disk
+"""common/jit.py: an edit in any file behind a compiled kernel is seen at once (its disk
 caches), and no kernel compiles while a flight runs (its signatures).
 
 The case that once ran stale: the entry calls a helper in an unchanged file, which calls a
@@ -11,7 +11,7 @@ import subprocess
 import sys
 import textwrap
 
-from qpdrake.model.jit import COMPILING_NOTICE
+from qpdrake.common.jit import COMPILING_NOTICE
 
 
 def _write(folder, name, text):
@@ -21,7 +21,7 @@ def _write(folder, name, text):
 RUN = """
 import sys
 sys.path.insert(0, {folder!r})
-from qpdrake.model import jit
+from qpdrake.common import jit
 import leaf, middle, top
 f = jit.compiled(top.entry, helpers=(middle.helper, leaf.scale))
 print(f(1.0))
@@ -71,7 +71,7 @@ def test_an_edit_two_calls_down_is_not_served_from_a_stale_cache(tmp_path):
 SHARED = """
 import json, sys
 sys.path.insert(0, {folder!r})
-from qpdrake.model import jit
+from qpdrake.common import jit
 import leaf, middle, top
 f8 = jit.signature("f8", "f8")          # compiled (and saved) at once, as every kernel is
 a = jit.compiled(middle.helper, signature=f8)    # an entry, and a helper of b's
@@ -132,7 +132,7 @@ print(json.dumps(out))
 
 def test_nothing_compiles_in_flight(tmp_path):
     """In a fresh process (no kernel asked for yet), every kernel a flight calls compiles,
-    or loads from numba's disk cache, before the flight, none in it (model/jit.py). Seen
+    or loads from numba's disk cache, before the flight, none in it (common/jit.py). Seen
     before: the ground compiled the Envelope's frame again for a read-only array at the
     engage instant of a realtime flight (a 1.7 s stall), and the pose watchdog landed it.
     Flown: take-off to landing on both engines (the hybrid cables and the floor, the

@@ -16,7 +16,7 @@ from hypothesis import strategies as st
 
 from qpdrake.link import messages as msgs
 from qpdrake.link.hardware_vehicles import HardwareVehicles
-from qpdrake.link.hwsim import Hwsim
+from qpdrake.hwsim.server import Hwsim
 from qpdrake.link.mavwire import mavlink, signing_timestamp
 from qpdrake.scenario import DEFAULT_SCENARIO_FILE, load_scenario
 

@@ -12,9 +12,9 @@ from pydrake.math import RollPitchYaw, RotationMatrix
 
 from link_helpers import ENV, free_tcp_ports, free_udp_ports, link_text
 from qpdrake.link import messages as msgs
-from qpdrake.link.hwsim import feed_text
+from qpdrake.hwsim.server import feed_text
 from qpdrake.link.mavwire import LinkConfigError, MavEndpoint, load_key
-from qpdrake.link.mocap_bridge import (MocapBridge, MocapConfig, MocapSource, RigidBodyNames,
+from qpdrake.bridges.mocap_bridge import (MocapBridge, MocapConfig, MocapSource, RigidBodyNames,
                                        load_mocap_config)
 from qpdrake.scenario import DEFAULT_SCENARIO_FILE, load_scenario
 
@@ -211,7 +211,7 @@ def test_config_errors_name_the_field(tmp_path):
 
 
 def test_frame_clock_rebuilds_capture_times_from_jittery_arrivals():
-    from qpdrake.link.mocap_bridge import FrameClock
+    from qpdrake.bridges.mocap_bridge import FrameClock
     rng = np.random.default_rng(3)
     captured = 1.7e9 + np.arange(300) * 0.01
     keep = rng.random(300) > 0.1                       # 10 % of the frames lost

@@ -1,4 +1,4 @@
-"""MSP v1 for the PlutoX (link/msp.py): exact bytes, the parser on cut and corrupted streams, fuzzed.
+"""MSP v1 for the PlutoX (bridges/msp.py): exact bytes, the parser on cut and corrupted streams, fuzzed.
 
 The fuzz tests try QPDRAKE_FUZZ_EXAMPLES (10 000) cases each, derandomised so CI is
 repeatable; QPDRAKE_FUZZ_RANDOM=1 draws fresh ones:
@@ -15,8 +15,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from qpdrake.link import msp
-from qpdrake.link.msp import Frame, MspParser
+from qpdrake.bridges import msp
+from qpdrake.bridges.msp import Frame, MspParser
 
 FUZZ = settings(max_examples=int(os.environ.get("QPDRAKE_FUZZ_EXAMPLES", "10000")),
                 deadline=None, derandomize=not os.environ.get("QPDRAKE_FUZZ_RANDOM"),

@@ -50,7 +50,7 @@ def test_the_wheel_adds_only_the_package_to_site_packages(installed):
     _, site, added = installed
     assert {name for name in added if not name.endswith(".dist-info")} == {"qpdrake"}, added
     assert len([name for name in added if name.endswith(".dist-info")]) == 1, added
-    assert (site / "qpdrake" / "diagrams" / "paper.yaml").is_file()
+    assert (site / "qpdrake" / "scenarios" / "paper.yaml").is_file()
 
 
 def test_the_installed_package_runs_from_another_folder(installed, tmp_path):

@@ -19,11 +19,11 @@ from hypothesis import strategies as st
 
 from link_helpers import free_tcp_ports, free_udp_ports
 from qpdrake.link import messages as msgs
-from qpdrake.link import msp
+from qpdrake.bridges import msp
 from qpdrake.link.mavwire import MavEndpoint
-from qpdrake.link.pluto_bridge import PlutoBridge
-from qpdrake.link.pluto_profile import PlutoProfile, PlutoProfileError, load_pluto_profile
-from qpdrake.link.pluto_sim import FAILSAFE_HOLD_S, FAILSAFE_THROTTLE_US, RC_LOSS_S, PlutoFirmware
+from qpdrake.bridges.pluto_bridge import PlutoBridge
+from qpdrake.bridges.pluto_profile import PlutoProfile, PlutoProfileError, load_pluto_profile
+from qpdrake.hwsim.pluto_firmware import FAILSAFE_HOLD_S, FAILSAFE_THROTTLE_US, RC_LOSS_S, PlutoFirmware
 from qpdrake.scenario import DEFAULT_SCENARIO_FILE, load_scenario
 
 HERE = os.path.dirname(__file__)
@@ -434,7 +434,7 @@ def test_fuzzed_bytes_never_crash_the_firmware_nor_move_its_sticks(chunks):
 
 def test_bridge_configuration_errors_name_the_field(tmp_path):
     from link_helpers import link_text
-    from qpdrake.link.pluto_bridge import make_bridges
+    from qpdrake.bridges.pluto_bridge import make_bridges
     text = link_text(str(tmp_path), 1.0, pluto=True)
     sc = load_scenario(DEFAULT_SCENARIO_FILE, "two_quad_rod_airborne", text)
     sc.hardware.drones[1].pluto_address = sc.hardware.drones[0].pluto_address
@@ -457,7 +457,7 @@ def test_bridge_configuration_errors_name_the_field(tmp_path):
 
 def test_hwsim_pluto_mode_refuses_mismatched_cuts(tmp_path):
     from link_helpers import link_text
-    from qpdrake.link.hwsim import Hwsim, LinkCut
+    from qpdrake.hwsim.server import Hwsim, LinkCut
     from qpdrake.link.mavwire import LinkConfigError
     sc = load_scenario(DEFAULT_SCENARIO_FILE, "two_quad_rod_airborne",
                        link_text(str(tmp_path), 1.0, pluto=True))

@@ -1,7 +1,7 @@
 """The envelope's filter, compiled: one frame's command limited on the closed loop's linear
 model (control/envelope.py says what it limits and why; docs/envelope.md how).
 
-protect_kernel is a scalar loop numba compiles for one signature (model/jit.py): the
+protect_kernel is a scalar loop numba compiles for one signature (common/jit.py): the
 Envelope calls it every frame, ``protect`` is the same from Python for tests and tools.
 """
 
@@ -10,7 +10,7 @@ import math
 
 import numpy as np
 
-from ..model import jit
+from ..common import jit
 
 # Which limit acted on a command (the ``active`` output's entries).
 LIMITS = ("lean", "lean_rate", "speed", "climb", "floor", "geofence", "spacing",

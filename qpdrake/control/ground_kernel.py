@@ -15,7 +15,8 @@ normalised on read and omega_i made normal to q_i, as StateLayout.unpack does.
 import functools
 from math import asin, atan2, cos, sin, sqrt
 
-from ..model import jit, kernel
+from ..common import jit
+from ..model import kernel
 from ..model.kernel import rotation
 
 # Below this squared norm a vector has no direction (N^2); the maps then fall back to level.
@@ -191,7 +192,7 @@ def follower_commands(x, n, axis, K, u_hover, hover_thrusts, yaw_d, cos_tilt, si
 
 # The callees the laws share (compiled or rebound alongside each of them).
 _HELPERS = (rotation, _cable, follower_errors, attitude_commands)
-# Each law called from Python, with its signature (model/jit.py's kinds, the arguments in
+# Each law called from Python, with its signature (common/jit.py's kinds, the arguments in
 # the order of its definition above).
 _LAWS = {"follower_errors": ("void", "ro i8 ro rw rw"),
          "leader_thrust": ("void", "ro i8 ro ro f8 ro ro ro b1 rw rw"),

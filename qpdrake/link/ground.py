@@ -23,7 +23,7 @@ from pydrake.systems.framework import EventStatus
 
 from ..control.phases import LANDED
 from ..pilot.keyboard import Keyboard
-from ..model import jit
+from ..common import jit
 from ..sim.monitors import CrashMonitor, report_compilations
 from ..sim.progress import Progress
 from ..sim.realtime import RealtimePriority

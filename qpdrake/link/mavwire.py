@@ -45,6 +45,8 @@ from pydrake.common.eigen_geometry import Quaternion
 from pydrake.math import RotationMatrix
 from pymavlink.dialects.v20 import common as mavlink
 
+from .settings import LinkConfigError, parse_address   # the wire's config errors, pure
+
 # Seconds between the Unix epoch and the MAVLink signing epoch (2015-01-01 00:00:00 UTC).
 _SIGNING_EPOCH = 1420070400
 _V2_MAGIC = 0xFD
@@ -70,10 +72,6 @@ RECEIVE_BUFFER_BYTES = 8 << 20
 # count of datagrams the socket dropped for want of room, delivered with each datagram.
 _SO_RCVBUFFORCE = getattr(socket, "SO_RCVBUFFORCE", 33)
 _SO_RXQ_OVFL = getattr(socket, "SO_RXQ_OVFL", 40)
-
-
-class LinkConfigError(ValueError):
-    """A network address, key file or link setting is wrong; the message names it."""
 
 
 def signing_timestamp(unix_time=None):
@@ -119,18 +117,6 @@ def write_key(path):
     return path
 
 
-def parse_address(text, where):
-    """("host", port) from "host:port"; LinkConfigError naming ``where`` if malformed."""
-    host, sep, port = str(text).rpartition(":")
-    try:
-        ipaddress.ip_address(host)
-        port = int(port)
-        if not sep or not 0 < port < 65536:
-            raise ValueError
-    except ValueError:
-        raise LinkConfigError(f"{where}: expected 'IPv4:port' like '127.0.0.1:14550', "
-                              f"got {text!r}") from None
-    return host, port
 
 
 def check_bind_address(address, allow_network, where):

@@ -5,9 +5,26 @@ port per drone, so ``vehicles: hardware`` plus ``qpdrake hwsim`` works with no
 other change; a lab edits the addresses (hardware/ has examples).
 """
 
+import ipaddress
 from dataclasses import dataclass, field
 
-from .mavwire import LinkConfigError, parse_address
+
+class LinkConfigError(ValueError):
+    """A network address, key file or link setting is wrong; the message names it."""
+
+
+def parse_address(text, where):
+    """("host", port) from "host:port"; LinkConfigError naming ``where`` if malformed."""
+    host, sep, port = str(text).rpartition(":")
+    try:
+        ipaddress.ip_address(host)
+        port = int(port)
+        if not sep or not 0 < port < 65536:
+            raise ValueError
+    except ValueError:
+        raise LinkConfigError(f"{where}: expected 'IPv4:port' like '127.0.0.1:14550', "
+                              f"got {text!r}") from None
+    return host, port
 
 
 @dataclass
@@ -172,7 +189,7 @@ class HwsimSettings:
     firmware: str = "mavlink"
     # Where poses go: "mavlink" (ATT_POS_MOCAP to the ground) or "feed" (each frame as the
     # `motioncapture` mock backend's body text, one UDP datagram to mocap_feed_address, for
-    # ``qpdrake mocap-bridge`` with backend mock; link/mocap_bridge.py says why).
+    # ``qpdrake mocap-bridge`` with backend mock; bridges/mocap_bridge.py says why).
     mocap_output: str = "mavlink"
     mocap_feed_address: str = "127.0.0.1:14580"
     # Pluto mode: battery voltage at release, V, and its drop per second of flight, V/s.

@@ -1,5 +1,5 @@
 """The crash rules, in one place: simulated flights (sim.monitors.CrashMonitor), the
-hardware simulator (link.hwsim) and the plant's own SlackCableMonitor all judge by these.
+hardware simulator (hwsim.server) and the plant's own SlackCableMonitor all judge by these.
 
 A flight has crashed when its state is non-finite, the payload or a quad is below the
 floor, a quad is tilted past its limit (plus a margin), a cable has been slack (tension
@@ -24,7 +24,8 @@ from math import sqrt
 
 import numpy as np
 
-from . import jit, kernel, poses
+from ..common import jit
+from . import kernel, poses
 from .kernel import rotation
 from .poses import FRAME_PER_BODY, measure
 

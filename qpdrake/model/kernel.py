@@ -20,7 +20,7 @@ from math import sqrt
 
 import numpy as np
 
-from . import jit
+from ..common import jit
 
 # prm layout: [m0, g, J0 (9, row-major)] then per quad [m, l, rho (3), J (9), J_inv (9)],
 # then the air drag (params.AirDrag.vector, 12 each) of the payload and of each quad.
@@ -396,7 +396,7 @@ def eom_hybrid(x, u, taut, env, prm, n, quad_attitudes, k_stab, xdot, tension, w
 def compiled():
     """eom compiled by numba for float64 arrays (first call: compile, or load the disk cache).
 
-    One explicit signature (model/jit.py): inputs read-only, so views of Drake's buffers
+    One explicit signature (common/jit.py): inputs read-only, so views of Drake's buffers
     pass without a copy."""
     return jit.compiled(eom, HELPERS, signature=jit.signature("void", "ro ro ro i8 b1 f8 rw rw rw"))
 

@@ -1,13 +1,13 @@
 """The drones' onboard angle PID (AttitudePid's law, attitude_pid.py), written once as
 scalar loops: numba compiles it for float arrays, the same source runs as Python for
-AutoDiffXd (model/jit.py)."""
+AutoDiffXd (common/jit.py)."""
 
 import functools
 from math import atan2, ceil, pi, sqrt
 
 import numpy as np
 
-from . import jit
+from ..common import jit
 
 # pid_params layout, per quad: kp (3), ki (3), kd (3), integral_limit (3), max_moment (3),
 # max_thrust, i.e. roll, pitch, yaw in that order (rad, rad s, N m, N), and the motors'

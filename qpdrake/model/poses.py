@@ -15,7 +15,8 @@ from math import sqrt
 
 import numpy as np
 
-from . import jit, kernel
+from ..common import jit
+from . import kernel
 from .kernel import rotation
 
 FRAME_PER_BODY = 7

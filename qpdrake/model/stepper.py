@@ -1,7 +1,7 @@
 """The vehicles' physics stepped in compiled code: the plant (kernel.eom_hybrid) and the
 onboard PIDs (pid_kernel.pid) as one continuous system, classic fixed-step RK4.
 
-Used by the compiled engine (sim/compiled_vehicles.py) and hwsim (link/hwsim_physics.py).
+Used by the compiled engine (sim/compiled_vehicles.py) and hwsim (hwsim/physics.py).
 With ``hybrid`` set, cables go slack and jerk taut exactly as on the Drake engine
 (model/hybrid.py), but the switching instants are found here: a step across which a
 witness changes sign (a taut cable's tension reaching zero, a slack cable's |r_i| reaching
@@ -14,7 +14,8 @@ from math import ceil
 
 import numpy as np
 
-from . import jit, kernel, pid_kernel, switches
+from ..common import jit
+from . import kernel, pid_kernel, switches
 
 # The bisection stops when the switching instant is known to this, s.
 BISECT_S = 1e-9
@@ -176,7 +177,7 @@ def step_vehicles(x, integ, cmd_old, cmd_new, t_switch, period, h_max, motors, t
 def compiled_step():
     """step_vehicles compiled by numba for float64 arrays, with eom, the switches and the
     PID compiled into it; its disk cache is dropped whenever kernel.py, pid_kernel.py or
-    this file changes (model/jit.py)."""
+    this file changes (common/jit.py)."""
     helpers = (*kernel.HELPERS, switches._slots, switches.slacken, switches.retension,
                switches.settle, switches.at_length_and_separating, switches.switch,
                pid_kernel.pid, _rates,

@@ -1,4 +1,4 @@
-"""A cable's mode switches, written once as scalar loops (compiled by numba, model/jit.py):
+"""A cable's mode switches, written once as scalar loops (compiled by numba, common/jit.py):
 going slack (``slacken``) and jerking taut (``retension``). Both keep the mechanism's
 positions; the jerk changes velocities only. Used by the Drake engine's witness events
 (hybrid.py) and the compiled stepper (stepper.py); docs/dynamics.md, "Slack cables and the
@@ -10,7 +10,8 @@ from math import sqrt
 
 import numpy as np
 
-from . import jit, kernel
+from ..common import jit
+from . import kernel
 from .kernel import _HEAD, _PER_QUAD, eom_hybrid, rotation
 
 # Projected Gauss-Seidel passes of the jerk's complementarity problem (n <= 16 cables with

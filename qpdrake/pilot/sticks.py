@@ -12,7 +12,7 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-from ..model.yaml_files import load_typed_file
+from ..common.yaml_files import load_typed_file
 
 
 class StickProfileError(ValueError):

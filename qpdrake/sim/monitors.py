@@ -9,19 +9,19 @@ import sys
 
 from pydrake.systems.framework import EventStatus
 
-from ..model import jit
+from ..common import jit
 from ..model.crash import CrashRules
 
 
 def report_compilations(before):
     """How many kernel versions were compiled (or loaded) since ``jit.compilations()`` was
-    ``before``, at a flight's start: it should be 0 (model/jit.py). Any is said on stderr,
+    ``before``, at a flight's start: it should be 0 (common/jit.py). Any is said on stderr,
     because in a realtime flight each one is a stall of up to seconds."""
     count = jit.compilations() - before
     if count:
         print(f"qpdrake: {count} compiled kernel version(s) were made during the flight, each "
               "a stall of up to seconds in a realtime loop: a kernel's compiled() was first "
-              "asked for in a frame, not in its system's constructor (model/jit.py)",
+              "asked for in a frame, not in its system's constructor (common/jit.py)",
               file=sys.stderr)
     return count
 
@@ -35,7 +35,7 @@ class CrashMonitor:
     the rules of the mechanism running into itself: the ground's state is built from mocap
     poses, in which every cable reads as taut and straight, so a drone landing beside the
     slack payload would read as its cable in its rotors. hwsim, which knows its cables'
-    modes, judges those rules itself (link/hwsim_physics.py, the same rule set).
+    modes, judges those rules itself (hwsim/physics.py, the same rule set).
     """
 
     def __init__(self, flight, settings, progress=None):

@@ -20,7 +20,7 @@ from ..control.loop import connect_followers
 from ..control.phases import FlightPhases, floor_start_state
 from ..control.envelope import Envelope
 from ..design.envelope_model import envelope_model
-from ..model import jit
+from ..common import jit
 from ..pilot.human_input import make_human_input, pilot_land_time
 from .monitors import CrashMonitor, report_compilations
 from .progress import Progress

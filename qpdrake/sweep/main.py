@@ -9,7 +9,7 @@ from .run import SweepRunError, rerun_command, run_sweep
 from .spec import SweepError, load_sweep
 
 # The shipped sweeps, inside the package (diagrams/sweeps.yaml in the repository links here).
-DEFAULT_SWEEP_FILE = str(importlib.resources.files("qpdrake").joinpath("diagrams",
+DEFAULT_SWEEP_FILE = str(importlib.resources.files("qpdrake").joinpath("scenarios",
                                                                    "sweeps.yaml"))
 
 

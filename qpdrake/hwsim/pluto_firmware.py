@@ -33,8 +33,8 @@ import time
 
 import numpy as np
 
-from . import msp
-from .mavwire import bind_socket
+from ..bridges import msp
+from ..link.mavwire import bind_socket
 
 RC_LOSS_S = 0.5
 FAILSAFE_THROTTLE_US = 1300

@@ -49,11 +49,11 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
-from ..model.yaml_files import load_typed_file
+from ..common.yaml_files import load_typed_file
 from ..sim.realtime import RealtimePriority
 
-from . import messages as msgs
-from .mavwire import (LinkConfigError, MavEndpoint, bind_socket, load_key, parse_address,
+from ..link import messages as msgs
+from ..link.mavwire import (LinkConfigError, MavEndpoint, bind_socket, load_key, parse_address,
                       rotation_wxyz)
 
 BACKENDS = ("vicon", "optitrack", "qualisys", "vrpn", "mock")

@@ -41,9 +41,9 @@ import socket
 import sys
 import time
 
-from . import messages as msgs
+from ..link import messages as msgs
 from . import msp
-from .mavwire import MavEndpoint, load_key, mavlink, parse_address
+from ..link.mavwire import MavEndpoint, load_key, mavlink, parse_address
 from .pluto_profile import drone_profiles
 from ..sim.realtime import DeadlineAccount, RealtimePriority
 

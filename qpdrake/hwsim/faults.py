@@ -14,8 +14,8 @@ import os
 import time
 from dataclasses import dataclass
 
-from . import messages as msgs
-from .mavwire import LinkConfigError, MavEndpoint, mavlink, signing_timestamp
+from ..link import messages as msgs
+from ..link.mavwire import LinkConfigError, MavEndpoint, mavlink, signing_timestamp
 
 
 class FaultyPipe:

@@ -13,7 +13,7 @@ MAVLink), so the ground station cannot tell it from hardware:
 - faults on every datagram both ways: loss, latency, jitter (``hwsim`` fields),
   scheduled link cuts, and optional attack traffic for security tests.
 
-Physics (hwsim_physics) has slack cables and the floor. It starts on the floor when the
+Physics (physics.py) has slack cables and the floor. It starts on the floor when the
 scenario takes off (``phases.enabled``), else it is held at the scenario's hover start
 until every drone is armed and has a setpoint (a hand launch); then it runs in realtime.
 The flight ends when every drone that flew is disarmed again; every touchdown on the floor
@@ -21,9 +21,9 @@ The flight ends when every drone that flew is disarmed again; every touchdown on
 deadlines at ``io_rate_hz`` and counts the ones it misses.
 
 This module is the wire and the loop; the pieces it drives live beside it:
-``hwsim_physics`` (plant, PIDs, touchdown and crash), ``hwsim_firmware`` (each drone's
-flight controller), ``hwsim_faults`` (loss, latency, jitter, cuts, attacks) and
-``hwsim_view`` (Meshcat).
+``physics`` (plant, PIDs, touchdown and crash), ``firmware`` (each drone's
+flight controller), ``faults`` (loss, latency, jitter, cuts, attacks) and
+``view`` (Meshcat).
 """
 
 import json
@@ -37,15 +37,16 @@ import time
 import numpy as np
 from pydrake.math import RollPitchYaw, RotationMatrix
 
-from ..model import dynamics, jit
+from ..common import jit
+from ..model import dynamics
 from ..sim.monitors import report_compilations
 from ..sim.realtime import DeadlineAccount, RealtimePriority
-from . import messages as msgs
-from .hwsim_faults import Attacker, FaultyPipe, LinkCut, LinkCuts, parse_cut
-from .hwsim_firmware import make_firmware
-from .hwsim_physics import HwsimPhysics
-from .hwsim_view import HwsimView
-from .mavwire import LinkConfigError, MavEndpoint, load_key, parse_address
+from ..link import messages as msgs
+from .faults import Attacker, FaultyPipe, LinkCut, LinkCuts, parse_cut
+from .firmware import make_firmware
+from .physics import HwsimPhysics
+from .view import HwsimView
+from ..link.mavwire import LinkConfigError, MavEndpoint, load_key, parse_address
 
 # LinkCut and parse_cut are re-exported: `--cut_link` callers build cuts from here.
 __all__ = ["Hwsim", "LinkCut", "feed_text", "parse_cut", "serve"]
@@ -201,7 +202,7 @@ class Hwsim:
 
     def _telemetry(self, now, heartbeat):
         if self.pluto:
-            return           # a PlutoX answers MSP requests instead (pluto_sim.py)
+            return           # a PlutoX answers MSP requests instead (pluto_firmware.py)
         st = self.state()
         for i, fw in enumerate(self.firmware):
             if heartbeat:
@@ -314,7 +315,7 @@ class Hwsim:
             # ticks, deadline_misses (overruns: its own work took longer than a tick),
             # max_lateness_s, lateness_p99_s, worst_ticks (sim/realtime.py DeadlineAccount)
             **self.deadlines.summary(),
-            # Kernel versions compiled while it served (model/jit.py): should be 0.
+            # Kernel versions compiled while it served (common/jit.py): should be 0.
             kernels_compiled_in_flight=self.compiled_in_flight,
             physics_s=self.physics.physics_s,
             physics_max_s=self.physics.physics_max_s,

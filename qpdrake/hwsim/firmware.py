@@ -3,7 +3,7 @@
 ``Firmware`` is a MAVLink drone as far as the ground station can see it: arming state,
 tilt and thrust limits, setpoint timeout -> failsafe (level, fixed thrust), disarm after
 ``failsafe_disarm_s``. In Pluto mode (``hwsim.firmware: pluto``) each drone is a
-``pluto_sim.PlutoFirmware`` instead; ``make_firmware`` picks one or the other.
+``pluto_firmware.PlutoFirmware`` instead; ``make_firmware`` picks one or the other.
 """
 
 import math
@@ -12,8 +12,8 @@ from functools import partial
 
 import numpy as np
 
-from .pluto_profile import drone_profiles
-from .pluto_sim import PlutoFirmware
+from ..bridges.pluto_profile import drone_profiles
+from .pluto_firmware import PlutoFirmware
 
 
 class Firmware:

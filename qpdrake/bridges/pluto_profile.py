@@ -10,7 +10,7 @@ is its inverse, which the Pluto-speaking simulator uses to fly the plant.
 import math
 from dataclasses import dataclass
 
-from ..model.yaml_files import load_typed_file
+from ..common.yaml_files import load_typed_file
 from . import msp
 
 
@@ -183,7 +183,7 @@ def drone_profiles(hardware, n, served=None):
     (``served`` indices, default all) need distinct addresses; drones bridged from
     different machines may share one (every PlutoX is 192.168.4.1 on its own WiFi).
     Errors name the field."""
-    from .mavwire import parse_address
+    from ..link.mavwire import parse_address
     if len(hardware.drones) != n:
         raise PlutoProfileError(f"hardware.drones: PlutoX drones need one entry per quad "
                                 f"(with pluto_address), got {len(hardware.drones)} for {n}")
