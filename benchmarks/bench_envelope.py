@@ -26,7 +26,7 @@ from repeat import (add_repeats, column, interleave, machine_line, ratio, summar
                     timed_loop)
 
 from qpdrake.control.envelope_filter import _compiled_protect, _model_args, out_size, pack_limits
-from qpdrake.design.analysis import resolve_gains
+from qpdrake.design.analysis import gains_for
 from qpdrake.design.envelope_model import envelope_model
 from qpdrake.flight import fly
 from qpdrake.scenario import load_scenario
@@ -39,7 +39,7 @@ def _filter_call(name):
     scenario = load_scenario(scenario_name=name)
     params = scenario.system.build()
     period = 1.0 / scenario.command_rate_hz
-    model = envelope_model(params, resolve_gains(scenario, params)[0], scenario.envelope,
+    model = envelope_model(params, gains_for(scenario, params)[0], scenario.envelope,
                            period, scenario.target, scenario.thrust_map, scenario.pac_cac)
     x = model.x_hover.copy()
     x[7 + 7 * params.n] = (1 - scenario.envelope.model_margin) * scenario.envelope.max_speed_mps

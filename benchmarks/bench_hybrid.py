@@ -33,12 +33,13 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "tests"))
 
 from helpers import random_state  # noqa: E402
-from qpdrake.design.analysis import resolve_gains  # noqa: E402
+from qpdrake.design.analysis import gains_for  # noqa: E402
 from qpdrake.flight import fly  # noqa: E402
 from qpdrake.model.floor import FloorContact  # noqa: E402
 from qpdrake.model.plant import PayloadQuadsPlant  # noqa: E402
 from qpdrake.model.presets import paper_triangle_system  # noqa: E402
 from qpdrake.scenario import DEFAULT_SCENARIO_FILE, load_scenario  # noqa: E402
+from qpdrake.resolve import resolve  # noqa: E402
 
 TARGET = 1.5
 CALLS = 2000
@@ -69,7 +70,7 @@ def flight(engine, extra, duration, gains):
     scenario = load_scenario(DEFAULT_SCENARIO_FILE, "three_quad_triangle",
                              f"{{simulation: {{duration: {duration}, engine: {engine}"
                              f"{', ' + extra if extra else ''}}}}}")
-    _, _, info = fly(scenario, gains=gains, progress=False)
+    _, _, info = fly(resolve(scenario, gains=gains), progress=False)
     assert not info["crashed"], info["crash_reason"]
     return info["duration_s"] / info["wall_s"]
 
@@ -84,7 +85,7 @@ def main():
           f"{WARMUP_S:g} s warm-up; {args.repeats} interleaved rounds; median (min-max) over "
           "the rounds\n", flush=True)
     scenario = load_scenario(DEFAULT_SCENARIO_FILE, "three_quad_triangle")
-    gains, _ = resolve_gains(scenario, scenario.system.build())   # designed here, not timed
+    gains, _ = gains_for(scenario, scenario.system.build())   # designed here, not timed
 
     measurements, warmups = {}, {}
     for label, physics in PLANTS.items():

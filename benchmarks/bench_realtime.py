@@ -46,9 +46,10 @@ sys.path.insert(0, str(REPO / "tests"))  # the independent MultibodyPlant model 
 
 from mbp_reference import MultibodyReference  # noqa: E402
 from qpdrake import PayloadQuadsPlant  # noqa: E402
-from qpdrake.design.analysis import resolve_gains  # noqa: E402
+from qpdrake.design.analysis import gains_for  # noqa: E402
 from qpdrake.flight import fly  # noqa: E402
 from qpdrake.scenario import DEFAULT_SCENARIO_FILE, load_scenario  # noqa: E402
+from qpdrake.resolve import resolve  # noqa: E402
 
 # (label, scenario, extra YAML, target realtime factor); the 16-quad plate has a 0.3 m
 # circumradius and flies in a vacuum, as in bench_design.py, on the single-model design
@@ -83,7 +84,7 @@ def closed_loop(name, extra, duration, engine, gains, profiler=None):
     scenario = _scenario(name, extra, duration, engine)
     if profiler:
         profiler.enable()
-    _, _, info = fly(scenario, gains=gains, progress=False)
+    _, _, info = fly(resolve(scenario, gains=gains), progress=False)
     if profiler:
         profiler.disable()
     return dict(rtf=info["duration_s"] / info["wall_s"], cost=info["wall_s"] / info["duration_s"],
@@ -136,7 +137,7 @@ def main():
     for label, name, extra, _ in cases:
         scenario = _scenario(name, extra, args.duration)
         params = scenario.system.build()
-        gains, _ = resolve_gains(scenario, params)            # designed here, not timed
+        gains, _ = gains_for(scenario, params)            # designed here, not timed
         quads[label] = params.n
         config = scenario.simulation.simulator_config
         for engine in ("compiled", "drake"):

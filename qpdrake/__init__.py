@@ -13,7 +13,8 @@ only from those before it:
     link     the ground's real link: signed MAVLink, hardware vehicles, safety, ground run
     bridges  to the drones (PlutoX over MSP) and the motion capture
     hwsim    the realtime hardware simulator and its firmware models
-    top      scenario, flight (sim or hardware), live flight, command line
+    top      scenario, resolve (the set-up, gains asked for), flight (sim or hardware),
+             live flight, command line
 
 The names below are the public API; import them from ``qpdrake`` directly.
 """
@@ -35,10 +36,11 @@ from .control.loop import build_closed_loop
 
 from .design.coordinates import MinimalLayout
 from .design.gains import FollowerGains, GainDesignSettings, LeaderModel, design_follower_gains
-from .design.analysis import analyze_scenario, resolve_gains
+from .design.analysis import analyze_scenario
 from .sim.monitors import CrashMonitor, SlackCableMonitor
 from .sim.metrics import flight_metrics, performance
 from .scenario import Scenario, ScenarioError, load_scenario
+from .resolve import FlightSetup, design_gains, prepare, resolve
 from .flight import build_diagram, fly, write_outputs
 
 __version__ = "0.1.0"
@@ -53,7 +55,7 @@ __all__ = [
     "AttitudePid_", "CrashRules", "ThrustToAttitude", "ThrustToAttitude_",
     "make_follower_controller", "make_leader_pilot", "build_closed_loop", "MinimalLayout",
     "FollowerGains", "GainDesignSettings", "LeaderModel", "design_follower_gains",
-    "analyze_scenario", "resolve_gains", "CrashMonitor", "SlackCableMonitor", "flight_metrics",
+    "analyze_scenario", "FlightSetup", "design_gains", "prepare", "resolve", "CrashMonitor", "SlackCableMonitor", "flight_metrics",
     "performance", "Scenario", "ScenarioError", "load_scenario", "build_diagram", "fly",
     "write_outputs", "__version__"
 ]

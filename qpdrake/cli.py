@@ -249,10 +249,12 @@ def main(argv=None):
 
 
 def _load_or_report(args):
-    """(scenario, None), or (None, 2) after printing what is wrong with it."""
+    """(FlightSetup, None): the scenario loaded and resolved once (qpdrake.resolve), or
+    (None, 2) after printing what is wrong with it."""
+    from .resolve import resolve
     from .scenario import ScenarioError
     try:
-        return _load(args), None
+        return resolve(_load(args)), None
     except ScenarioError as e:
         print(f"qpdrake {args.command}: {e}", file=sys.stderr)
         return None, 2
@@ -260,13 +262,15 @@ def _load_or_report(args):
 
 def _simulate(args):
     from .flight import fly, write_outputs
-    scenario, status = _load_or_report(args)
-    if scenario is None:
+    from .resolve import design_gains
+    setup, status = _load_or_report(args)
+    if setup is None:
         return status
+    scenario = setup.scenario
     name = args.scenario_name or "scenario"
     print(f"qpdrake simulate: {name}, {scenario.simulation.duration:g} s", file=sys.stderr)
     try:
-        flight, logs, info = fly(scenario, progress=not args.quiet)
+        flight, logs, info = fly(design_gains(setup), progress=not args.quiet)
     except (RuntimeError, ValueError) as e:       # incl. LinkError, LinkConfigError
         print(f"qpdrake simulate: {e}", file=sys.stderr)
         return 1
@@ -290,9 +294,10 @@ def _fly(args):
     from .pilot.gamepad import GamepadError
     from .pilot.human_input import RecordedInputError
     from .pilot.sticks import StickProfileError, load_stick_profile
-    scenario, status = _load_or_report(args)
-    if scenario is None:
+    setup, status = _load_or_report(args)
+    if setup is None:
         return status
+    scenario = setup.scenario
     kind, rest = args.input[0], args.input[1:]
     if kind not in ("gamepad", "keyboard", "replay") or (kind == "replay") != (len(rest) == 1) \
             or (kind != "replay" and rest):
@@ -307,7 +312,7 @@ def _fly(args):
                                                      else "") + ("; x or space: EMERGENCY STOP"
                                                if scenario.vehicles == "hardware" else ""),
                   file=sys.stderr)
-        metrics, info, _ = fly_live(scenario, kind, args.output_dir,
+        metrics, info, _ = fly_live(setup, kind, args.output_dir,
                                     replay_file=rest[0] if rest else None, profile=profile,
                                     duration=args.duration, meshcat=not args.no_meshcat,
                                     scenario_name=args.scenario_name or "fly")
@@ -327,9 +332,10 @@ def _fly(args):
 def _hwsim(args):
     from .hwsim.server import parse_cut, serve
     from .link.mavwire import LinkConfigError
-    scenario, status = _load_or_report(args)
-    if scenario is None:
+    setup, status = _load_or_report(args)
+    if setup is None:
         return status
+    scenario = setup.scenario
     try:
         cuts = [parse_cut(c) for c in args.cut_link]
         if not args.attacks_hz >= 0:
@@ -345,9 +351,10 @@ def _hwsim(args):
 def _pluto_bridge(args):
     import math
     from .bridges.pluto_bridge import make_bridges, run
-    scenario, status = _load_or_report(args)
-    if scenario is None:
+    setup, status = _load_or_report(args)
+    if setup is None:
         return status
+    scenario = setup.scenario
     try:
         bridges = make_bridges(scenario, args.drone)
     except (ValueError, OSError) as e:
@@ -369,11 +376,12 @@ def _pluto_bridge(args):
 def _mocap_bridge(args):
     import math
     from .bridges.mocap_bridge import MocapError, load_mocap_config, serve
-    scenario, status = _load_or_report(args)
-    if scenario is None:
+    setup, status = _load_or_report(args)
+    if setup is None:
         return status
+    scenario = setup.scenario
     try:
-        config = load_mocap_config(args.config, scenario.system.build().n)
+        config = load_mocap_config(args.config, setup.n)
         summary = serve(scenario, config, args.duration or math.inf, args.output_dir)
     except (MocapError, ValueError, OSError) as e:
         print(f"qpdrake mocap-bridge: {e}", file=sys.stderr)
@@ -385,12 +393,15 @@ def _mocap_bridge(args):
 
 def _linearize(args):
     from .design.analysis import analyze_scenario
+    from .resolve import design_gains
     from .scenario import dump_scenario, with_gains
-    scenario, status = _load_or_report(args)
-    if scenario is None:
+    setup, status = _load_or_report(args)
+    if setup is None:
         return status
+    scenario = setup.scenario
     try:
-        report, gains = analyze_scenario(scenario, margin=args.margin)
+        setup = design_gains(setup)
+        report, gains = analyze_scenario(setup, margin=args.margin), setup.gains
     except (RuntimeError, ValueError) as e:
         print(f"qpdrake linearize: {e}", file=sys.stderr)
         return 1

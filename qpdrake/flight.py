@@ -1,8 +1,9 @@
 """A scenario's flight, end to end: the one place that picks simulated or hardware vehicles.
 
-    build_diagram(scenario) -> FlightDiagram  (sim.simulate.assemble_flight around the
-                                               vehicles the scenario names)
-    fly(scenario)           -> (flight, logs, info), simulated (sim.simulate) or over the
+    make_vehicles(setup)    -> the Vehicles block the set-up names (sim.vehicles' contract)
+    build_diagram(setup)    -> FlightDiagram (sim.simulate.assemble_flight around them);
+                               builds only: the set-up brings its gains (qpdrake.resolve)
+    fly(setup)              -> (flight, logs, info), simulated (sim.simulate) or over the
                                real link (link.ground), always the same Diagram otherwise
     write_outputs(...)      -> the run's files (sim.outputs) and its resolved scenario.yaml
 
@@ -11,62 +12,64 @@ Swapping simulated vehicles for hardware is the scenario's ``vehicles`` field on
 
 import os
 
-from .design.analysis import resolve_gains
+from .resolve import FlightSetup, prepare
 from .scenario import dump_scenario, with_gains
 from .sim import outputs
 from .sim.simulate import assemble_flight, run_simulation
 from .sim.compiled_vehicles import CompiledVehicles
-from .sim.vehicles import make_simulated_vehicles
+from .sim.vehicles import SimulatedVehicles
 
 
-def make_vehicles(scenario, params):
-    """The Vehicles block the scenario names: (system, hardware?). Simulated vehicles are
-    made of the scenario's true world (``truth.apply(params)``), never of ``params``
-    itself unless the truth is nominal."""
-    if scenario.vehicles == "hardware":
+def make_vehicles(setup):
+    """The Vehicles block of ``setup`` (FlightSetup): real drones on the nominal model's
+    numbers, or simulated vehicles made of its true world (``setup.world``)."""
+    sc = setup.scenario
+    if setup.engine == "hardware":
         # The link's sockets are imported only when a flight uses them (import qpdrake opens
         # none).
         from .link.hardware_vehicles import HardwareVehicles
-        return HardwareVehicles(params, scenario.hardware, scenario.link_rates()), True
-    params = scenario.truth.apply(params)
-    sim = scenario.simulation
+        return HardwareVehicles(setup.nominal, sc.hardware, setup.rates)
+    sim = sc.simulation
     physics = dict(hybrid=sim.cables == "hybrid",
                    floor=sim.floor_contact if sim.floor_contact.enabled else None,
-                   floor_z=sim.floor_z, wind=scenario.truth.wind)
-    if sim.engine == "compiled":
-        return CompiledVehicles(params, scenario.mocap, scenario.compute_delay_s, sim.step_s,
-                                link=scenario.truth, **physics), False
-    return make_simulated_vehicles(params, scenario.mocap, **physics), False
+                   floor_z=sim.floor_z, wind=sc.truth.wind)
+    if setup.engine == "compiled":
+        return CompiledVehicles(setup.world, sc.mocap, sc.compute_delay_s, sim.step_s,
+                                faults=sc.truth, **physics)
+    return SimulatedVehicles(setup.world, sc.mocap, **physics)
 
 
-def build_diagram(scenario, gains=None, human=None, extras=None):
-    """The scenario's closed-loop Diagram with loggers (FlightDiagram).
+def build_diagram(setup, human=None, extras=None):
+    """The set-up's closed-loop Diagram with loggers (FlightDiagram); ``human`` and
+    ``extras`` as in sim.simulate.assemble_flight. Never designs: ``setup`` must carry its
+    gains (qpdrake.resolve.design_gains, or resolve(scenario, gains=...))."""
+    if not isinstance(setup, FlightSetup):
+        raise TypeError(f"build_diagram: expected a FlightSetup (qpdrake.resolve.resolve), "
+                        f"got {type(setup).__name__}")
+    if setup.gains is None:
+        raise ValueError("build_diagram: the FlightSetup has no gains; ask for them with "
+                         "qpdrake.resolve.design_gains(setup) or resolve(scenario, gains=...)")
+    return assemble_flight(setup, make_vehicles(setup), human=human, extras=extras)
 
-    gains: FollowerGains (default: the scenario's own, or designed now, resolve_gains);
-    ``human`` and ``extras`` as in sim.simulate.assemble_flight."""
-    params = scenario.system.build()
-    if gains is None:
-        gains, _ = resolve_gains(scenario, params)
-    vehicles, hardware = make_vehicles(scenario, params)
-    return assemble_flight(scenario, params, gains, vehicles, hardware=hardware, human=human,
-                           extras=extras)
 
-
-def fly(scenario, gains=None, progress=True, initial_state=None, flight=None, realtime_rate=0.0,
+def fly(setup, progress=True, initial_state=None, flight=None, realtime_rate=0.0,
         monitor_hook=None, keyboard=None):
-    """Fly the scenario; returns (flight, logs dict, run info dict).
+    """Fly a FlightSetup (or a Scenario: resolved, and its gains designed, here with
+    qpdrake.resolve.prepare); returns (flight, logs dict, run info dict).
 
-    ``flight`` is a prebuilt FlightDiagram (default: build_diagram(scenario, gains));
+    ``flight`` is a prebuilt FlightDiagram (default: build_diagram(setup));
     ``realtime_rate`` 1 paces a simulation to the wall clock (0: as fast as it goes);
     ``monitor_hook(root)`` runs at every step and may return an EventStatus to end the
     run (a person quitting). With ``vehicles: hardware`` it flies the real link
     (link.ground), always in realtime."""
-    flight = flight or build_diagram(scenario, gains)
+    if not isinstance(setup, FlightSetup):
+        setup = prepare(setup)
+    flight = flight or build_diagram(setup)
     if flight.hardware:
         from .link.ground import fly_hardware
-        return fly_hardware(flight, scenario, progress=progress, keyboard=keyboard,
+        return fly_hardware(flight, setup.scenario, progress=progress, keyboard=keyboard,
                             monitor_hook=monitor_hook)
-    return run_simulation(flight, scenario, progress=progress, initial_state=initial_state,
+    return run_simulation(flight, setup.scenario, progress=progress, initial_state=initial_state,
                           realtime_rate=realtime_rate, monitor_hook=monitor_hook)
 
 

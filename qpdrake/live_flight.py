@@ -80,22 +80,23 @@ class LiveView(LeafSystem):
         self.stream.flush()
 
 
-def fly_live(scenario, input_kind, output_dir, replay_file=None, profile=None, duration=None,
+def fly_live(setup, input_kind, output_dir, replay_file=None, profile=None, duration=None,
              meshcat=True, source=None, keyboard=None, realtime_rate=1.0, readout=sys.stderr,
              scenario_name="fly"):
-    """Fly ``scenario`` with a live person (module docstring); returns (metrics, info).
+    """Fly ``setup`` (a resolved FlightSetup, qpdrake.resolve) with a live person (module
+    docstring); returns (metrics, info).
 
     ``source``: a gamepad-like object with ``read()`` (default: the first SDL gamepad);
     ``keyboard``: a terminal.Keyboard (default: this terminal)."""
-    from .design.analysis import resolve_gains
     from .pilot.live_input import InputRecorder, make_live_input
     from .flight import build_diagram, fly, write_outputs
     from .pilot.sticks import StickProfile
     from .pilot.keyboard import Keyboard
+    from .resolve import design_gains
+    scenario, params = setup.scenario, setup.nominal
     if duration is not None:
         scenario = dataclasses.replace(scenario, simulation=dataclasses.replace(
             scenario.simulation, duration=float(duration)))
-    params = scenario.system.build()
     keyboard = keyboard or Keyboard()
     human, live = None, None
     if input_kind == "replay":
@@ -114,7 +115,7 @@ def fly_live(scenario, input_kind, output_dir, replay_file=None, profile=None, d
         human, live = make_live_input("keyboard", scenario, params, keyboard)
     else:
         raise ValueError(f"--input: expected gamepad, keyboard or replay, got {input_kind!r}")
-    gains, _ = resolve_gains(scenario, params)
+    setup = design_gains(dataclasses.replace(setup, scenario=scenario))
     period = 1.0 / scenario.command_rate_hz
     parts = {}
     view = None
@@ -128,7 +129,7 @@ def fly_live(scenario, input_kind, output_dir, replay_file=None, profile=None, d
                                                                      scenario.compute_delay_s))
         builder.Connect(human_system.GetOutputPort("commands"), rec.get_input_port(0))
         names = vehicles.health_names() if scenario.vehicles == "hardware" else None
-        enveloped = builder.HasSubsystemNamed("envelope")
+        enveloped = scenario.envelope.enabled          # the flight adds it then
         lv = builder.AddNamedSystem("live_view", LiveView(params, view, readout, names,
                                                           envelope=enveloped))
         builder.Connect(vehicles.GetOutputPort("true_state"), lv.get_input_port(0))
@@ -140,7 +141,7 @@ def fly_live(scenario, input_kind, output_dir, replay_file=None, profile=None, d
                             lv.GetInputPort("envelope"))
         parts["recorder"] = rec
 
-    flight = build_diagram(scenario, gains, human=human, extras=extras)
+    flight = build_diagram(setup, human=human, extras=extras)
     stop = {"why": None}
 
     def on_sigint(*_):
@@ -162,7 +163,7 @@ def fly_live(scenario, input_kind, output_dir, replay_file=None, profile=None, d
         signal.signal(signal.SIGINT, on_sigint)
     try:
         with keyboard:
-            flight, logs, info = fly(scenario, gains, progress=False, flight=flight,
+            flight, logs, info = fly(setup, progress=False, flight=flight,
                                      realtime_rate=realtime_rate, monitor_hook=hook,
                                      keyboard=keyboard)
     finally:

@@ -25,7 +25,6 @@ from .model.floor import FloorContact
 from .control.envelope import EnvelopeSettings
 from .model.truth import TruthSettings
 from .common.yaml_files import check_fields
-from .model.hover import HoverInfeasibleError, hover_equilibrium
 from .pilot.human_input import Waypoint, waypoint_trajectory
 from .pilot.random_sticks import RandomSticks
 from .link.settings import HardwareSettings, HwsimSettings, LinkConfigError, LinkRates
@@ -206,31 +205,11 @@ class Scenario:
         return LinkRates(command_rate_hz=self.command_rate_hz,
                          compute_delay_s=self.compute_delay_s, mocap_rate_hz=self.mocap.rate_hz)
 
-    def _check_start_above_floor(self, params):
-        """The flight starts hovering at the first waypoint (or the target): its payload's
-        lowest point and every quad must be above the floor."""
-        start = np.asarray(self.pilot.waypoints[0].position if self.pilot.waypoints
-                           else self.target, float)
-        a = params.arrays()
-        lowest = start[2] + a["rho"][:, 2].min()
-        where = "pilot.waypoints[0].position" if self.pilot.waypoints else "target"
-        floor = self.simulation.floor_z
-        if lowest < floor:
-            raise ScenarioError(
-                f"simulation.floor_z: the floor ({floor} m) is above the payload's start: the "
-                f"flight starts hovering at {where} = {start.tolist()}, its lowest point at "
-                f"z = {lowest:.3f} m")
-
-    def _check_phases(self, params):
-        """Take-off and landing need the physics of slack cables and a floor to stand on,
-        and a start geometry the cables reach."""
-        ph = self.phases
-        if not ph.enabled:
+    def _check_phases(self):
+        """Take-off and landing need the physics of slack cables and a floor to stand on
+        (the geometry the cables must reach is resolve's to check)."""
+        if not self.phases.enabled:
             return
-        try:
-            ph.check([c.length for c in params.cables])
-        except ValueError as e:
-            raise ScenarioError(str(e)) from None
         sim = self.simulation
         if self.vehicles == "sim" and (sim.cables != "hybrid" or not sim.floor_contact.enabled):
             raise ScenarioError(
@@ -240,7 +219,8 @@ class Scenario:
                 f"{sim.floor_contact.enabled}")
 
     def validate(self):
-        """Check the fields a run depends on; returns self."""
+        """Check every field on its own (what needs the mechanism built, a hover it can
+        hold, the true world, is resolve.resolve's); returns self."""
         if self.thrust_map not in ("small_angle", "exact"):
             raise ScenarioError(f"thrust_map: expected 'small_angle' or 'exact', got "
                                 f"{self.thrust_map!r}")
@@ -331,20 +311,11 @@ class Scenario:
             values = getattr(self.leader, name)
             if len(values) != 3 or min(values) <= 0:
                 raise ScenarioError(f"leader.{name}: expected 3 positive numbers, got {values!r}")
+        self._check_phases()
         try:
-            params = self.system.build()
-            hover_equilibrium(params)      # the scenario starts and ends at hover
-        except (ParameterError, HoverInfeasibleError) as e:
-            raise ScenarioError(f"system.custom.{e}" if self.system.preset == "custom"
-                                else f"system: {e}") from None
-        self._check_start_above_floor(params)
-        self._check_phases(params)
-        try:
-            world = self.truth.apply(params)
+            self.truth.check(None)       # its per-quad lists are resolve's to check
         except ParameterError as e:
-            msg = str(e)
-            raise ScenarioError(msg if msg.startswith("truth.") else
-                                f"truth: the perturbed world is invalid: {msg}") from None
+            raise ScenarioError(str(e)) from None
         if self.truth.link_faults() and self.simulation.engine != "compiled":
             raise ScenarioError("truth.command_loss, command_latency_frames, command_jitter_s, "
                                 "thrust_scale: the command link's faults and the motors' error "
@@ -354,29 +325,10 @@ class Scenario:
             raise ScenarioError(f"truth.command_jitter_s: compute_delay_s + jitter must stay "
                                 f"below one frame ({period:g} s); use command_latency_frames "
                                 "for whole frames")
-        if self.phases.enabled:
-            try:
-                self.phases.check([c.length for c in world.cables], where="phases")
-            except ValueError as e:
-                raise ScenarioError(f"{e} (with truth's cable lengths)") from None
         try:
-            self.hardware.check(params.n)
             self.hwsim.check()
         except LinkConfigError as e:
             raise ScenarioError(str(e)) from None
-        g = self.gains
-        if g.num_followers or g.K_eta0dot or g.K_xi or g.K_xidot:
-            for name, shape in (("K_eta0", (3, 3)), ("K_eta0dot", (3, 3)), ("K_xi", (3, 2)),
-                                ("K_xidot", (3, 2))):
-                blocks = getattr(g, name)
-                if len(blocks) != params.n - 1:
-                    raise ScenarioError(f"gains.{name}: {len(blocks)} followers saved, the "
-                                        f"system has {params.n - 1}")
-                for j, block in enumerate(blocks):
-                    a = np.asarray(block, float)
-                    if a.shape != shape or not np.all(np.isfinite(a)):
-                        raise ScenarioError(f"gains.{name}[{j}]: expected a finite "
-                                            f"{shape[0]}x{shape[1]} matrix, got {block!r}")
         return self
 
 

@@ -152,3 +152,48 @@ def test_importing_the_package_opens_no_link():
     code = code.replace("import sys, qpdrake;", "import sys, qpdrake, qpdrake.hwsim.server;")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert {"pymavlink", "qpdrake.link.mavwire", "qpdrake.hwsim.server"} <= set(out.stdout.split())
+
+
+# Who may resolve a scenario or design gains: the top layer only (qpdrake/*.py, sweep/);
+# below it a block is built from what it is given. The design layer defines the design and
+# calls its own helpers; nothing else below the top calls these.
+TOP_ONLY_CALLS = {"resolve", "prepare", "design_gains", "gains_for", "design_follower_gains"}
+DESIGN_MODULES = {"qpdrake.design.analysis", "qpdrake.design.gains"}
+# The one module that may ask a block whether it has a port (the Vehicles contract).
+PORT_PROBES = {"HasOutputPort", "HasInputPort", "HasSubsystemNamed"}
+CONTRACT_MODULES = {"qpdrake.sim.vehicles"}
+
+
+def _calls(path, names):
+    """(name, line) of every call of a function or method called one of ``names``."""
+    out = []
+    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+        if isinstance(node, ast.Call):
+            f = node.func
+            name = f.attr if isinstance(f, ast.Attribute) else getattr(f, "id", None)
+            if name in names:
+                out.append((name, node.lineno))
+    return out
+
+
+def test_only_the_top_resolves_or_designs():
+    bad = [f"{MODULES[name].relative_to(ROOT.parent)}:{line} calls {call}"
+           for name in MODULES if layer(name) < TOP and name not in DESIGN_MODULES
+           for call, line in _calls(MODULES[name], TOP_ONLY_CALLS)]
+    assert not bad, "resolving or designing below the top layer:\n" + "\n".join(bad)
+
+
+def test_no_port_probes_outside_the_contract():
+    bad = [f"{MODULES[name].relative_to(ROOT.parent)}:{line} calls {call}"
+           for name in MODULES if name not in CONTRACT_MODULES
+           for call, line in _calls(MODULES[name], PORT_PROBES)]
+    assert not bad, "asking a block for a port by name (declare it in a contract):\n" + \
+        "\n".join(bad)
+
+
+def test_the_call_rules_see_calls(tmp_path):
+    # The rules themselves, on made-up code, so a silent pass cannot hide a broken walk.
+    f = tmp_path / "m.py"
+    f.write_text("def g(s, v):\n    x = resolve(s)\n    return v.HasOutputPort('a') and x\n")
+    assert _calls(f, TOP_ONLY_CALLS) == [("resolve", 2)]
+    assert _calls(f, PORT_PROBES) == [("HasOutputPort", 3)]

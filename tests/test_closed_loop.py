@@ -6,17 +6,19 @@ import numpy as np
 import pytest
 
 from qpdrake.control.loop import build_closed_loop
-from qpdrake.design.analysis import analyze_scenario, resolve_gains
+from qpdrake.design.analysis import analyze_scenario, gains_for
 from qpdrake.design.full_loop import linearize_closed_loop
 from qpdrake.design.loop_design import error_gain, loop_model
 from qpdrake.scenario import DEFAULT_SCENARIO_FILE, load_scenario
+from qpdrake.resolve import prepare
 
 
 @pytest.fixture(scope="module")
 def reports():
     out = {}
     for name in ["two_quad_rod", "three_quad_triangle", "two_quad_rod_uncontrolled"]:
-        out[name] = analyze_scenario(load_scenario(DEFAULT_SCENARIO_FILE, name), margin=0.1)
+        setup = prepare(load_scenario(DEFAULT_SCENARIO_FILE, name))
+        out[name] = analyze_scenario(setup, margin=0.1), setup.gains
     return out
 
 
@@ -61,7 +63,7 @@ def test_paper_negative_case_is_not_asymptotically_stable(reports):
 def test_loop_model_matches_drake_linearization():
     scenario = load_scenario(DEFAULT_SCENARIO_FILE, "three_quad_triangle")
     params = scenario.system.build()
-    gains, _ = resolve_gains(dataclasses.replace(
+    gains, _ = gains_for(dataclasses.replace(
         scenario, gain_design=dataclasses.replace(scenario.gain_design,
                                                   refine_on_full_loop=False)), params)
     A_drake, _ = linearize_closed_loop(build_closed_loop(scenario, params, gains), scenario.target)
@@ -73,7 +75,7 @@ def test_design_model_gains_alone_destabilise_the_attitude_loop():
     """Why the gains are refined on the full loop: without it, a follower's roll goes unstable."""
     scenario = load_scenario(DEFAULT_SCENARIO_FILE, "two_quad_rod",
                              "{gain_design: {refine_on_full_loop: false}}")
-    report, _ = analyze_scenario(scenario)
+    report = analyze_scenario(prepare(scenario))
     assert not report["verified"]
     worst = report["failing_modes"][0]
     assert worst["eigenvalue"][1] > 10          # fast: the attitude loop's band
@@ -86,7 +88,7 @@ def _nonlinear_vs_linear(eps, duration=3.0):
     from qpdrake.design.full_loop import full_tangent
     scenario = load_scenario(DEFAULT_SCENARIO_FILE, "two_quad_rod")
     params = scenario.system.build()
-    gains, _ = resolve_gains(scenario, params)
+    gains, _ = gains_for(scenario, params)
     loop = build_closed_loop(scenario, params, gains)
     A, _ = linearize_closed_loop(loop, scenario.target)
     T, S = full_tangent(loop.diagram, loop.plant)

@@ -22,7 +22,7 @@ from helpers import asymmetric_system, random_state
 from qpdrake.control import ground_kernel
 from qpdrake.control.leader import LeaderPd
 from qpdrake.design.gains import LeaderModel
-from qpdrake.design.analysis import resolve_gains
+from qpdrake.design.analysis import gains_for
 from qpdrake.flight import fly
 from qpdrake.model import dynamics, kernel, pid_kernel, stepper
 from qpdrake.model.airframe import add_plant_and_pids
@@ -30,6 +30,7 @@ from qpdrake.model.hover import hover_equilibrium
 from qpdrake.model.presets import paper_triangle_system
 from qpdrake.model.state import StateLayout
 from qpdrake.scenario import DEFAULT_SCENARIO_FILE, ScenarioError, load_scenario
+from qpdrake.resolve import resolve
 
 NO_FLOOR = np.zeros(kernel.ENV_SIZE)
 
@@ -133,10 +134,10 @@ def _flown(name, engine, text="", gains_scale=1.0):
     of 12 s of ``name`` on ``engine`` with the default gains times ``gains_scale``."""
     scenario = load_scenario(DEFAULT_SCENARIO_FILE, name, "{simulation: {duration: 12.0, "
                              f"engine: {engine}}}{', ' + text if text else ''}}}")
-    gains, _ = resolve_gains(scenario, scenario.system.build())
+    gains, _ = gains_for(scenario, scenario.system.build())
     gains = dataclasses.replace(gains, **{k: (gains_scale * np.array(getattr(gains, k))).tolist()
                                           for k in ("K_eta0", "K_eta0dot", "K_xi", "K_xidot")})
-    flight, logs, info = fly(scenario, gains=gains, progress=False)
+    flight, logs, info = fly(resolve(scenario, gains=gains), progress=False)
     assert not info["crashed"], info["crash_reason"]
     states = [flight.layout.unpack(x) for x in logs["true_state"][1]]
     return (np.array([s.x0 for s in states]), np.array([s.q for s in states]),
@@ -252,7 +253,7 @@ def test_leader_law_is_the_plants_own_kinematics():
 ])
 def test_engine_fields_are_checked(text, message):
     with pytest.raises(ScenarioError, match=message):
-        load_scenario(DEFAULT_SCENARIO_FILE, "two_quad_rod_airborne", text)
+        resolve(load_scenario(DEFAULT_SCENARIO_FILE, "two_quad_rod_airborne", text))
     # The Drake engine takes a command rate of its own.
     if "command_rate" in text:
         load_scenario(DEFAULT_SCENARIO_FILE, "two_quad_rod_airborne",

@@ -9,6 +9,7 @@ from helpers import random_state
 from qpdrake.model.crash import REST_M, CrashRules
 from qpdrake.model.state import StateLayout
 from qpdrake.scenario import load_scenario
+from qpdrake.resolve import resolve
 
 
 def _unscreened(rules, x):
@@ -216,23 +217,23 @@ def test_a_flight_that_collides_is_a_crash_and_hwsim_judges_alike():
     flight's crash monitor reports (the envelope off: on, its spacing limit prevents it);
     hwsim's physics judges by the same rules."""
     import dataclasses
-    from qpdrake.design.analysis import resolve_gains
+    from qpdrake.design.analysis import gains_for
     from qpdrake.flight import fly
     from qpdrake.hwsim.physics import HwsimPhysics
     from qpdrake.scenario import SystemSpec
     scenario = load_scenario(scenario_name="three_quad_triangle_airborne")
     params = scenario.system.build()
-    gains, _ = resolve_gains(scenario, params)          # the rotors' size changes no design
+    gains, _ = gains_for(scenario, params)          # the rotors' size changes no design
     for q in params.quads:
         q.rotor_radius = 0.275
     big = dataclasses.replace(scenario, system=SystemSpec(preset="custom", custom=params))
     # With the envelope on, its spacing limit keeps the quads apart and the square flies.
-    _, logs, info = fly(big, gains=gains, progress=False)
+    _, logs, info = fly(resolve(big, gains=gains), progress=False)
     assert not info["crashed"], info["crash_reason"]
     from qpdrake.control.envelope import LIMITS
     assert logs["envelope"][1][:, LIMITS.index("spacing")].any()
     off = dataclasses.replace(big, envelope=dataclasses.replace(big.envelope, enabled=False))
-    info = fly(off, gains=gains, progress=False)[2]
+    info = fly(resolve(off, gains=gains), progress=False)[2]
     assert info["crashed"] and "collided: their rotor discs overlap" in info["crash_reason"]
     assert info["crash_time_s"] > 1.0, info                   # not at the hover start
     hwsim = HwsimPhysics(big, params)

@@ -13,6 +13,7 @@ from qpdrake import PayloadQuadsPlant, paper_rod_system
 from qpdrake.model.presets import AIR_VISCOSITY, strip_drag
 from qpdrake.model.wind import WindField, WindSettings
 from qpdrake.scenario import load_scenario
+from qpdrake.resolve import prepare
 
 
 def test_strip_spin_decays_as_the_closed_form_says():
@@ -115,8 +116,8 @@ def test_steady_wind_leans_the_cables_by_the_payloads_drag(engine):
     scenario = load_scenario(scenario_name="two_quad_rod_airborne", scenario_text=text)
     still = load_scenario(scenario_name="two_quad_rod_airborne",
                           scenario_text=text.replace(f"{wind}, 0.0]", "0.0, 0.0]"))
-    flight = build_diagram(scenario)
-    assert flight.gains == build_diagram(still).gains
+    flight = build_diagram(prepare(scenario))
+    assert flight.gains == build_diagram(prepare(still)).gains
     flight, logs, info = fly(scenario, flight=flight, progress=False)
     assert not info["crashed"], info
     t, X = logs["true_state"]

@@ -14,7 +14,7 @@ import pytest
 
 from qpdrake.control.envelope import LIMITS, EnvelopeSettings
 from qpdrake.control.envelope_filter import NO_FLOOR, protect
-from qpdrake.design.analysis import resolve_gains
+from qpdrake.design.analysis import gains_for
 from qpdrake.design.envelope_model import envelope_model, output_slices
 from qpdrake.flight import fly
 from qpdrake.model.hover import hover_equilibrium
@@ -23,6 +23,7 @@ from qpdrake.pilot.sticks import AxisMap, StickProfile, Sticks, shape_axis, stic
 from qpdrake.scenario import ScenarioError, load_scenario
 from qpdrake.sim.metrics import flight_metrics
 from qpdrake.sweep.report import limits_section
+from qpdrake.resolve import resolve
 
 S = EnvelopeSettings()
 ROD = "two_quad_rod_airborne"
@@ -40,7 +41,7 @@ def rod():
     """(scenario, params, EnvelopeModel) of the paper's rod in the air."""
     scenario = load_scenario(scenario_name=ROD)
     params = scenario.system.build()
-    model = envelope_model(params, resolve_gains(scenario, params)[0], scenario.envelope, DT,
+    model = envelope_model(params, gains_for(scenario, params)[0], scenario.envelope, DT,
                            scenario.target)
     return scenario, params, model
 
@@ -166,8 +167,8 @@ def test_floor_references_rise_with_the_payload_and_never_fall(rod):
                                           ("model_margin_m", 2.0)])
 def test_bad_envelope_fields_are_named(field, value):
     with pytest.raises(ScenarioError, match=f"envelope.{field}"):
-        load_scenario(scenario_name=ROD,
-                      scenario_text=f"{{envelope: {{{field}: {value!r}}}}}".replace("'", ""))
+        resolve(load_scenario(scenario_name=ROD,
+                      scenario_text=f"{{envelope: {{{field}: {value!r}}}}}".replace("'", "")))
 
 
 def _stick_square(path, push, duration=30.0):
@@ -349,7 +350,7 @@ def test_the_model_outputs_what_it_says():
     payload not turning; and the rod's own long axis is the one rate it does not limit."""
     scenario = load_scenario(scenario_name=ROD)
     params = scenario.system.build()
-    model = envelope_model(params, resolve_gains(scenario, params)[0], S, DT, scenario.target)
+    model = envelope_model(params, gains_for(scenario, params)[0], S, DT, scenario.target)
     v, payload, attach, quads, rate = output_slices(params.n)
     np.testing.assert_allclose(model.y_hover[v], 0.0, atol=1e-12)
     np.testing.assert_allclose(model.y_hover[payload], scenario.target, atol=1e-12)

@@ -15,7 +15,8 @@ from qpdrake.sim.mocap import MocapSettings, estimate_state
 from qpdrake.model.plant import PayloadQuadsPlant
 from qpdrake.scenario import DEFAULT_SCENARIO_FILE, load_scenario
 from qpdrake.flight import build_diagram
-from qpdrake.sim.vehicles import make_simulated_vehicles
+from qpdrake.sim.vehicles import SimulatedVehicles
+from qpdrake.resolve import prepare, resolve
 
 
 @pytest.fixture
@@ -32,18 +33,18 @@ def _ports(system):
 
 
 def test_same_ports_as_the_simulated_vehicles(scenario):
-    flight = build_diagram(scenario)                 # builds without opening any socket
+    flight = build_diagram(prepare(scenario))                 # builds without opening any socket
     hv = flight.vehicles
-    sim = make_simulated_vehicles(flight.params, MocapSettings())
+    sim = SimulatedVehicles(flight.params, MocapSettings())
     (hi, ho), (si, so) = _ports(hv), _ports(sim)
     assert hi == si
     assert {k: v for k, v in ho.items() if k != "link_health"} == so
     assert ho["link_health"] == len(hv.health_names())
-    assert flight.link is None and flight.hardware
+    assert flight.command_hold is None and flight.hardware
 
 
 def test_estimate_from_the_wire_matches_the_simulated_path(scenario):
-    flight = build_diagram(scenario)
+    flight = build_diagram(prepare(scenario))
     hv, params = flight.vehicles, flight.params
     hv.open()
     mocap = MavEndpoint(hv.mocap, {}, system_id=250, key=load_key(scenario.hardware.key_file))
@@ -84,7 +85,7 @@ def test_a_senders_catch_up_burst_is_lost_only_at_a_small_socket(scenario, buffe
     the ground counted the hole in the capture times as frames lost on the link. The count
     of its own drops (``dropped_at_socket``) equals those losses exactly, so they are told
     apart; with the buffer the ground asks for by default (8 MB) nothing is dropped."""
-    flight = build_diagram(scenario)
+    flight = build_diagram(prepare(scenario))
     hv = flight.vehicles
     hv.open() if buffer_bytes is None else hv.open(receive_buffer_bytes=buffer_bytes)
     mocap = MavEndpoint(hv.mocap, {}, system_id=250, key=load_key(scenario.hardware.key_file))
@@ -150,7 +151,7 @@ def test_scenario_errors_name_the_field(tmp_path):
                         ("{hwsim: {loss: 1.5}}", "hwsim.loss"),
                         ("{vehicles: real}", "vehicles: expected 'sim' or 'hardware'")]:
         with pytest.raises(ScenarioError, match=where):
-            load_scenario(DEFAULT_SCENARIO_FILE, "two_quad_rod_airborne", text)
+            resolve(load_scenario(DEFAULT_SCENARIO_FILE, "two_quad_rod_airborne", text))
 
 
 def test_a_stop_signal_before_take_off_aborts_the_wait_at_once(scenario):

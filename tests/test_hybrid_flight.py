@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from qpdrake.model.switches import JERK_FIELDS
-from qpdrake.design.analysis import resolve_gains
+from qpdrake.design.analysis import gains_for
 from qpdrake.flight import fly
 from qpdrake.model.crash import CrashRules
 from qpdrake.model.floor import FloorContact
@@ -13,6 +13,7 @@ from qpdrake.model.presets import paper_triangle_system
 from qpdrake.model.state import StateLayout
 from qpdrake.scenario import DEFAULT_SCENARIO_FILE, ScenarioError, load_scenario
 from qpdrake.sim.metrics import flight_metrics
+from qpdrake.resolve import prepare, resolve
 
 HYBRID = "cables: hybrid, floor_contact: {enabled: true}"
 
@@ -30,7 +31,7 @@ HYBRID = "cables: hybrid, floor_contact: {enabled: true}"
 ])
 def test_bad_cable_and_floor_fields_are_named(text, message):
     with pytest.raises(ScenarioError, match=message):
-        load_scenario(DEFAULT_SCENARIO_FILE, "two_quad_rod_airborne", text)
+        resolve(load_scenario(DEFAULT_SCENARIO_FILE, "two_quad_rod_airborne", text))
 
 
 def test_hybrid_flight_agrees_with_the_taut_one_when_nothing_goes_slack():
@@ -45,8 +46,8 @@ def test_hybrid_flight_agrees_with_the_taut_one_when_nothing_goes_slack():
                 f"{{simulation: {{duration: 6.0, engine: {engine}"
                 f"{', ' + physics if physics else ''}}}}}")
             params = scenario.system.build()
-            gains, _ = resolve_gains(scenario, params)
-            flight, logs, info = fly(scenario, gains=gains, progress=False)
+            gains, _ = gains_for(scenario, params)
+            flight, logs, info = fly(resolve(scenario, gains=gains), progress=False)
             assert not info["crashed"], info["crash_reason"]
             results[engine, bool(physics)] = (logs, flight_metrics(flight.layout, params,
                                                                    logs, info))
@@ -105,11 +106,11 @@ def test_vehicles_measure_each_cables_stretch_from_the_poses(engine):
     from qpdrake.model import switches
     scenario = load_scenario(DEFAULT_SCENARIO_FILE, "three_quad_triangle_airborne",
                              f"{{simulation: {{duration: 0.02, engine: {engine}, {HYBRID}}}}}")
-    flight = build_diagram(scenario)
+    flight = build_diagram(prepare(scenario))
     vehicles = flight.vehicles
     root = flight.diagram.CreateDefaultContext()
     vc = vehicles.GetMyMutableContextFromRoot(root)
-    start = flight.plant.HoverState(x0=[0.0, 0.0, 1.0])
+    start = flight.physics.HoverState(x0=[0.0, 0.0, 1.0])
     if engine == "compiled":
         x = flight.layout.pack(start)
         switches.slacken(x, 1, 3, True)
@@ -120,7 +121,7 @@ def test_vehicles_measure_each_cables_stretch_from_the_poses(engine):
         np.testing.assert_allclose(got, [1.0, 0.9 * (1 - switches.INSIDE), 1.0], atol=1e-9)
     else:
         mocap = vehicles.GetSubsystemByName("mocap")
-        flight.plant.SetState(flight.plant.GetMyMutableContextFromRoot(root), start)
+        flight.physics.SetState(flight.physics.GetMyMutableContextFromRoot(root), start)
         mocap.InitializeFrames(mocap.GetMyMutableContextFromRoot(root))
         got = vehicles.GetOutputPort("cable_stretch").Eval(vc)
         np.testing.assert_allclose(got, [1.0, 1.0, 1.0], atol=1e-12)

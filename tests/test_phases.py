@@ -13,6 +13,7 @@ from qpdrake.model import dynamics
 from qpdrake.model.hover import hover_equilibrium
 from qpdrake.scenario import DEFAULT_SCENARIO_FILE, ScenarioError, load_scenario
 from qpdrake.sim.metrics import flight_metrics
+from qpdrake.resolve import prepare, resolve
 
 # A short ground-to-ground flight: lift to 0.5 m, hover, land.
 SHORT = ("{pilot: {waypoints: [{time: 0, position: [0, 0, 0]}, {time: 3, position: [0, 0, 0.5]}]},"
@@ -21,7 +22,7 @@ SHORT = ("{pilot: {waypoints: [{time: 0, position: [0, 0, 0]}, {time: 3, positio
 
 def _fly(name, text=None):
     scenario = load_scenario(DEFAULT_SCENARIO_FILE, name, text)
-    flight = build_diagram(scenario)
+    flight = build_diagram(prepare(scenario))
     flight, logs, info = fly(scenario, flight=flight, progress=False)
     return scenario, flight, logs, info
 
@@ -186,4 +187,4 @@ def test_floor_start_state_geometry():
 ])
 def test_bad_phase_settings_name_the_field(text, field):
     with pytest.raises(ScenarioError, match=field.replace("(", r"\(")):
-        load_scenario(DEFAULT_SCENARIO_FILE, "two_quad_rod", text)
+        resolve(load_scenario(DEFAULT_SCENARIO_FILE, "two_quad_rod", text))

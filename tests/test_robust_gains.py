@@ -11,13 +11,14 @@ import pytest
 
 from qpdrake.control.follower import error_gain
 from qpdrake.control.loop import build_closed_loop
-from qpdrake.design.analysis import resolve_gains
+from qpdrake.design.analysis import gains_for
 from qpdrake.design.full_loop import linearize_closed_loop, linearize_vehicles
 from qpdrake.design.loop_design import refinement_problem
 from qpdrake.design.robust_design import design_points
 from qpdrake.flight import fly
 from qpdrake.scenario import DEFAULT_SCENARIO_FILE, ScenarioError, load_scenario
 from qpdrake.sim.metrics import performance
+from qpdrake.resolve import resolve
 
 ROD, TRIANGLE = "two_quad_rod_airborne", "three_quad_triangle_airborne"
 SINGLE = "{gain_design: {models: single}}"
@@ -29,7 +30,7 @@ def _scenario(name, text=""):
 
 def _gains(name, text=""):
     scenario = _scenario(name, text)
-    return resolve_gains(scenario, scenario.system.build())
+    return gains_for(scenario, scenario.system.build())
 
 
 def test_robust_design_is_hurwitz_on_every_design_point():
@@ -39,7 +40,7 @@ def test_robust_design_is_hurwitz_on_every_design_point():
     The single-model design fails the same check at 80 ms, so the check can fail."""
     scenario = _scenario(ROD)
     params = scenario.system.build()
-    gains, report = resolve_gains(scenario, params)
+    gains, report = gains_for(scenario, params)
     single, _ = _gains(ROD, SINGLE)
     points = design_points(params, scenario.gain_design)
     assert len(points) == 15 and len(report["robust"]["models"]) == 15
@@ -62,7 +63,7 @@ def test_robust_design_is_hurwitz_on_every_design_point():
 
 def _angles(flight, X):
     """The largest of the cable angles and the payload's attitude error, deg, per frame."""
-    psi_q, psi_R, _, _ = performance(flight.plant.layout, flight.params, X)
+    psi_q, psi_R, _, _ = performance(flight.layout, flight.params, X)
     return np.degrees(np.arccos(np.clip(1.0 - np.column_stack([psi_q, psi_R]), -1, 1))).max(axis=1)
 
 
@@ -85,7 +86,7 @@ def test_default_gains_fly_0_to_60_ms_of_mocap_latency(name):
         last = _scenario(name).pilot.waypoints[-1].time
         scenario = _scenario(name, "{mocap: {latency_frames: %d}, simulation: {duration: %g}}"
                              % (frames, last + SETTLED_AFTER_S[name] + 5.0))
-        flight, logs, info = fly(scenario, gains=gains, progress=False)
+        flight, logs, info = fly(resolve(scenario, gains=gains), progress=False)
         assert not info["crashed"], (frames, info["crash_reason"])
         t, X = logs["true_state"]
         angle = _angles(flight, X)
@@ -96,7 +97,7 @@ def test_default_gains_fly_0_to_60_ms_of_mocap_latency(name):
         settled = t >= last + SETTLED_AFTER_S[name]
         assert angle[settled].max() < 1.0, (frames, angle[settled].max())
     scenario = _scenario(name, "{mocap: {latency_frames: 6}}")
-    assert fly(scenario, gains=single, progress=False)[2]["crashed"]
+    assert fly(resolve(scenario, gains=single), progress=False)[2]["crashed"]
 
 
 def _recovery_time(name, gains):
@@ -105,7 +106,7 @@ def _recovery_time(name, gains):
     scenario = _scenario(name, "{pilot: {waypoints: []}, simulation: {duration: 15.0}, "
                          "truth: {initial_cable_angle_deg: 10, initial_payload_angle_deg: 5, "
                          "seed: 3}}")
-    flight, logs, info = fly(scenario, gains=gains, progress=False)
+    flight, logs, info = fly(resolve(scenario, gains=gains), progress=False)
     assert not info["crashed"], info["crash_reason"]
     t, X = logs["true_state"]
     angle = _angles(flight, X)
@@ -120,10 +121,10 @@ def _corner_settling(name, gains):
     payload (Psi_R), the longest time after a corner until the error stays below 10 % of
     that leg's peak, s."""
     scenario = _scenario(name, "{system: {air_drag: false}}")
-    flight, logs, info = fly(scenario, gains=gains, progress=False)
+    flight, logs, info = fly(resolve(scenario, gains=gains), progress=False)
     assert not info["crashed"], info["crash_reason"]
     t, X = logs["true_state"]
-    psi_q, psi_R, _, _ = performance(flight.plant.layout, flight.params, X)
+    psi_q, psi_R, _, _ = performance(flight.layout, flight.params, X)
     corners = [w.time for w in scenario.pilot.waypoints[1:]]
     out = {}
     for what, psi in (("cables", psi_q.max(axis=1)), ("payload", psi_R)):
@@ -157,7 +158,7 @@ def test_robust_gains_settle_within_1_25x_of_the_single_design(name):
 def test_rod_flies_60_ms_with_the_mechanism_off_or_a_lossy_link(truth):
     """The robust design's perturbations, and 20 % loss with jitter, at 60 ms of latency."""
     scenario = _scenario(ROD, "{mocap: {latency_frames: 6}, truth: {%s, seed: 4}}" % truth)
-    info = fly(scenario, gains=_gains(ROD)[0], progress=False)[2]
+    info = fly(resolve(scenario, gains=_gains(ROD)[0]), progress=False)[2]
     assert not info["crashed"], (truth, info["crash_reason"])
 
 
@@ -185,7 +186,7 @@ def test_a_delay_no_gain_holds_is_a_clear_error(monkeypatch):
     with pytest.raises(RuntimeError, match=r"could not stabilise every model: .*delay 300 ms, "
                        r"cable length x0\.8 \(-?[0-9.e-]+ 1/s\); "
                        r"narrow gain_design\.robust_delays_s or robust_spread$"):
-        resolve_gains(scenario, scenario.system.build())
+        gains_for(scenario, scenario.system.build())
     assert len(analysis._DESIGNED) == remembered
 
 
@@ -222,8 +223,8 @@ def test_designs_are_remembered_on_disk_by_inputs_and_source(monkeypatch, tmp_pa
     monkeypatch.setenv("QPDRAKE_CACHE_DIR", str(tmp_path))
     monkeypatch.setattr(analysis, "_DESIGNED", {})
     designs = []
-    real = analysis._resolve_gains
-    monkeypatch.setattr(analysis, "_resolve_gains",
+    real = analysis._make_gains
+    monkeypatch.setattr(analysis, "_make_gains",
                         lambda *a: designs.append(1) or real(*a))
     first, report = _gains(ROD)
     (entry,) = list((tmp_path / "designs").glob("*.json"))

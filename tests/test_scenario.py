@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from qpdrake.cli import main
+from qpdrake.resolve import resolve
 from qpdrake.scenario import DEFAULT_SCENARIO_FILE, ScenarioError, load_scenario, scenario_names
 
 
@@ -39,8 +40,9 @@ def test_named_scenarios_load():
     ("{mocap: {rate_hz: 0}}", r"mocap\.rate_hz: must be positive"),
 ])
 def test_bad_fields_are_named(text, message):
+    # Fields alone (load_scenario) or what needs the mechanism built (resolve).
     with pytest.raises(ScenarioError, match=message):
-        load_scenario(DEFAULT_SCENARIO_FILE, "two_quad_rod", text)
+        resolve(load_scenario(DEFAULT_SCENARIO_FILE, "two_quad_rod", text))
 
 
 def test_bad_file_and_name(tmp_path):

@@ -24,7 +24,7 @@ def _flown(name, tmp_path_factory, text=None):
     folder = tmp_path_factory.mktemp(name)
     metrics, _ = write_outputs(str(folder), scenario, name, flight, logs, info, replay=False)
     t, X = logs["true_state"]
-    psi_q, psi_R, _, _ = performance(flight.plant.layout, flight.params, X)
+    psi_q, psi_R, _, _ = performance(flight.layout, flight.params, X)
     corners = [w.time for w in scenario.pilot.waypoints[1:]]
     return dict(metrics=metrics, t=t, psi_q=psi_q.max(axis=1), psi_R=psi_R, corners=corners,
                 folder=folder)

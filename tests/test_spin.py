@@ -16,18 +16,19 @@ from pydrake.systems.primitives import Linearize
 
 from qpdrake.control.follower import FollowerLaw, error_gain
 from qpdrake.control.loop import build_closed_loop
-from qpdrake.design.analysis import resolve_gains, uncontrollable_spin_axis
+from qpdrake.design.analysis import gains_for, uncontrollable_spin_axis
 from qpdrake.design.controllability import collinear_spin_axis
 from qpdrake.flight import fly
 from qpdrake.scenario import load_scenario
 from qpdrake import PayloadQuadsPlant
+from qpdrake.resolve import resolve
 
 
 def _rod(errors="spin_invariant", text=""):
     scenario = load_scenario(scenario_name="two_quad_rod_airborne",
                              scenario_text=f"{{follower_errors: {errors}{text}}}")
     params = scenario.system.build()
-    gains, _ = resolve_gains(scenario, params)
+    gains, _ = gains_for(scenario, params)
     return scenario, params, gains
 
 
@@ -48,7 +49,7 @@ def test_the_axis_comes_from_the_controllability_analysis():
     np.testing.assert_allclose(axis, collinear_spin_axis(params.arrays()["rho"]), atol=1e-9)
     np.testing.assert_allclose(gains.invariant_axis, [1.0, 0.0, 0.0], atol=1e-9)
     triangle = load_scenario(scenario_name="three_quad_triangle_airborne")
-    assert not np.any(resolve_gains(triangle, triangle.system.build())[0].invariant_axis)
+    assert not np.any(gains_for(triangle, triangle.system.build())[0].invariant_axis)
     # The paper's errors are still there when asked for.
     assert not np.any(_rod("plain")[2].invariant_axis)
 
@@ -161,14 +162,14 @@ def _square_then_spinning_hover(errors, drag_scale, hover_s, spin_deg_s=0.6):
     the square's end (how level the hover starts)."""
     text = f", truth: {{drag_scale: {drag_scale}}}"
     scenario, params, gains = _rod(errors, text=text)
-    flight, logs, info = fly(scenario, gains=gains, progress=False)
+    flight, logs, info = fly(resolve(scenario, gains=gains), progress=False)
     assert not info["crashed"], info["crash_reason"]
     st = flight.layout.unpack(logs["true_state"][1][-1])
     st.Omega0 = st.Omega0 + np.array([np.radians(spin_deg_s), 0.0, 0.0])
     hover, params, gains = _rod(errors, text=text + f", pilot: {{waypoints: []}}, "
                                 f"simulation: {{duration: {hover_s}}}")
     np.testing.assert_allclose(hover.target, scenario.pilot.waypoints[-1].position)
-    return fly(hover, gains=gains, initial_state=st, progress=False), params
+    return fly(resolve(hover, gains=gains), initial_state=st, progress=False), params
 
 
 @pytest.mark.parametrize("drag_scale", [0.0, 1.0])

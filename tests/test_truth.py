@@ -7,6 +7,7 @@ from qpdrake.flight import build_diagram, fly
 from qpdrake.model.params import ParameterError
 from qpdrake.model.truth import TruthSettings
 from qpdrake.scenario import DEFAULT_SCENARIO_FILE, ScenarioError, load_scenario
+from qpdrake.resolve import prepare, resolve
 
 ROD = "two_quad_rod_airborne"
 
@@ -35,13 +36,13 @@ def test_apply_perturbs_a_copy_and_nominal_is_exact():
 def test_the_world_is_truth_and_the_controller_is_the_design():
     text = "{truth: {payload_mass_scale: 1.3}, simulation: {duration: 3.0}}"
     scenario = load_scenario(DEFAULT_SCENARIO_FILE, ROD, text)
-    flight = build_diagram(scenario)
+    flight = build_diagram(prepare(scenario))
     nominal = scenario.system.build()
     assert flight.params.payload.mass == pytest.approx(1.3 * nominal.payload.mass)
     assert flight.vehicles.params.payload.mass == pytest.approx(1.3 * nominal.payload.mass)
     # the gains are the nominal scenario's, designed once
-    plain = build_diagram(load_scenario(DEFAULT_SCENARIO_FILE, ROD,
-                                        "{simulation: {duration: 3.0}}"))
+    plain = build_diagram(prepare(load_scenario(DEFAULT_SCENARIO_FILE, ROD,
+                                                "{simulation: {duration: 3.0}}")))
     assert flight.gains == plain.gains
     _, logs, info = fly(scenario, flight=flight, progress=False)
     assert not info["crashed"]
@@ -57,7 +58,7 @@ def test_command_loss_is_seeded_and_held():
     runs = []
     for _ in range(2):
         scenario = load_scenario(DEFAULT_SCENARIO_FILE, ROD, text)
-        flight = build_diagram(scenario)
+        flight = build_diagram(prepare(scenario))
         _, logs, info = fly(scenario, flight=flight, progress=False)
         runs.append((flight.vehicles.commands_lost, logs["true_state"][1]))
     (lost, x), (lost2, x2) = runs
@@ -67,7 +68,7 @@ def test_command_loss_is_seeded_and_held():
 
 def test_disturbed_start_tilts_cables_and_payload_by_the_angles():
     scenario = load_scenario(DEFAULT_SCENARIO_FILE, ROD)
-    st = build_diagram(scenario).plant.HoverState((0, 0, 1))
+    st = build_diagram(prepare(scenario)).physics.HoverState((0, 0, 1))
     t = TruthSettings(initial_cable_angle_deg=12.0, initial_payload_angle_deg=4.0, seed=2)
     d = t.disturb(st)
     cos = np.sum(d.q * st.q, axis=1)
@@ -90,7 +91,7 @@ def test_disturbed_start_tilts_cables_and_payload_by_the_angles():
 ])
 def test_bad_truth_fields_are_named(text, message):
     with pytest.raises(ScenarioError, match=message):
-        load_scenario(DEFAULT_SCENARIO_FILE, ROD, text)
+        resolve(load_scenario(DEFAULT_SCENARIO_FILE, ROD, text))
     assert issubclass(ParameterError, ValueError)
 
 
@@ -106,7 +107,7 @@ def _first_applied(link, t_step=0.105, duration=0.3):
     hover = np.tile([0.0, 0.0, 0.0, 0.6], n)
     step = hover + np.tile([0.05, 0.0, 0.0, 0.0], n)
     builder = DiagramBuilder()
-    v = builder.AddSystem(CompiledVehicles(params, link=link))
+    v = builder.AddSystem(CompiledVehicles(params, faults=link))
     src = builder.AddSystem(TrajectorySource(PiecewisePolynomial.ZeroOrderHold(
         [0.0, t_step, 10.0], np.column_stack([hover, step, step]))))
     builder.Connect(src.get_output_port(), v.GetInputPort("commands"))
@@ -144,4 +145,4 @@ def test_thrust_scale_and_jitter_change_the_flight_as_stated():
     assert np.abs(a - final("truth: {command_jitter_s: 0.006, seed: 2}, ")).max() > 1e-9
     assert np.abs(a - nominal).max() > 1e-9
     with pytest.raises(ScenarioError, match=r"truth\.command_jitter_s: compute_delay_s \+ jitter"):
-        load_scenario(DEFAULT_SCENARIO_FILE, ROD, "{truth: {command_jitter_s: 0.009}}")
+        resolve(load_scenario(DEFAULT_SCENARIO_FILE, ROD, "{truth: {command_jitter_s: 0.009}}"))

@@ -55,7 +55,7 @@ def connect_followers(builder, params, gains, measured_state, mux, thrust_map="s
 
 def build_closed_loop(scenario, params, gains):
     """The full nonlinear closed loop of a scenario with the given FollowerGains (true state
-    fed back, no sensor model). Gains come from the caller (design.analysis.resolve_gains)."""
+    fed back, no sensor model). Gains come from the caller (qpdrake.resolve.design_gains)."""
     builder = DiagramBuilder()
     plant, pid = add_plant_and_pids(builder, params)
     leader = builder.AddSystem(make_leader_pilot(params, scenario.leader, scenario.thrust_map))

@@ -1,6 +1,6 @@
 """A scenario's gains and the verification report ``qpdrake linearize`` prints.
 
-``resolve_gains`` returns the scenario's saved gains or designs them (design model, then
+``gains_for`` returns the scenario's saved gains or designs them (design model, then
 refined on the full loop); ``analyze_scenario`` linearizes the whole nonlinear loop with
 Drake at hover, removes the named uncontrollable modes (found on the vehicles alone, so no
 feedback can move them) and reports the rest.
@@ -38,15 +38,51 @@ def uncontrollable_spin_axis(params):
     return uncontrollable_rotation_axis(dec, dm.names)
 
 
-# Designs already made in this process, by everything they depend on: the robust design
-# takes 3 s for the rod and 6 s for the triangle, and a test run or a session of flights
-# asks for the same gains many times.
+@dataclasses.dataclass(frozen=True)
+class DesignInputs:
+    """Everything a follower-gain design depends on, and nothing else: the design cache's
+    key (design_key). A scenario field that changes the design belongs here."""
+
+    nominal: object               # SystemParams the design is made on
+    saved: object                 # the scenario's saved FollowerGains (used when not empty)
+    pac_cac: bool                 # False: zero gains (followers hold hover)
+    settings: object              # GainDesignSettings
+    leader: object                # LeaderModel (the loop the full-loop refinement closes)
+    thrust_map: str               # "small_angle" or "exact"
+    target: tuple                 # payload hover point, m
+    follower_errors: str          # "spin_invariant" or "plain"
+
+    @classmethod
+    def of(cls, scenario, nominal):
+        """The inputs ``scenario``'s design on ``nominal`` reads."""
+        return cls(nominal=nominal, saved=scenario.gains, pac_cac=scenario.pac_cac,
+                   settings=scenario.gain_design, leader=scenario.leader,
+                   thrust_map=scenario.thrust_map,
+                   target=tuple(float(v) for v in scenario.target),
+                   follower_errors=scenario.follower_errors)
+
+    @property
+    def designs(self):
+        """True when gains_for designs (rather than copies saved gains or zeros)."""
+        return self.pac_cac and not self.saved.num_followers and self.nominal.n >= 2
+
+
+def design_key(inputs):
+    """The cache key of a design: its inputs (DesignInputs) as canonical JSON, every number
+    exact (repr of a float round-trips)."""
+    return json.dumps(_json_ready(dataclasses.asdict(inputs)), sort_keys=True,
+                      separators=(",", ":"))
+
+
+# The design cache. Designs take 3 s (rod) to 6 s (triangle), and a test run, a session of
+# flights or a sweep asks for the same gains many times, so each design is remembered by its
+# key (design_key): in this process (the newest _MEMORY_ENTRIES), and on disk, shared by
+# every process (a sweep's workers, the ground station, a second CLI run), in
+# design_cache_dir(). A disk entry is also keyed on the source of the whole package, so an
+# edit anywhere in qpdrake designs afresh; an unreadable or unwritable entry is ignored.
 _DESIGNED = {}
-# ... and on disk, shared by every process (a sweep's workers, the ground station, a second
-# CLI run): QPDRAKE_CACHE_DIR, else $XDG_CACHE_HOME/qpdrake or ~/.cache/qpdrake, in designs/.
-# An entry is keyed on the design's inputs and on the source of the whole package, so an
-# edit anywhere in qpdrake designs afresh; an unreadable or unwritable one is ignored.
-_DISK_ENTRIES = 256          # the newest kept
+_MEMORY_ENTRIES = 32
+_DISK_ENTRIES = 256          # the newest kept on disk
 
 
 def design_cache_dir():
@@ -110,34 +146,33 @@ def _store_design(key, gains, report):
         pass
 
 
-def resolve_gains(scenario, params):
-    """The scenario's saved gains, or designed ones (remembered in this process and on disk,
-    see design_cache_dir), with the axis whose spin their errors leave out
-    (FollowerGains.invariant_axis) taken from the mechanism.
+def gains_for(scenario, nominal):
+    """The follower gains ``scenario`` flies on the model ``nominal``: its saved ones, zeros
+    when PAC/CAC is off, else designed (remembered in the design cache above), with the axis
+    whose spin their errors leave out (FollowerGains.invariant_axis) taken from the
+    mechanism. Only the top layer calls this (qpdrake.resolve.design_gains).
 
     Returns (gains, report): report is None for saved or baseline gains, else a
     dict with the design-model result and, when refined, the full-loop result.
     """
-    key = repr((params, scenario.gains, scenario.pac_cac, scenario.gain_design,
-                scenario.leader, scenario.thrust_map, list(scenario.target),
-                scenario.follower_errors))
+    inputs = DesignInputs.of(scenario, nominal)
+    key = design_key(inputs)
     if key not in _DESIGNED:
-        designed = scenario.pac_cac and not scenario.gains.num_followers and params.n >= 2
-        stored = _load_design(key) if designed else None
+        stored = _load_design(key) if inputs.designs else None
         if stored is None:
-            gains, report = _resolve_gains(scenario, params)
-            axis = (uncontrollable_spin_axis(params)
+            gains, report = _make_gains(scenario, nominal)
+            axis = (uncontrollable_spin_axis(nominal)
                     if scenario.follower_errors == "spin_invariant" else np.zeros(3))
             stored = dataclasses.replace(gains, invariant_axis=axis.tolist()), report
-            if designed:
+            if inputs.designs:
                 _store_design(key, *stored)
         _DESIGNED[key] = stored
-        while len(_DESIGNED) > 32:
+        while len(_DESIGNED) > _MEMORY_ENTRIES:
             _DESIGNED.pop(next(iter(_DESIGNED)))
     return copy.deepcopy(_DESIGNED[key])
 
 
-def _resolve_gains(scenario, params):
+def _make_gains(scenario, params):
     if scenario.gains.num_followers:
         return scenario.gains, None
     if params.n < 2 or not scenario.pac_cac:
@@ -159,14 +194,15 @@ def _resolve_gains(scenario, params):
     return gains, report
 
 
-def analyze_scenario(scenario, margin=0.1):
-    """Everything ``qpdrake linearize`` reports, as a JSON-ready dict.
+def analyze_scenario(setup, margin=0.1):
+    """Everything ``qpdrake linearize`` reports on a resolved set-up with its gains
+    (qpdrake.resolve: scenario, nominal, gains, design_report), as a JSON-ready dict.
 
     margin (1/s): the closed loop counts as verified when every eigenvalue other
     than the named uncontrollable ones has real part below -margin.
     """
-    params = scenario.system.build()
-    gains, design = resolve_gains(scenario, params)
+    scenario, params, gains, design = (setup.scenario, setup.nominal, setup.gains,
+                                       setup.design_report)
     dm = analytic_design_model(params)
     design_dec = kalman_decomposition(dm.A0, dm.B0, dm.names, params.arrays()["rho"])
     loop = build_closed_loop(scenario, params, gains)
@@ -205,4 +241,4 @@ def analyze_scenario(scenario, margin=0.1):
     )
     if design is not None:
         report["design"] = design
-    return report, gains
+    return report

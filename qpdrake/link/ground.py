@@ -125,12 +125,12 @@ def fly_hardware(flight, scenario, progress=True, confirm=None, keyboard=None, m
     simulator.set_target_realtime_rate(1.0)
     context = simulator.get_mutable_context()
     hv_context = hv.GetMyMutableContextFromRoot(context)
-    mux_context = flight.mux.GetMyContextFromRoot(context)
+    commands_context = flight.commands.GetMyContextFromRoot(context)
 
     def commands_now():
         hv.pump()
         hv.InitializeFromLink(hv_context)
-        return flight.mux.get_output_port(0).Eval(mux_context).reshape(hv.n, 4)
+        return flight.commands.get_output_port(0).Eval(commands_context).reshape(hv.n, 4)
 
     handlers = {}
 

@@ -1,6 +1,6 @@
 """HardwareVehicles: the real drones and mocap behind the simulated Vehicles' ports.
 
-Same ports as ``vehicles.make_simulated_vehicles`` (the contract), plus one:
+Same ports as ``sim.vehicles.SimulatedVehicles`` (the Vehicles contract), plus one:
 
 - input  ``commands`` (4n): per quad [roll_d, pitch_d, yaw_d (rad), thrust_d (N)];
 - output ``measured_state`` (PayloadQuadsPlant layout): rebuilt from the latest
@@ -32,6 +32,7 @@ from ..model import poses
 from ..model.hover import hover_equilibrium
 from ..sim.mocap import estimate_vector
 from ..sim.realtime import DeadlineAccount
+from ..sim.vehicles import VehiclesContract
 from ..model.state import StateLayout
 from . import messages as msgs
 from .mavwire import (RECEIVE_BUFFER_BYTES, REJECTIONS, LinkCounters, MavEndpoint, load_key,
@@ -164,6 +165,10 @@ class HardwareVehicles(LeafSystem):
         # Each cable's |attachment - quad| / length from the poses (1 taut, < 1 slack).
         self.DeclareVectorOutputPort("cable_stretch", n, self._calc_stretch,
                                      prerequisites_of_calc=ticket)
+        # It samples its commands on the link's schedule itself; no simulated state to set.
+        self.contract = VehiclesContract(holds_commands=True, hardware=True,
+                                         extra_outputs=("link_health",))
+        self.physics = None
 
     def _reset_link(self):
         self.bodies = [_Body() for _ in range(self.n + 1)]

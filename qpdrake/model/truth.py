@@ -70,7 +70,8 @@ class TruthSettings:
     seed: int = 0
 
     def check(self, n, where="truth"):
-        """Raise ParameterError naming the field when a value is out of range."""
+        """Raise ParameterError naming the field when a value is out of range; n: the number
+        of quads the per-quad lists must match (None: not known yet, not checked)."""
         for name in ("payload_mass_scale", "payload_inertia_scale", "cable_length_scale",
                      "quad_mass_scale", "quad_inertia_scale", "pid_gain_scale",
                      "thrust_scale"):
@@ -87,12 +88,12 @@ class TruthSettings:
                 self.payload_com_offset_m)):
             raise ParameterError(f"{where}.payload_com_offset_m: expected 3 numbers (m), got "
                                  f"{self.payload_com_offset_m!r}")
-        if self.attachment_offsets_m:
+        if self.attachment_offsets_m and n is not None:
             a = np.asarray(self.attachment_offsets_m, float)
             if a.shape != (n, 3) or not np.all(np.isfinite(a)):
                 raise ParameterError(f"{where}.attachment_offsets_m: expected {n} rows of 3 "
                                      f"numbers (m), got {self.attachment_offsets_m!r}")
-        if self.cable_length_scales:
+        if self.cable_length_scales and n is not None:
             s = np.asarray(self.cable_length_scales, float)
             if s.shape != (n,) or not np.all(s > 0):
                 raise ParameterError(f"{where}.cable_length_scales: expected {n} positive "

@@ -147,6 +147,17 @@ def pilot_land_time(scenario):
     return last + scenario.phases.land_after_s
 
 
+@dataclass(frozen=True)
+class PilotContract:
+    """What a pilot block declares beyond its ports ``measured_state`` (in) and ``commands``
+    (out, 4): the flight wires these from the declaration, never by asking for a port."""
+
+    # It has the input ``pilot_clock`` (1, s since PAC/CAC engaged) its script follows.
+    follows_pilot_clock: bool = False
+    # It has the output ``phase_request`` (1): +1 take off, -1 land, 0 nothing (a person).
+    requests_phases: bool = False
+
+
 def make_human_input(scenario, params):
     """The person on the leader as one Diagram, whatever the source.
 
@@ -190,4 +201,6 @@ def make_human_input(scenario, params):
         builder.ExportOutput(pilot.GetOutputPort("commands"), "commands")
     diagram = builder.Build()
     diagram.set_name("human_input")
+    diagram.contract = PilotContract(
+        follows_pilot_clock=scenario.phases.enabled and scenario.pilot.kind != "recorded")
     return diagram

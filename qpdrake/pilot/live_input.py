@@ -23,7 +23,7 @@ from pydrake.systems.framework import DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import PassThrough
 
 from ..model.hover import hover_equilibrium
-from .human_input import write_recorded_input
+from .human_input import PilotContract, write_recorded_input
 from ..model.state import StateLayout
 from .sticks import sticks_to_command
 
@@ -179,5 +179,6 @@ def make_live_input(kind, scenario, params, source, profile=None):
         raise ValueError(f"--input: expected gamepad, keyboard or replay, got {kind!r}")
     diagram = builder.Build()
     diagram.set_name("human_input")
+    diagram.contract = PilotContract(requests_phases=True)
     return diagram, live
 

@@ -32,6 +32,7 @@ from ..model import kernel, pid_kernel, stepper
 from ..model.switches import JERK_FIELDS as JERKS
 from ..model.plant import PayloadQuadsPlant
 from .mocap import MocapFrames, MocapSettings
+from .vehicles import VehiclesContract
 
 
 class CompiledVehicles(LeafSystem):
@@ -41,7 +42,7 @@ class CompiledVehicles(LeafSystem):
     frame reaches the drones, s after the frame (0 <= delay < frame period); step_s: the
     largest RK4 step, s; hybrid: cables may go slack and jerk taut (model.stepper), else
     they stay taut; floor: a model.floor.FloorContact, or None for none; floor_z: its
-    height, m; link: a model.truth.TruthSettings whose command_loss, command_latency_frames,
+    height, m; faults: a model.truth.TruthSettings whose command_loss, command_latency_frames,
     command_jitter_s and thrust_scale fault the link and the motors (None: none), chosen
     by (its seed, frame number) so a rerun is the same flight; wind: a
     model.wind.WindSettings (None: still air), held over each frame at its value at the
@@ -49,7 +50,7 @@ class CompiledVehicles(LeafSystem):
     """
 
     def __init__(self, params, mocap=None, compute_delay_s=0.002, step_s=0.001, hybrid=False,
-                 floor=None, floor_z=0.0, link=None, wind=None):
+                 floor=None, floor_z=0.0, faults=None, wind=None):
         super().__init__()
         self.params = params
         self.n = n = params.n
@@ -67,7 +68,7 @@ class CompiledVehicles(LeafSystem):
                              f"{step_s!r}")
         self.compute_delay_s, self.step_s = float(compute_delay_s), float(step_s)
         self._prm = kernel.pack_params(params.arrays())
-        self.link = link
+        self.faults = link = faults
         self._pp = pid_kernel.pack_pid_params(
             params.quads, thrust_scale=link.thrust_scale if link is not None else 1.0)
         self._k_stab = self._plant.stabilization_rate
@@ -100,6 +101,10 @@ class CompiledVehicles(LeafSystem):
                      "applied_commands", "cable_taut", "cable_jerks", "cable_stretch"):
             self.DeclareStateOutputPort(name, self._group[name])
         self.DeclarePeriodicDiscreteUpdateEvent(self.period, 0.0, self._advance)
+        # It holds each frame's command itself (its own command link) and holds the state.
+        self.contract = VehiclesContract(holds_commands=True, extra_outputs=(
+            "applied_commands", "cable_slack_s", "cable_taut", "cable_jerks"))
+        self.physics = self
 
     # --- set-up -------------------------------------------------------------------------
 

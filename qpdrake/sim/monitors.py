@@ -72,7 +72,7 @@ class CrashMonitor:
         why = self.rules.check_state(vehicles.GetOutputPort("true_state").Eval(vc))
         if not self._judge_slack:
             pass
-        elif why is None and vehicles.HasOutputPort("cable_slack_s"):
+        elif why is None and "cable_slack_s" in vehicles.contract.extra_outputs:
             # The compiled vehicles time each slack spell at every RK4 step themselves.
             why = self.rules.check_slack_durations(
                 vehicles.GetOutputPort("cable_slack_s").Eval(vc))

@@ -31,126 +31,166 @@ class FlightDiagram:
     """The built Diagram, its parts, and its loggers."""
 
     diagram: object
-    vehicles: object
-    plant: object     # the simulated plant, or the CompiledVehicles that hold its state
-                      # (None on hardware)
-    link: object      # the command link (ZeroOrderHold; None on hardware, which samples
-    mux: object       # itself) and what feeds it: the multiplexer of every quad's command,
-                      # or FlightPhases (take-off and landing) after it
-    params: object
-    gains: object
+    vehicles: object          # the Vehicles block (its ``contract`` says what it is)
+    physics: object           # what holds and sets the simulated state: the PayloadQuadsPlant
+                              # (Drake engine) or the CompiledVehicles; None on hardware
+    command_hold: object      # the command link's ZeroOrderHold, when the vehicles do not
+                              # hold their commands themselves (contract.holds_commands)
+    commands: object          # the block whose output 0 the vehicles are sent: the
+                              # Multiplexer of every quad's command, or FlightPhases after it
+    params: object            # the world the flight is judged on (truth; nominal on hardware)
+    gains: object             # the FollowerGains flown
     loggers: dict
-    layout: object    # the state layout of measured_state and true_state
-    hardware: bool = False
-    phases: object = None   # the FlightPhases system (take-off and landing), or None
-    floor_z: float = 0.0    # the floor's height, m (touchdowns are judged against it)
-    envelope: object = None  # the EnvelopeSettings the leader is protected by, or None
+    layout: object            # the state layout of measured_state and true_state
+    hardware: bool = False    # real drones over the link (vehicles.contract.hardware)
+    phases: object = None     # the FlightPhases system (take-off and landing), or None
+    floor_z: float = 0.0      # the floor's height, m (touchdowns are judged against it)
+    envelope: object = None   # the EnvelopeSettings the leader is protected by, or None
+    envelope_system: object = None   # the Envelope block, or None
 
 
-def assemble_flight(scenario, params, gains, vehicles, hardware=False, human=None, extras=None):
-    """The closed-loop Diagram with loggers around ``vehicles`` (see the module docstring).
+def add_vehicles(builder, vehicles):
+    """The Vehicles block, checked against the contract it declares."""
+    return builder.AddNamedSystem("vehicles", vehicles.contract.check(vehicles))
 
-    vehicles: the Vehicles system (sim.vehicles, or link.hardware_vehicles when
-    ``hardware``: it then samples its commands itself); ``human`` replaces the scenario's
-    pilot with another Diagram of the same ports (a live gamepad or keyboard,
-    pilot.live_input); ``extras(builder, vehicles, human)`` adds more systems (live view,
-    recorder) before the build."""
-    n = params.n
-    builder = DiagramBuilder()
-    vehicles = builder.AddNamedSystem("vehicles", vehicles)
-    mux = builder.AddNamedSystem("commands", Multiplexer([4] * n))
-    human = builder.AddSystem(human or make_human_input(scenario, params))
+
+def add_pilot(builder, setup, vehicles, human=None):
+    """The person on the leader (the scenario's pilot, or ``human``: a live gamepad or
+    keyboard Diagram with the same ports and a PilotContract)."""
+    human = builder.AddSystem(human or make_human_input(setup.scenario, setup.nominal))
     builder.Connect(vehicles.GetOutputPort("measured_state"), human.GetInputPort("measured_state"))
-    envelope = None
-    if scenario.envelope.enabled:
-        # Between the pilot and the leader, remembering what was sent at the instants the
-        # link samples (compiled vehicles: at the frame; else compute_delay_s after it).
-        compiled = vehicles.HasOutputPort("applied_commands")
-        period = 1.0 / scenario.command_rate_hz
-        model = envelope_model(params, gains, scenario.envelope, period, scenario.target,
-                               scenario.thrust_map, scenario.pac_cac)
-        envelope = builder.AddNamedSystem("envelope", Envelope(
-            params, scenario.envelope, period, model,
-            0.0 if compiled else scenario.compute_delay_s, scenario.simulation.floor_z))
-        builder.Connect(human.GetOutputPort("commands"), envelope.GetInputPort("commands"))
-        builder.Connect(vehicles.GetOutputPort("measured_state"),
-                        envelope.GetInputPort("measured_state"))
-        builder.Connect(envelope.GetOutputPort("commands"), mux.get_input_port(0))
-    else:
-        builder.Connect(human.GetOutputPort("commands"), mux.get_input_port(0))
-    connect_followers(builder, params, gains, vehicles.GetOutputPort("measured_state"), mux,
-                      scenario.thrust_map, scenario.pac_cac)
-    commands = mux
-    phases = None
-    if scenario.phases.enabled:
-        # Take-off and landing: FlightPhases decides, frame by frame, whether the loop's
-        # commands or its own (position holds, the lowering) reach the vehicles.
-        phases = builder.AddNamedSystem("flight_phases", FlightPhases(
-            params, scenario.phases, scenario.leader, scenario.thrust_map,
-            1.0 / scenario.mocap.rate_hz, scenario.simulation.floor_z,
-            land_at_s=pilot_land_time(scenario)))
-        builder.Connect(vehicles.GetOutputPort("measured_state"),
-                        phases.GetInputPort("measured_state"))
-        builder.Connect(vehicles.GetOutputPort("cable_stretch"), phases.GetInputPort("cable_stretch"))
-        builder.Connect(mux.get_output_port(), phases.GetInputPort("flight_commands"))
-        if envelope is not None:
-            builder.Connect(phases.GetOutputPort("phase"), envelope.GetInputPort("phase"))
-        if human.HasInputPort("pilot_clock"):
-            builder.Connect(phases.GetOutputPort("pilot_clock"), human.GetInputPort("pilot_clock"))
-        if human.HasOutputPort("phase_request"):          # a person's buttons or keys
-            builder.Connect(human.GetOutputPort("phase_request"), phases.GetInputPort("request"))
-        commands = phases
-    # The ground station sends commands at a fixed rate and each drone holds the last
-    # one (as a radio link does); it also means the controllers run at that rate only.
-    # It samples `compute_delay_s` after each mocap frame: Drake updates simultaneous
-    # events from the same old state, so sampling exactly with the frame would act on
-    # the frame before and add a whole period of delay the real ground station has not.
-    # On hardware, HardwareVehicles samples its `commands` input on the same schedule.
-    link = None
-    compiled = vehicles.HasOutputPort("applied_commands")
-    if not hardware and not compiled:
-        link = builder.AddNamedSystem("command_link", ZeroOrderHold(
-            1.0 / scenario.command_rate_hz, 4 * n, offset_sec=scenario.compute_delay_s))
-        builder.Connect(commands.get_output_port(0), link.get_input_port())
-        builder.Connect(link.get_output_port(), vehicles.GetInputPort("commands"))
-    else:
-        # HardwareVehicles samples its input on the link's schedule; CompiledVehicles holds
-        # the command of each frame from compute_delay_s after it (its own link).
-        builder.Connect(commands.get_output_port(0), vehicles.GetInputPort("commands"))
-    period = scenario.simulation.log_period
-    loggers = dict(
-        true_state=LogVectorOutput(vehicles.GetOutputPort("true_state"), builder, period),
-        measured_state=LogVectorOutput(vehicles.GetOutputPort("measured_state"), builder, period),
-        tension=LogVectorOutput(vehicles.GetOutputPort("cable_tensions"), builder, period),
-        commands=LogVectorOutput(vehicles.GetOutputPort("applied_commands") if compiled
-                                 else link.get_output_port() if link
-                                 else commands.get_output_port(0), builder, period),
-    )
+    return human
+
+
+def add_envelope(builder, settings, setup, vehicles, pilot_commands):
+    """The envelope between the pilot and the leader (control/envelope.py), or None when
+    ``settings`` (EnvelopeSettings) is off; returns (envelope, its commands output)."""
+    if not settings.enabled:
+        return None, pilot_commands
+    sc = setup.scenario
+    period = 1.0 / sc.command_rate_hz
+    model = envelope_model(setup.nominal, setup.gains, settings, period, sc.target,
+                           sc.thrust_map, sc.pac_cac)
+    # It remembers what was sent at the instants the link samples: at the frame when the
+    # vehicles hold their commands, else compute_delay_s after it.
+    delay = 0.0 if vehicles.contract.holds_commands else sc.compute_delay_s
+    envelope = builder.AddNamedSystem("envelope", Envelope(
+        setup.nominal, settings, period, model, delay, sc.simulation.floor_z))
+    builder.Connect(pilot_commands, envelope.GetInputPort("commands"))
+    builder.Connect(vehicles.GetOutputPort("measured_state"), envelope.GetInputPort("measured_state"))
+    return envelope, envelope.GetOutputPort("commands")
+
+
+def add_followers(builder, setup, vehicles, mux):
+    """PAC + CAC on quads 1..n-1 into inputs 1..n-1 of ``mux`` (control.loop)."""
+    sc = setup.scenario
+    connect_followers(builder, setup.nominal, setup.gains, vehicles.GetOutputPort("measured_state"),
+                      mux, sc.thrust_map, sc.pac_cac)
+
+
+def add_phases(builder, settings, setup, vehicles, human, envelope, mux):
+    """Take-off and landing (FlightPhases) after ``mux``, or None when ``settings``
+    (PhaseSettings) is off: it decides, frame by frame, whether the loop's commands or its
+    own (position holds, the lowering) reach the vehicles."""
+    if not settings.enabled:
+        return None
+    sc = setup.scenario
+    phases = builder.AddNamedSystem("flight_phases", FlightPhases(
+        setup.nominal, settings, sc.leader, sc.thrust_map, 1.0 / sc.mocap.rate_hz,
+        sc.simulation.floor_z, land_at_s=pilot_land_time(sc)))
+    builder.Connect(vehicles.GetOutputPort("measured_state"), phases.GetInputPort("measured_state"))
+    builder.Connect(vehicles.GetOutputPort("cable_stretch"), phases.GetInputPort("cable_stretch"))
+    builder.Connect(mux.get_output_port(), phases.GetInputPort("flight_commands"))
+    if envelope is not None:
+        builder.Connect(phases.GetOutputPort("phase"), envelope.GetInputPort("phase"))
+    if human.contract.follows_pilot_clock:
+        builder.Connect(phases.GetOutputPort("pilot_clock"), human.GetInputPort("pilot_clock"))
+    if human.contract.requests_phases:               # a person's buttons or keys
+        builder.Connect(human.GetOutputPort("phase_request"), phases.GetInputPort("request"))
+    return phases
+
+
+def add_command_hold(builder, setup, vehicles, commands):
+    """The command link into the vehicles; returns its ZeroOrderHold, or None when the
+    vehicles hold their commands themselves.
+
+    The ground station sends commands at a fixed rate and each drone holds the last one (as
+    a radio link does); it also means the controllers run at that rate only. It samples
+    ``compute_delay_s`` after each mocap frame: Drake updates simultaneous events from the
+    same old state, so sampling exactly with the frame would act on the frame before and add
+    a whole period of delay the real ground station has not. HardwareVehicles samples its
+    ``commands`` input on the same schedule; CompiledVehicles holds the command of each
+    frame from compute_delay_s after it (its own link)."""
+    if vehicles.contract.holds_commands:
+        builder.Connect(commands, vehicles.GetInputPort("commands"))
+        return None
+    sc = setup.scenario
+    hold = builder.AddNamedSystem("command_link", ZeroOrderHold(
+        1.0 / sc.command_rate_hz, 4 * setup.n, offset_sec=sc.compute_delay_s))
+    builder.Connect(commands, hold.get_input_port())
+    builder.Connect(hold.get_output_port(), vehicles.GetInputPort("commands"))
+    return hold
+
+
+def add_loggers(builder, period, vehicles, commands, phases, envelope):
+    """LogVectorOutput of every output the vehicles declare, the commands they get (as they
+    hold them, when they do), the flight phase and the envelope's activity, every
+    ``period`` s."""
+    contract = vehicles.contract
+    names = dict(true_state="true_state", measured_state="measured_state",
+                 tension="cable_tensions")
+    loggers = {key: LogVectorOutput(vehicles.GetOutputPort(name), builder, period)
+               for key, name in names.items()}
+    loggers["commands"] = LogVectorOutput(
+        vehicles.GetOutputPort("applied_commands") if "applied_commands" in
+        contract.extra_outputs else commands, builder, period)
     if phases is not None:
         loggers["phase"] = LogVectorOutput(phases.GetOutputPort("phase"), builder, period)
     if envelope is not None:
         loggers["envelope"] = LogVectorOutput(envelope.GetOutputPort("active"), builder, period)
-    # Cable modes and jerks, where the vehicles have them (hybrid cables).
-    for name in ("cable_taut", "cable_jerks"):
-        if vehicles.HasOutputPort(name):
+    for name in ("cable_taut", "cable_jerks", "link_health"):
+        if name in contract.extra_outputs:
             loggers[name] = LogVectorOutput(vehicles.GetOutputPort(name), builder, period)
-    if hardware:
-        loggers["link_health"] = LogVectorOutput(vehicles.GetOutputPort("link_health"), builder,
-                                                 period)
+    return loggers
+
+
+def assemble_flight(setup, vehicles, human=None, extras=None):
+    """The closed-loop Diagram with loggers around ``vehicles`` (module docstring), block
+    by block, each from its own settings.
+
+    setup: the resolved set-up with its gains (qpdrake.resolve.FlightSetup); vehicles: a
+    Vehicles block (sim.vehicles' contract); ``human`` replaces the scenario's pilot with
+    another Diagram of the same ports (a live gamepad or keyboard, pilot.live_input);
+    ``extras(builder, vehicles, human)`` adds more systems (live view, recorder) before the
+    build."""
+    sc = setup.scenario
+    builder = DiagramBuilder()
+    vehicles = add_vehicles(builder, vehicles)
+    mux = builder.AddNamedSystem("commands", Multiplexer([4] * setup.n))
+    human = add_pilot(builder, setup, vehicles, human)
+    envelope, leader = add_envelope(builder, sc.envelope, setup, vehicles,
+                                    human.GetOutputPort("commands"))
+    builder.Connect(leader, mux.get_input_port(0))
+    add_followers(builder, setup, vehicles, mux)
+    phases = add_phases(builder, sc.phases, setup, vehicles, human, envelope, mux)
+    commands = phases or mux
+    hold = add_command_hold(builder, setup, vehicles, commands.get_output_port(0))
+    loggers = add_loggers(builder, sc.simulation.log_period, vehicles,
+                          (hold or commands).get_output_port(0), phases, envelope)
     if extras:
         extras(builder, vehicles, human)
     diagram = builder.Build()
     diagram.set_name("qpdrake_flight")
-    # The compiled vehicles hold the plant's state themselves and serve its set-up calls.
-    plant = None if hardware else vehicles if compiled else vehicles.GetSubsystemByName("plant")
+    physics = vehicles.physics
+    hardware = vehicles.contract.hardware
     # The flight is judged on the world the vehicles are made of (truth), which the
     # controllers above were not designed on.
-    world = params if hardware else plant.params
-    return FlightDiagram(diagram=diagram, vehicles=vehicles, plant=plant, link=link,
-                         mux=commands, params=world, gains=gains, loggers=loggers, phases=phases,
-                         floor_z=scenario.simulation.floor_z,
-                         layout=vehicles.layout if hardware else plant.layout, hardware=hardware,
-                         envelope=scenario.envelope if envelope is not None else None)
+    return FlightDiagram(diagram=diagram, vehicles=vehicles, physics=physics, command_hold=hold,
+                         commands=commands, params=setup.world, gains=setup.gains,
+                         loggers=loggers, phases=phases, floor_z=sc.simulation.floor_z,
+                         layout=vehicles.layout, hardware=hardware,
+                         envelope=sc.envelope if envelope is not None else None,
+                         envelope_system=envelope)
 
 
 def run_simulation(flight, scenario, progress=True, initial_state=None, realtime_rate=0.0,
@@ -167,7 +207,7 @@ def run_simulation(flight, scenario, progress=True, initial_state=None, realtime
     simulator.get_mutable_context().SetAccuracy(sim_settings.simulator_config.accuracy)
     simulator.set_target_realtime_rate(realtime_rate)
     context = simulator.get_mutable_context()
-    plant = flight.plant
+    plant = flight.physics
     where = scenario.target if not scenario.pilot.waypoints else \
         scenario.pilot.waypoints[0].position
     if scenario.phases.enabled:
@@ -196,15 +236,15 @@ def run_simulation(flight, scenario, progress=True, initial_state=None, realtime
     # Until its first tick the link would hold zeros (motors off): start it on the commands
     # the controllers give for the first mocap frame, as a ground station does before
     # take-off, and do it before Initialize so the t = 0 log rows are right too.
-    mux_context = flight.mux.GetMyContextFromRoot(context)
-    if flight.link is None:          # CompiledVehicles: SetState measured the first frame
-        initial = flight.mux.get_output_port(0).Eval(mux_context)
+    commands_context = flight.commands.GetMyContextFromRoot(context)
+    if flight.command_hold is None:  # CompiledVehicles: SetState measured the first frame
+        initial = flight.commands.get_output_port(0).Eval(commands_context)
         flight.vehicles.SetCommands(flight.vehicles.GetMyMutableContextFromRoot(context), initial)
     else:
-        mocap = flight.vehicles.GetSubsystemByName("mocap")
+        mocap = flight.vehicles.mocap
         mocap.InitializeFrames(mocap.GetMyMutableContextFromRoot(context))
-        initial = flight.mux.get_output_port(0).Eval(mux_context)
-        flight.link.GetMyMutableContextFromRoot(context).SetDiscreteState(initial)
+        initial = flight.commands.get_output_port(0).Eval(commands_context)
+        flight.command_hold.GetMyMutableContextFromRoot(context).SetDiscreteState(initial)
     wall = time.perf_counter()
     compiled_before = jit.compilations()
     simulator.Initialize()

@@ -1,6 +1,8 @@
-"""The simulated Vehicles block: plant + onboard attitude PIDs + motion capture.
+"""The Vehicles contract, and the simulated Vehicles block of the Drake engine (plant +
+onboard attitude PIDs + motion capture).
 
-Its ports are the contract the hardware replacement (link.hardware_vehicles) keeps:
+Every Vehicles block (SimulatedVehicles here, sim.compiled_vehicles.CompiledVehicles,
+link.hardware_vehicles.HardwareVehicles) has these ports:
 
 - input  ``commands`` (4n): per quad [roll_d (rad), pitch_d (rad), yaw_d (rad), thrust_d (N)],
   what a ground station sends a drone;
@@ -9,34 +11,96 @@ Its ports are the contract the hardware replacement (link.hardware_vehicles) kee
 - output ``true_state`` (same layout): ground truth, for logs and metrics only;
 - output ``cable_tensions`` (n, N): ground truth, for logs and metrics only;
 - output ``cable_stretch`` (n): each cable's |attachment - quad| / length from the mocap
-  poses, what the ground station can tell of a cable being taut (1) or slack (< 1).
+  poses, what the ground station can tell of a cable being taut (1) or slack (< 1);
+
+and declares what else it is in a ``contract`` (VehiclesContract): whether it holds its
+commands itself, whether it is hardware, and the further outputs it has. The flight's
+Diagram is wired from that declaration (sim.simulate); nothing asks a block by port name
+whether it has a port (tests/test_architecture.py holds the rule).
 """
 
-from pydrake.systems.framework import DiagramBuilder
+from dataclasses import dataclass
+
+from pydrake.systems.framework import Diagram, DiagramBuilder
 
 from ..model.airframe import add_plant_and_pids
 from .mocap import MocapEstimator, MocapSettings
 
+# Ports every Vehicles block has (module docstring).
+INPUTS = ("commands",)
+OUTPUTS = ("measured_state", "true_state", "cable_tensions", "cable_stretch")
+# The further outputs a block may declare, and what each is.
+EXTRA_OUTPUTS = {
+    "applied_commands": "the commands the drones hold (4n), when the block holds them itself",
+    "cable_slack_s": "how long each cable has been slack (n, s), timed at every step",
+    "cable_taut": "1 per taut cable, 0 per slack one (n; hybrid cables)",
+    "cable_jerks": "per cable [jerks, largest impulse (N s), last time (s), last impulse (N s)]",
+    "link_health": "the link's health readout (hardware; HardwareVehicles.health_names)",
+}
 
-def make_simulated_vehicles(params, mocap=None, hybrid=False, floor=None, floor_z=0.0,
-                            wind=None):
-    """Build the simulated Vehicles Diagram (ports in the module docstring); hybrid, floor
-    and floor_z as PayloadQuadsPlant takes them, wind a model.wind.WindSettings (None:
-    still air). A hybrid plant adds the outputs ``cable_taut`` and ``cable_jerks``
-    (model/hybrid.py)."""
-    builder = DiagramBuilder()
-    plant, pid = add_plant_and_pids(builder, params, hybrid=hybrid, floor=floor,
-                                    floor_z=floor_z, wind=wind)
-    estimator = builder.AddNamedSystem("mocap", MocapEstimator(params, mocap or MocapSettings()))
-    builder.Connect(plant.GetOutputPort("state"), estimator.GetInputPort("true_state"))
-    builder.ExportInput(pid.GetInputPort("commands"), "commands")
-    builder.ExportOutput(estimator.GetOutputPort("measured_state"), "measured_state")
-    builder.ExportOutput(plant.GetOutputPort("state"), "true_state")
-    builder.ExportOutput(plant.GetOutputPort("cable_tensions"), "cable_tensions")
-    builder.ExportOutput(estimator.GetOutputPort("cable_stretch"), "cable_stretch")
-    if hybrid:
-        for name in ("cable_taut", "cable_jerks"):
+
+@dataclass(frozen=True)
+class VehiclesContract:
+    """What a Vehicles block declares of itself (module docstring)."""
+
+    # True: the block samples its ``commands`` input on the link's schedule and holds it
+    # (compiled engine, hardware); False: the flight puts the command link, a ZeroOrderHold,
+    # in front of it.
+    holds_commands: bool
+    # Real drones (or hwsim) over the link: no simulated state to set, realtime only.
+    hardware: bool = False
+    # Outputs beyond OUTPUTS, each a key of EXTRA_OUTPUTS; the flight logs them all.
+    extra_outputs: tuple = ()
+
+    def output_names(self):
+        """Every output the block has: OUTPUTS, then extra_outputs."""
+        return OUTPUTS + tuple(self.extra_outputs)
+
+    def check(self, system):
+        """Raise TypeError naming the block and the port when ``system`` lacks a port its
+        contract promises (the one place that asks a block for a port by name)."""
+        unknown = [name for name in self.extra_outputs if name not in EXTRA_OUTPUTS]
+        if unknown:
+            raise TypeError(f"{system.get_name()}: unknown extra outputs {unknown} (expected "
+                            f"some of {', '.join(EXTRA_OUTPUTS)})")
+        for name in INPUTS:
+            if not system.HasInputPort(name):
+                raise TypeError(f"{system.get_name()}: a Vehicles block needs input {name!r}")
+        for name in self.output_names():
+            if not system.HasOutputPort(name):
+                raise TypeError(f"{system.get_name()}: its contract promises output {name!r}")
+        return system
+
+
+class SimulatedVehicles(Diagram):
+    """The simulated vehicles of the Drake engine: plant + onboard PIDs + mocap, integrated
+    by Drake's Simulator (ports in the module docstring).
+
+    params: the world they are made of (SystemParams); mocap: MocapSettings; hybrid, floor,
+    floor_z as PayloadQuadsPlant takes them; wind: a model.wind.WindSettings (None: still
+    air). A hybrid plant adds the outputs ``cable_taut`` and ``cable_jerks`` (model/hybrid.py).
+    ``plant`` is the PayloadQuadsPlant inside, which holds the simulated state."""
+
+    def __init__(self, params, mocap=None, hybrid=False, floor=None, floor_z=0.0, wind=None):
+        super().__init__()
+        builder = DiagramBuilder()
+        plant, pid = add_plant_and_pids(builder, params, hybrid=hybrid, floor=floor,
+                                        floor_z=floor_z, wind=wind)
+        estimator = builder.AddNamedSystem("mocap", MocapEstimator(params,
+                                                                   mocap or MocapSettings()))
+        builder.Connect(plant.GetOutputPort("state"), estimator.GetInputPort("true_state"))
+        builder.ExportInput(pid.GetInputPort("commands"), "commands")
+        builder.ExportOutput(estimator.GetOutputPort("measured_state"), "measured_state")
+        builder.ExportOutput(plant.GetOutputPort("state"), "true_state")
+        builder.ExportOutput(plant.GetOutputPort("cable_tensions"), "cable_tensions")
+        builder.ExportOutput(estimator.GetOutputPort("cable_stretch"), "cable_stretch")
+        extra = ("cable_taut", "cable_jerks") if hybrid else ()
+        for name in extra:
             builder.ExportOutput(plant.GetOutputPort(name), name)
-    diagram = builder.Build()
-    diagram.set_name("vehicles")
-    return diagram
+        builder.BuildInto(self)
+        self.set_name("vehicles")
+        self.plant, self.mocap, self.layout = plant, estimator, plant.layout
+        # What holds and sets the simulated state (sim.simulate.FlightDiagram.physics).
+        self.physics = plant
+        self.contract = VehiclesContract(holds_commands=False, extra_outputs=extra)
+

@@ -16,6 +16,7 @@ DEFAULT_SWEEP_FILE = str(importlib.resources.files("qpdrake").joinpath("scenario
 def sweep_command(args):
     """Run the CLI's sweep; returns the exit code (0 done, 1 the sweep failed to run, 2 bad
     arguments), the message naming what was wrong."""
+    from ..resolve import resolve
     from ..scenario import DEFAULT_SCENARIO_FILE, ScenarioError, load_scenario
     from .report import write_report
     scenario_file = args.scenario_file or DEFAULT_SCENARIO_FILE
@@ -23,7 +24,8 @@ def sweep_command(args):
     try:
         spec = load_sweep(sweep_file, args.sweep_name, args.sweep_text)
         # The nominal scenario must load; a sample's own errors are its rows.
-        nominal = load_scenario(scenario_file, args.scenario_name, args.scenario_text)
+        nominal = resolve(load_scenario(scenario_file, args.scenario_name,
+                                        args.scenario_text)).scenario
     except (SweepError, ScenarioError) as e:
         print(f"qpdrake sweep: {e}", file=sys.stderr)
         return 2

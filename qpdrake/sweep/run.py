@@ -56,6 +56,7 @@ def run_sample(nominal_file, scenario_name, spec, k):
     Never raises: a sample whose scenario is invalid or whose flight raises is a row with
     ``error`` (the message's first line names the field), neither crashed nor a success."""
     from ..flight import fly
+    from ..resolve import prepare
     from ..scenario import load_scenario
     from ..sim.metrics import flight_metrics
     started = time.perf_counter()
@@ -64,7 +65,7 @@ def run_sample(nominal_file, scenario_name, spec, k):
                crash_reason=None, error=None, **dict.fromkeys(METRICS))
     try:
         scenario = load_scenario(nominal_file, scenario_name, sample_text(spec, k))
-        flight, logs, info = fly(scenario, progress=False)
+        flight, logs, info = fly(prepare(scenario), progress=False)
         m = flight_metrics(flight.layout, flight.params, logs, info, flight.floor_z,
                            flight.envelope)
         row.update(crashed=bool(m["crashed"]), crash_reason=m["crash_reason"],
@@ -97,7 +98,7 @@ def _arguments(scenario_file, scenario_name, scenario_text, spec):
 def prepare(output_dir, scenario_file, scenario_name, scenario_text, spec):
     """Design the gains on the nominal scenario, write D/nominal.yaml and D/sweep.json;
     returns the rows already done (a resumed sweep), by sample."""
-    from ..design.analysis import resolve_gains
+    from ..resolve import prepare
     from ..scenario import dump_scenario, load_scenario, with_gains
     os.makedirs(output_dir, exist_ok=True)
     args = _arguments(scenario_file, scenario_name, scenario_text, spec)
@@ -112,7 +113,7 @@ def prepare(output_dir, scenario_file, scenario_name, scenario_text, spec):
     nominal = os.path.join(output_dir, "nominal.yaml")
     if not os.path.exists(nominal):
         scenario = load_scenario(scenario_file, scenario_name, scenario_text)
-        gains, _ = resolve_gains(scenario, scenario.system.build())
+        gains = prepare(scenario).gains
         tmp = nominal + ".tmp"
         with open(tmp, "w") as f:
             f.write(dump_scenario(with_gains(scenario, gains), scenario_name))
