@@ -14,7 +14,7 @@ from pydrake.math import RotationMatrix
 from pydrake.systems.framework import InputPortSelection, OutputPortSelection
 from pydrake.systems.primitives import Linearize
 
-from qpdrake.control.follower import FollowerLaw, error_gain
+from qpdrake.control.follower import make_follower_controller
 from qpdrake.control.loop import build_closed_loop
 from qpdrake.design.analysis import resolve_gains, uncontrollable_spin_axis
 from qpdrake.design.controllability import collinear_spin_axis
@@ -73,8 +73,7 @@ def test_the_followers_commands_do_not_feel_the_spin():
     rng = np.random.default_rng(8)
     for errors in ("spin_invariant", "plain"):
         scenario, params, gains = _rod(errors)
-        law = FollowerLaw(params, error_gain(gains, params.n), scenario.thrust_map,
-                          gains.invariant_axis).ToAutoDiffXd()
+        law = make_follower_controller(params, gains, scenario.thrust_map).ToAutoDiffXd()
         layout = PayloadQuadsPlant(params).layout
         worst, felt = 0.0, np.inf
         for trial in range(8):

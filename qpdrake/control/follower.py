@@ -4,14 +4,23 @@ It reads the vehicles' measured state (the PayloadQuadsPlant state layout) and
 output attitude commands [roll_d, pitch_d, yaw_d, thrust_d] per quad, the
 format the onboard AttitudePid takes.
 
-FollowerController (a Diagram around one FollowerLaw, so one callback per frame):
-    measured_state -> errors (FollowerErrors' law) -> u_ie - (PAC + CAC) errors
-                   -> ThrustToAttitude's map -> commands (4 (n-1))
+FollowerController (the Diagram ``follower_controller``, its blocks by name):
+
+    measured_state -> errors (FollowerErrors) -> error_split (Demultiplexer)
+        payload errors e_R0, e_Omega0 (6) ------------> PAC     (MatrixGain, 3(n-1) x 6)
+        follower j's C^T e_q, C^T e_omega (4) --------> CAC[j]  (MatrixGain, 3 x 4)
+    u_id (Adder) = u_ie (ConstantVectorSource) + PAC + cac_stack (Multiplexer of the CAC[j])
+        -> thrust_to_attitude (ThrustToAttitude) -> commands (4 (n-1))
+
+The gain blocks hold -K (error_gain, split by ErrorLayout), so their outputs are the
+thrust corrections themselves and the picture reads as the paper's u_id = u_ie - PAC - CAC.
 """
 
 import numpy as np
 from pydrake.autodiffutils import AutoDiffXd
 from pydrake.systems.framework import DiagramBuilder, LeafSystem_
+from pydrake.systems.primitives import (Adder, ConstantVectorSource, Demultiplexer, MatrixGain,
+                                        Multiplexer)
 from pydrake.systems.scalar_conversion import TemplateSystem
 
 from ..model.hover import hover_equilibrium
@@ -25,7 +34,7 @@ class ErrorLayout:
 
         e_R0 (3)  e_Omega0 (3)  |  per follower j = 0..n-2 (quad j+1): C^T e_q (2)  C^T e_omega (2)
 
-    ``payload`` is what PAC reads, ``followers`` what CAC reads.
+    ``payload`` is what PAC reads, ``follower(j)`` what CAC[j] reads.
     """
 
     def __init__(self, n):
@@ -51,6 +60,10 @@ class ErrorLayout:
     def e_omega(self, j):
         """Slice of follower j's C^T e_omega (2, rad/s)."""
         return self._part(j, 2)
+
+    def follower(self, j):
+        """Slice of follower j's own 4 errors, [C^T e_q, C^T e_omega]."""
+        return slice(self.e_q(j).start, self.e_omega(j).stop)
 
 
 def _unit_axis(axis):
@@ -83,9 +96,10 @@ def FollowerErrors_(T):
             self.axis = _unit_axis(axis)
             self.layout = StateLayout(n, quad_attitudes=True)
             self._kernel = ground_kernel.functions(T is float)["follower_errors"]
+            self._size = ErrorLayout(n).size     # kept: _calc runs every frame
             self.DeclareVectorInputPort("measured_state", self.layout.size)
             # Depends on the input only (not time), so Drake caches it between mocap frames.
-            self.DeclareVectorOutputPort("errors", ErrorLayout(n).size, self._calc,
+            self.DeclareVectorOutputPort("errors", self._size, self._calc,
                                          prerequisites_of_calc={self.all_input_ports_ticket()})
 
         def _construct_copy(self, other, converter=None):
@@ -93,7 +107,7 @@ def FollowerErrors_(T):
 
         def _calc(self, context, output):
             x = self.get_input_port().Eval(context)
-            e = np.empty(ErrorLayout(self.n).size, dtype=x.dtype)
+            e = np.empty(self._size, dtype=x.dtype)
             self._kernel(x, self.n, self.axis, e, np.empty(15, dtype=x.dtype))
             output.SetFromVector(e)
 
@@ -116,71 +130,46 @@ def error_gain(gains, n):
     return K
 
 
-@TemplateSystem.define("FollowerLaw_", T_list=(float, AutoDiffXd))
-def FollowerLaw_(T):
-
-    class Impl(LeafSystem_[T]):
-        """The followers' whole ground-side law in one system (one callback per frame):
-        FollowerErrors, u_id = u_ie - K_err errors (PAC + CAC), then ThrustToAttitude, all
-        through control.ground_kernel.
-
-        Input ``measured_state`` (plant layout); output ``commands`` (4 (n-1)): [roll_d,
-        pitch_d, yaw_d (rad), thrust_d (N)] for quads 1..n-1.
-        """
-
-        def _construct(self, params, K, thrust_map="small_angle", axis=(0.0, 0.0, 0.0),
-                       converter=None):
-            LeafSystem_[T].__init__(self, converter)
-            self.params, self.n = params, params.n
-            self.K = np.ascontiguousarray(K, dtype=float)
-            # The payload axis whose spin the errors leave out (zeros: none).
-            self.axis = _unit_axis(axis)
-            self.thrust_map = thrust_map
-            hover = hover_equilibrium(params, check_thrust_limits=False)
-            self._u_hover = np.ascontiguousarray(hover.thrust_vectors[1:].ravel())
-            # ThrustToAttitude checks the quads' limits and packs the map's arguments.
-            self._map = ThrustToAttitude(params.quads[1:], hover.thrusts[1:], mode=thrust_map)
-            self._kernel = ground_kernel.functions(T is float)["follower_commands"]
-            E = ErrorLayout(self.n)
-            if self.K.shape != (3 * E.num_followers, E.size):
-                raise ValueError(f"FollowerLaw: K must be {3 * E.num_followers} x {E.size}, "
-                                 f"got {self.K.shape}")
-            layout = StateLayout(self.n, quad_attitudes=True)
-            self.DeclareVectorInputPort("measured_state", layout.size)
-            self.DeclareVectorOutputPort("commands", 4 * E.num_followers, self._calc,
-                                         prerequisites_of_calc={self.all_input_ports_ticket()})
-
-        def _construct_copy(self, other, converter=None):
-            Impl._construct(self, other.params, other.K, other.thrust_map, other.axis,
-                            converter=converter)
-
-        def _calc(self, context, output):
-            x = self.get_input_port().Eval(context)
-            n, dt = self.n, x.dtype
-            out = np.empty(4 * (n - 1), dtype=dt)
-            self._kernel(x, n, self.axis, self.K, self._u_hover, *self._map.map_args, out,
-                         np.empty(self.K.shape[1], dtype=dt), np.empty(3 * (n - 1), dtype=dt),
-                         np.empty(15, dtype=dt))
-            output.SetFromVector(out)
-
-    return Impl
-
-
-FollowerLaw = FollowerLaw_[None]
-
-
 def make_follower_controller(params, gains, thrust_map="small_angle", enabled=True):
-    """The followers' ground-side controller as a Diagram around one FollowerLaw.
+    """The followers' ground-side controller as a Diagram (blocks in the module docstring).
 
-    Ports: input ``measured_state``; output ``commands`` (4 (n-1)) for quads 1..n-1.
-    enabled=False holds hover thrust and level attitude (the paper's uncontrolled case).
+    Ports: input ``measured_state`` (plant layout); output ``commands`` (4 (n-1)): [roll_d,
+    pitch_d, yaw_d (rad), thrust_d (N)] for quads 1..n-1. enabled=False holds hover thrust
+    and level attitude (the paper's uncontrolled case): the same blocks with zero gains.
     """
-    K = error_gain(gains, params.n)
+    n = params.n
+    if n < 2:
+        raise ValueError("make_follower_controller: n = 1 has no followers")
+    E = ErrorLayout(n)
+    K = error_gain(gains, n) if enabled else np.zeros((3 * E.num_followers, E.size))
+    hover = hover_equilibrium(params, check_thrust_limits=False)
     builder = DiagramBuilder()
-    law = builder.AddNamedSystem("law", FollowerLaw(params, K if enabled else 0.0 * K,
-                                                    thrust_map, gains.invariant_axis))
-    builder.ExportInput(law.get_input_port(), "measured_state")
-    builder.ExportOutput(law.get_output_port(), "commands")
+    errors = builder.AddNamedSystem("errors", FollowerErrors(n, gains.invariant_axis))
+    parts = [E.payload] + [E.follower(j) for j in range(E.num_followers)]
+    split = builder.AddNamedSystem("error_split", Demultiplexer(
+        [part.stop - part.start for part in parts]))
+    builder.Connect(errors.get_output_port(), split.get_input_port())
+    # PAC: every follower's push against the payload's attitude error (K_eta0, K_eta0dot).
+    pac = builder.AddNamedSystem("PAC", MatrixGain(-K[:, E.payload]))
+    builder.Connect(split.get_output_port(0), pac.get_input_port())
+    # CAC[j]: follower j's push against its own cable's error (K_xi, K_xidot); stacked in
+    # quad order so the Adder sees one 3(n-1) vector. K_err is zero outside PAC's columns
+    # and these diagonal blocks (no follower reads another's cable), so PAC + CAC = K_err e.
+    cac = [builder.AddNamedSystem(f"CAC[{j}]", MatrixGain(-K[3 * j:3 * j + 3, E.follower(j)]))
+           for j in range(E.num_followers)]
+    stack = builder.AddNamedSystem("cac_stack", Multiplexer([3] * E.num_followers))
+    for j, block in enumerate(cac):
+        builder.Connect(split.get_output_port(1 + j), block.get_input_port())
+        builder.Connect(block.get_output_port(), stack.get_input_port(j))
+    u_ie = builder.AddNamedSystem("u_ie", ConstantVectorSource(hover.thrust_vectors[1:].ravel()))
+    u_id = builder.AddNamedSystem("u_id", Adder(3, 3 * E.num_followers))
+    for k, part in enumerate((u_ie, pac, stack)):
+        builder.Connect(part.get_output_port(), u_id.get_input_port(k))
+    to_attitude = builder.AddNamedSystem("thrust_to_attitude", ThrustToAttitude(
+        params.quads[1:], hover.thrusts[1:], mode=thrust_map))
+    builder.Connect(u_id.get_output_port(), to_attitude.get_input_port())
+    builder.ExportInput(errors.get_input_port(), "measured_state")
+    builder.ExportOutput(to_attitude.get_output_port(), "commands")
     diagram = builder.Build()
     diagram.set_name("follower_controller")
     return diagram

@@ -4,8 +4,8 @@ attitude-command map.
 
 numba compiles them for float arrays (``compiled()``); the same source runs as plain
 Python on object arrays of AutoDiffXd (``python()``), with the math functions taken from
-pydrake.math, so FollowerErrors, LeaderPd, ThrustToAttitude and the fused
-FollowerController law linearize through exactly the code that flies.
+pydrake.math, so FollowerErrors, LeaderPd and ThrustToAttitude linearize through exactly
+the code that flies.
 
 States are in StateLayout order with quad attitudes (model/state.py): x0 (3), q (3n),
 quat0 (4), quat (4n), v0 (3), Omega0 (3), omega (3n), Omega (3n). Cable vectors are
@@ -173,30 +173,13 @@ def attitude_commands(u, n, hover_thrusts, yaw_d, cos_tilt, sin_tilt, max_thrust
         out[4 * i + 2], out[4 * i + 3] = yaw_d[i] + 0.0 * thrust, thrust
 
 
-def follower_commands(x, n, axis, K, u_hover, hover_thrusts, yaw_d, cos_tilt, sin_tilt,
-                      max_thrust, small_angle, out, e, u, scratch):
-    """The whole follower law in one call: errors e (follower_errors, with its axis),
-    u = u_hover - K e (3(n-1), N), then attitude_commands for quads 1..n-1 into out
-    (4(n-1))."""
-    follower_errors(x, n, axis, e, scratch)
-    rows, cols = K.shape
-    for r in range(rows):
-        acc = u_hover[r]
-        for c in range(cols):
-            acc = acc - K[r, c] * e[c]
-        u[r] = acc
-    attitude_commands(u, n - 1, hover_thrusts, yaw_d, cos_tilt, sin_tilt, max_thrust,
-                      small_angle, out)
-
-
 # The callees the laws share (compiled or rebound alongside each of them).
 _HELPERS = (rotation, _cable, follower_errors, attitude_commands)
 # Each law called from Python, with its signature (model/jit.py's kinds, the arguments in
 # the order of its definition above).
 _LAWS = {"follower_errors": ("void", "ro i8 ro rw rw"),
          "leader_thrust": ("void", "ro i8 ro ro f8 ro ro ro b1 rw rw"),
-         "attitude_commands": ("void", "ro i8 ro ro ro ro ro b1 rw"),
-         "follower_commands": ("void", "ro i8 ro ro2 ro ro ro ro ro ro b1 rw rw rw rw")}
+         "attitude_commands": ("void", "ro i8 ro ro ro ro ro b1 rw")}
 
 
 @functools.cache
