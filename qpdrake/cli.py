@@ -140,6 +140,12 @@ def _parser():
                     help="stop after this many seconds (default: until Ctrl-C)")
     mb.add_argument("--output_dir", default=None, help="write mocap_bridge.json here at the end")
 
+    dg = sub.add_parser("diagram", help="draw a scenario's flight Diagram as it is built "
+                        "(Graphviz); docs/architecture.md shows diagrams/flight_*.svg drawn so")
+    _scenario_arguments(dg)
+    dg.add_argument("--output", required=True, metavar="FILE.svg",
+                    help="the picture to write (FILE.dot beside it when Graphviz is missing)")
+
     key = sub.add_parser("keygen", help="create a new MAVLink signing key file (mode 600)")
     key.add_argument("file", help="where to write it (must not exist; keep it out of the repo)")
     return parser
@@ -227,6 +233,8 @@ def main(argv=None):
         return _pluto_bridge(args)
     if args.command == "mocap-bridge":
         return _mocap_bridge(args)
+    if args.command == "diagram":
+        return _diagram(args)
     if args.command == "keygen":
         from .link.mavwire import write_key
         try:
@@ -388,6 +396,26 @@ def _mocap_bridge(args):
         return 2
     print(f"mocap-bridge: {summary['frames']} frames from {summary['source']}; "
           f"{len(summary['stale_periods'])} stale periods", file=sys.stderr)
+    return 0
+
+
+def _diagram(args):
+    from .flight import build_diagram
+    from .resolve import design_gains
+    from .sim.outputs import draw_diagram
+    setup, status = _load_or_report(args)
+    if setup is None:
+        return status
+    try:
+        note = draw_diagram(build_diagram(design_gains(setup)).diagram, args.output)
+    except OSError as e:
+        print(f"qpdrake diagram: --output: cannot write {args.output!r} ({e.strerror})",
+              file=sys.stderr)
+        return 1
+    if note:
+        print(f"qpdrake diagram: {note}", file=sys.stderr)
+        return 1
+    print(f"wrote {args.output}", file=sys.stderr)
     return 0
 
 

@@ -83,8 +83,8 @@ class LiveView(LeafSystem):
 def fly_live(setup, input_kind, output_dir, replay_file=None, profile=None, duration=None,
              meshcat=True, source=None, keyboard=None, realtime_rate=1.0, readout=sys.stderr,
              scenario_name="fly"):
-    """Fly ``setup`` (a resolved FlightSetup, qpdrake.resolve) with a live person (module
-    docstring); returns (metrics, info).
+    """Fly ``setup`` (a FlightSetup, or a Scenario resolved here: qpdrake.resolve) with a
+    live person (module docstring); returns (metrics, info).
 
     ``source``: a gamepad-like object with ``read()`` (default: the first SDL gamepad);
     ``keyboard``: a terminal.Keyboard (default: this terminal)."""
@@ -92,7 +92,9 @@ def fly_live(setup, input_kind, output_dir, replay_file=None, profile=None, dura
     from .flight import build_diagram, fly, write_outputs
     from .pilot.sticks import StickProfile
     from .pilot.keyboard import Keyboard
-    from .resolve import design_gains
+    from .resolve import FlightSetup, design_gains, resolve
+    if not isinstance(setup, FlightSetup):
+        setup = resolve(setup)
     scenario, params = setup.scenario, setup.nominal
     if duration is not None:
         scenario = dataclasses.replace(scenario, simulation=dataclasses.replace(

@@ -13,6 +13,7 @@ from qpdrake.design.gains import FollowerGains
 from qpdrake.flight import build_diagram
 from qpdrake.model.hover import hover_equilibrium
 from qpdrake.model.linalg import vee
+from qpdrake.resolve import resolve
 from qpdrake.scenario import load_scenario
 
 
@@ -28,8 +29,9 @@ def _hexagon(rng):
     whose model needs gains that brake, left out)."""
     scenario = load_scenario(scenario_name="six_quad_hexagon",
                              scenario_text="{envelope: {enabled: false}}")
-    gains = _random_gains(rng, scenario.system.build().n)
-    return build_diagram(scenario, gains), gains
+    setup = resolve(scenario)
+    gains = _random_gains(rng, setup.n)
+    return build_diagram(resolve(scenario, gains=gains)), gains
 
 
 def _controller_in(flight):

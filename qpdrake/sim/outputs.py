@@ -12,20 +12,27 @@ from ..model.linalg import vee
 from .metrics import flight_metrics, performance
 
 
+def draw_diagram(diagram, path):
+    """``path`` (.svg) drawn from the built Diagram through Graphviz's ``dot`` (two levels
+    deep, so the vehicles' and the followers' blocks show); returns None, or a note when
+    ``dot`` is missing or fails. The .dot text is written beside it either way."""
+    dot_path = os.path.splitext(path)[0] + ".dot"
+    with open(dot_path, "w") as f:
+        f.write(diagram.GetGraphvizString(max_depth=2))
+    dot_name, svg_name = os.path.basename(dot_path), os.path.basename(path)
+    if shutil.which("dot") is None:
+        return (f"Graphviz 'dot' not found: wrote {dot_name} only (install Debian's graphviz "
+                f"for {svg_name})")
+    result = subprocess.run(["dot", "-Tsvg", dot_path, "-o", path], capture_output=True,
+                            text=True, timeout=60)
+    if result.returncode != 0:
+        return f"dot failed ({result.stderr.strip()[:200]}): wrote {dot_name} only"
+    return None
+
+
 def write_diagram_picture(diagram, folder):
     """diagram.svg through Graphviz's ``dot``; diagram.dot (with a message) when it is missing."""
-    dot_text = diagram.GetGraphvizString(max_depth=2)
-    dot_path = os.path.join(folder, "diagram.dot")
-    with open(dot_path, "w") as f:
-        f.write(dot_text)
-    if shutil.which("dot") is None:
-        return ("Graphviz 'dot' not found: wrote diagram.dot only (install Debian's graphviz "
-                "for diagram.svg)")
-    result = subprocess.run(["dot", "-Tsvg", dot_path, "-o", os.path.join(folder, "diagram.svg")],
-                            capture_output=True, text=True, timeout=60)
-    if result.returncode != 0:
-        return f"dot failed ({result.stderr.strip()[:200]}): wrote diagram.dot only"
-    return None
+    return draw_diagram(diagram, os.path.join(folder, "diagram.svg"))
 
 
 def _plots(folder, params, layout, logs):
