@@ -45,8 +45,9 @@ def test_same_ports_as_the_simulated_vehicles(scenario):
 def test_estimate_from_the_wire_matches_the_simulated_path(scenario):
     flight = build_diagram(scenario)
     hv, params = flight.vehicles, flight.params
-    hv.open()
-    mocap = MavEndpoint(hv.mocap, {}, system_id=250, key=load_key(scenario.hardware.key_file))
+    link = hv.link
+    link.open()
+    mocap = MavEndpoint(link.mocap, {}, system_id=250, key=load_key(scenario.hardware.key_file))
     try:
         rng = np.random.default_rng(3)
         st0 = PayloadQuadsPlant(params).HoverState(x0=[0.2, -0.1, 1.1])
@@ -58,20 +59,20 @@ def test_estimate_from_the_wire_matches_the_simulated_path(scenario):
             frames.append((t, np.array([b[0] for b in bodies]), np.array([b[1] for b in bodies])))
             for comp, (p, R) in zip((1, 2, 3), bodies):
                 mocap.mav.srcComponent = comp
-                mocap.send(msgs.pose(int(t * 1e6), p, R), hv.ground)
+                mocap.send(msgs.pose(int(t * 1e6), p, R), link.ground)
         deadline = time.monotonic() + 2.0
-        while any(b.frames < 2 for b in hv.bodies) and time.monotonic() < deadline:
-            hv.pump()
+        while any(b.frames < 2 for b in link.bodies) and time.monotonic() < deadline:
+            link.pump()
         got = hv.estimate()
         want = estimate_state(params.arrays(), frames[0][0], frames[0][1], frames[0][2],
                               frames[1][0], frames[1][1], frames[1][2])
         assert np.allclose(hv.layout.pack(got), hv.layout.pack(want), atol=1e-5)
         assert np.allclose(got.v0, [1.0, 0.0, -0.5], atol=1e-3)     # 1 cm and -5 mm in 10 ms
-        assert hv.missing() == [f"drone {i} (heartbeat from {a[0]}:{a[1]}, system id {s})"
-                                for i, (a, s) in enumerate(hv.links)]
+        assert link.missing() == [f"drone {i} (heartbeat from {a[0]}:{a[1]}, system id {s})"
+                                  for i, (a, s) in enumerate(link.links)]
     finally:
         mocap.close()
-        hv.close()
+        link.close()
 
 
 @pytest.mark.parametrize("buffer_bytes, dropped", [(16384, True), (None, False)])
@@ -85,22 +86,22 @@ def test_a_senders_catch_up_burst_is_lost_only_at_a_small_socket(scenario, buffe
     of its own drops (``dropped_at_socket``) equals those losses exactly, so they are told
     apart; with the buffer the ground asks for by default (8 MB) nothing is dropped."""
     flight = build_diagram(scenario)
-    hv = flight.vehicles
-    hv.open() if buffer_bytes is None else hv.open(receive_buffer_bytes=buffer_bytes)
-    mocap = MavEndpoint(hv.mocap, {}, system_id=250, key=load_key(scenario.hardware.key_file))
+    link = flight.vehicles.link
+    link.open() if buffer_bytes is None else link.open(receive_buffer_bytes=buffer_bytes)
+    mocap = MavEndpoint(link.mocap, {}, system_id=250, key=load_key(scenario.hardware.key_file))
 
     def frame(k):
         for comp in (1, 2, 3):
             mocap.mav.srcComponent = comp
             mocap.send(msgs.pose(int((100.0 + 0.01 * k) * 1e6), [0.0, 0.0, 1.0], np.eye(3)),
-                       hv.ground)
+                       link.ground)
 
     def read_all():
         """Pump until nothing new has come for 50 ms (loopback delivers in microseconds)."""
         count, quiet = -1, time.monotonic()
         while time.monotonic() - quiet < 0.05:
-            hv.pump()
-            now = sum(b.frames for b in hv.bodies) + hv.counters.dropped_at_socket
+            link.pump()
+            now = sum(b.frames for b in link.bodies) + link.counters.dropped_at_socket
             if now != count:
                 count, quiet = now, time.monotonic()
 
@@ -108,29 +109,29 @@ def test_a_senders_catch_up_burst_is_lost_only_at_a_small_socket(scenario, buffe
         for k in range(10):                         # on time, read as they come
             frame(k)
             read_all()
-        assert [b.lost for b in hv.bodies] == [0, 0, 0]
+        assert [b.lost for b in link.bodies] == [0, 0, 0]
         for k in range(10, 210):                    # the burst after the stall
             frame(k)
         read_all()
         frame(210)                                  # the next frame on time
         read_all()
-        lost = sum(b.lost for b in hv.bodies)
+        lost = sum(b.lost for b in link.bodies)
         if dropped:
-            assert hv.endpoint.receive_buffer_bytes <= 2 * buffer_bytes
+            assert link.endpoint.receive_buffer_bytes <= 2 * buffer_bytes
             assert 500 < lost < 600, lost
-        elif hv.endpoint.receive_buffer_bytes >= 1 << 20:
+        elif link.endpoint.receive_buffer_bytes >= 1 << 20:
             # 1 MB holds the burst; a user without root on a machine with Debian's
             # rmem_max (208 KB) gets 416 KB, which may not: then the count below is all.
             assert lost == 0
-        assert hv.counters.dropped_at_socket == lost
-        assert sum(b.frames for b in hv.bodies) + lost == 3 * 211
+        assert link.counters.dropped_at_socket == lost
+        assert sum(b.frames for b in link.bodies) + lost == 3 * 211
     finally:
         mocap.close()
-        hv.close()
+        link.close()
 
 
 def test_no_hwsim_is_a_clear_error(scenario, tmp_path):
-    from qpdrake.link.hardware_vehicles import LinkError
+    from qpdrake.link.link_client import LinkError
     from qpdrake.flight import fly
     scenario.hardware.connect_timeout_s = 0.3
     with pytest.raises(LinkError, match=r"nothing from: drone 0 \(heartbeat from 127\.0\.0\.1"):
@@ -156,7 +157,7 @@ def test_scenario_errors_name_the_field(tmp_path):
 def test_a_stop_signal_before_take_off_aborts_the_wait_at_once(scenario):
     import signal
     import threading
-    from qpdrake.link.hardware_vehicles import LinkError
+    from qpdrake.link.link_client import LinkError
     from qpdrake.flight import fly
     scenario.hardware.connect_timeout_s = 5.0
     before = signal.getsignal(signal.SIGUSR1)

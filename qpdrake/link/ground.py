@@ -27,7 +27,7 @@ from ..model import jit
 from ..sim.monitors import CrashMonitor, report_compilations
 from ..sim.progress import Progress
 from ..sim.realtime import RealtimePriority
-from .hardware_vehicles import LinkError
+from .link_client import LinkError
 from .safety import Mode
 
 _ESTOP_KEYS = ("x", "X", " ")
@@ -61,14 +61,15 @@ def _prompt(text, idle=None, period=0.01, stdin=None, stdout=None):
         line += c
 
 
-def wait_for_link(hv, timeout_s, period):
-    """Pump the link until every drone's heartbeat and every body's pose has arrived."""
+def wait_for_link(link, timeout_s, period):
+    """Pump the link (a GroundLink) until every drone's heartbeat and every body's pose has
+    arrived."""
     end = time.monotonic() + timeout_s
     while True:
         now = time.monotonic()
-        hv.pump()
-        hv.heartbeat(now)
-        missing = hv.missing()
+        link.pump()
+        link.heartbeat(now)
+        missing = link.missing()
         if not missing:
             return
         if now > end:
@@ -78,17 +79,20 @@ def wait_for_link(hv, timeout_s, period):
         time.sleep(period)
 
 
-def arm(hv, commands_now, confirm=None, timeout_s=3.0):
-    """Two-step arming, then ARM to every drone until its heartbeat says armed."""
-    sup, hw = hv.supervisor, hv.settings
+def arm(link, commands_now, period, confirm=None, timeout_s=3.0):
+    """Two-step arming, then ARM to every drone until its heartbeat says armed.
+
+    link: the GroundLink; commands_now(): the controllers' commands (n, 4) now; period:
+    the command period, s (how often the link is read and the commands sent meanwhile)."""
+    sup, hw = link.supervisor, link.settings
     if hw.arming == "prompt" and confirm is None:
         def idle():
-            hv.pump()
-            hv.heartbeat(time.monotonic())
+            link.pump()
+            link.heartbeat(time.monotonic())
 
         def confirm(step):
             answer = _prompt(f"arming step {step} of 2: type 'arm' and Enter (anything else "
-                             "aborts): ", idle, hv.period)
+                             "aborts): ", idle, period)
             return answer.strip().lower() == "arm"
     elif confirm is None:
         def confirm(step):
@@ -104,22 +108,22 @@ def arm(hv, commands_now, confirm=None, timeout_s=3.0):
         if now > end:
             waiting = [i for i, m in enumerate(sup.modes) if m != Mode.FLYING]
             sup.emergency_stop(f"drones {waiting} did not confirm arming within {timeout_s:g} s")
-            hv.send_commands(commands_now(), 0.0, True)
+            link.send_commands(commands_now(), 0.0, True)
             raise LinkError(f"drones {waiting} did not confirm arming within {timeout_s:g} s; "
                             "all disarmed")
         if now - last_arm > 0.2:
-            hv.send_arm(True)
+            link.send_arm(True)
             last_arm = now
-        hv.pump()
-        hv.send_commands(commands_now(), 0.0, True)
-        hv.heartbeat(now)
-        time.sleep(hv.period)
+        link.pump()
+        link.send_commands(commands_now(), 0.0, True)
+        link.heartbeat(now)
+        time.sleep(period)
 
 
 def fly_hardware(flight, scenario, progress=True, confirm=None, keyboard=None, monitor_hook=None):
     """Fly ``flight`` (built with vehicles: hardware); returns (flight, logs, info) as fly()."""
     hv = flight.vehicles
-    sup = hv.supervisor
+    link, sup = hv.link, hv.supervisor
     phases = flight.phases
     simulator = Simulator(flight.diagram)
     simulator.set_target_realtime_rate(1.0)
@@ -128,7 +132,7 @@ def fly_hardware(flight, scenario, progress=True, confirm=None, keyboard=None, m
     mux_context = flight.mux.GetMyContextFromRoot(context)
 
     def commands_now():
-        hv.pump()
+        link.pump()
         hv.InitializeFromLink(hv_context)
         return flight.mux.get_output_port(0).Eval(mux_context).reshape(hv.n, 4)
 
@@ -147,7 +151,7 @@ def fly_hardware(flight, scenario, progress=True, confirm=None, keyboard=None, m
             # it the monitor ends the run: an exception must not cross Drake's C++ frames).
             raise LinkError(f"stopped by {name} before take-off; every drone disarmed")
 
-    hv.open()
+    link.open()
     info = dict(crashed=False, crash_reason=None, crash_time_s=None)
     # Wall time before the flight (link up, a person arming) is reported on its own, so the
     # flight's realtime factor is the flight's.
@@ -159,8 +163,8 @@ def fly_hardware(flight, scenario, progress=True, confirm=None, keyboard=None, m
         try:
             for sig in (signal.SIGINT, signal.SIGUSR1, signal.SIGTERM):
                 handlers[sig] = signal.signal(sig, on_signal)
-            wait_for_link(hv, hv.settings.connect_timeout_s, hv.period)
-            arm(hv, commands_now, confirm)
+            wait_for_link(link, hv.settings.connect_timeout_s, hv.period)
+            arm(link, commands_now, hv.period, confirm)
             duration = scenario.simulation.duration
             bar = Progress(duration) if progress else None
             crash = CrashMonitor(flight, scenario.simulation, bar)
@@ -190,7 +194,7 @@ def fly_hardware(flight, scenario, progress=True, confirm=None, keyboard=None, m
 
             simulator.set_monitor(monitor)
             flying[0] = True
-            hv.mark_flight_start()
+            link.mark_flight_start()
             hv.InitializeFromLink(hv_context)
             preflight_s = time.perf_counter() - wall
             wall = time.perf_counter()
@@ -217,16 +221,16 @@ def fly_hardware(flight, scenario, progress=True, confirm=None, keyboard=None, m
         finally:
             # Whatever happened, leave every drone disarmed and say so on the wire a few times
             # (UDP may drop one).
-            if hv.endpoint is not None:
+            if link.is_open:
                 if not sup.all_down():
                     sup.record(-1, "disarm on exit", "the run ended with drones still armed",
                                once=False)
                 for _ in range(5):
-                    hv.send_arm(False, force=sup.estop)
+                    link.send_arm(False, force=sup.estop)
                     time.sleep(0.01)
             for sig, old in handlers.items():
                 signal.signal(sig, old)
-            hv.close()
+            link.close()
     wall = time.perf_counter() - wall
     logs = {}
     for name, logger in flight.loggers.items():
@@ -247,18 +251,7 @@ def fly_hardware(flight, scenario, progress=True, confirm=None, keyboard=None, m
             latency_p50_s=float(np.percentile(lat, 50)) if lat.size else None,
             latency_p99_s=float(np.percentile(lat, 99)) if lat.size else None,
             latency_max_s=float(lat.max()) if lat.size else None,
-            setpoints_sent=hv.setpoints_sent,
-            frames=[b.frames for b in hv.bodies], frames_lost=[b.lost for b in hv.bodies],
-            frames_stale=[b.stale for b in hv.bodies],
-            frames_before_flight=[b.frames_before_flight for b in hv.bodies],
-            frames_lost_before_flight=[b.lost_before_flight for b in hv.bodies],
-            datagrams_received=hv.counters.received, frames_accepted=hv.counters.accepted,
-            # Dropped by the ground's own socket (its receive buffer full), in the flight and
-            # before it, and the buffer's size: lost at the ground, not on the link.
-            dropped_at_socket=hv.counters.dropped_at_socket - hv.dropped_before_flight,
-            dropped_at_socket_before_flight=hv.dropped_before_flight,
-            receive_buffer_bytes=hv.endpoint_receive_buffer,
-            rejected=dict(hv.counters.rejected)))
+            **link.report()))
     if phases is not None:
         info["phase_events"] = [dict(t=t, phase=name, why=why) for t, name, why in phases.events]
     return flight, logs, info
