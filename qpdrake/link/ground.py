@@ -24,9 +24,10 @@ from pydrake.systems.framework import EventStatus
 from ..control.phases import LANDED
 from ..pilot.keyboard import Keyboard
 from ..model import jit
-from ..sim.monitors import CrashMonitor, report_compilations
+from ..sim.monitors import CrashMonitor
 from ..sim.progress import Progress
 from ..sim.realtime import RealtimePriority
+from ..sim.run_tail import run_tail, watched
 from .link_client import LinkError
 from .safety import Mode
 
@@ -152,7 +153,6 @@ def fly_hardware(flight, scenario, progress=True, confirm=None, keyboard=None, m
             raise LinkError(f"stopped by {name} before take-off; every drone disarmed")
 
     link.open()
-    info = dict(crashed=False, crash_reason=None, crash_time_s=None)
     # Wall time before the flight (link up, a person arming) is reported on its own, so the
     # flight's realtime factor is the flight's.
     wall = time.perf_counter()
@@ -170,11 +170,7 @@ def fly_hardware(flight, scenario, progress=True, confirm=None, keyboard=None, m
             crash = CrashMonitor(flight, scenario.simulation, bar)
             keyboard = keyboard or Keyboard()
 
-            def monitor(root):
-                if monitor_hook:
-                    status = monitor_hook(root)
-                    if status is not None:
-                        return status
+            def stops(root):
                 keys = keyboard.keys("e-stop")
                 if any(k in keys for k in _ESTOP_KEYS):
                     sup.emergency_stop(f"key {keys!r} pressed")
@@ -187,12 +183,15 @@ def fly_hardware(flight, scenario, progress=True, confirm=None, keyboard=None, m
                     sup.land_now("landed: every quad down (take-off and landing phases)")
                 if sup.all_down():
                     return EventStatus.ReachedTermination(flight.diagram, "all drones disarmed")
+                return None
+
+            def judge(root):
                 status = crash(root)
                 if crash.reason:          # mocap shows a crash: cut the motors at once
                     sup.emergency_stop(f"crash seen by the mocap: {crash.reason}")
                 return status
 
-            simulator.set_monitor(monitor)
+            simulator.set_monitor(watched(judge, monitor_hook, stops))
             flying[0] = True
             link.mark_flight_start()
             hv.InitializeFromLink(hv_context)
@@ -215,9 +214,6 @@ def fly_hardware(flight, scenario, progress=True, confirm=None, keyboard=None, m
                     simulator.AdvanceTo(now + longest)
             if bar:
                 bar.close()
-            info.update(crashed=crash.reason is not None, crash_reason=crash.reason,
-                        crash_time_s=crash.time,
-                        kernels_compiled_in_flight=report_compilations(compiled_before))
         finally:
             # Whatever happened, leave every drone disarmed and say so on the wire a few times
             # (UDP may drop one).
@@ -231,14 +227,10 @@ def fly_hardware(flight, scenario, progress=True, confirm=None, keyboard=None, m
             for sig, old in handlers.items():
                 signal.signal(sig, old)
             link.close()
-    wall = time.perf_counter() - wall
-    logs = {}
-    for name, logger in flight.loggers.items():
-        log = logger.FindLog(context)
-        logs[name] = (log.sample_times().copy(), log.data().T.copy())
+    logs, info = run_tail(flight, context, crash, compiled_before, time.perf_counter() - wall)
     lat = np.array(hv.latencies)
     info.update(
-        duration_s=float(context.get_time()), wall_s=wall, preflight_wall_s=preflight_s,
+        preflight_wall_s=preflight_s,
         safety_events=[e.line() for e in sup.events],
         safety_log=[dict(unix_s=e.unix_s, flight_s=e.flight_s, drone=e.drone, action=e.action,
                          reason=e.reason) for e in sup.events],
@@ -252,6 +244,4 @@ def fly_hardware(flight, scenario, progress=True, confirm=None, keyboard=None, m
             latency_p99_s=float(np.percentile(lat, 99)) if lat.size else None,
             latency_max_s=float(lat.max()) if lat.size else None,
             **link.report()))
-    if phases is not None:
-        info["phase_events"] = [dict(t=t, phase=name, why=why) for t, name, why in phases.events]
     return flight, logs, info

@@ -22,8 +22,9 @@ from ..control.envelope import Envelope
 from ..design.envelope_model import envelope_model
 from ..model import jit
 from ..pilot.human_input import make_human_input, pilot_land_time
-from .monitors import CrashMonitor, report_compilations
+from .monitors import CrashMonitor
 from .progress import Progress
+from .run_tail import run_tail, watched
 
 
 @dataclass
@@ -184,15 +185,7 @@ def run_simulation(flight, scenario, progress=True, initial_state=None, realtime
     plant.SetState(plant.GetMyMutableContextFromRoot(context), start, taut=start.taut)
     bar = Progress(sim_settings.duration) if progress else None
     monitor = CrashMonitor(flight, sim_settings, bar)
-
-    def watch(root):
-        if monitor_hook:
-            status = monitor_hook(root)
-            if status is not None:
-                return status
-        return monitor(root)
-
-    simulator.set_monitor(watch)
+    simulator.set_monitor(watched(monitor, monitor_hook))
     # Until its first tick the link would hold zeros (motors off): start it on the commands
     # the controllers give for the first mocap frame, as a ground station does before
     # take-off, and do it before Initialize so the t = 0 log rows are right too.
@@ -212,15 +205,5 @@ def run_simulation(flight, scenario, progress=True, initial_state=None, realtime
     wall = time.perf_counter() - wall
     if bar:
         bar.close()
-    logs = {}
-    for name, logger in flight.loggers.items():
-        log = logger.FindLog(context)
-        logs[name] = (log.sample_times().copy(), log.data().T.copy())
-    info = dict(duration_s=float(context.get_time()), wall_s=wall,
-                crashed=monitor.reason is not None, crash_reason=monitor.reason,
-                crash_time_s=monitor.time,
-                kernels_compiled_in_flight=report_compilations(compiled_before))
-    if flight.phases is not None:
-        info["phase_events"] = [dict(t=t, phase=name, why=why)
-                                for t, name, why in flight.phases.events]
+    logs, info = run_tail(flight, context, monitor, compiled_before, wall)
     return flight, logs, info
