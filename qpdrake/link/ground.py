@@ -1,8 +1,9 @@
 """Flying the ground diagram against real drones (or ``qpdrake hwsim``), start to finish.
 
-    open the link -> wait for every heartbeat and pose -> two-step arming
-    -> the diagram in realtime (target_realtime_rate 1) -> controlled descent at the
-    end of the plan -> disarm -> close
+    armed_link:   open the link -> wait for every heartbeat and pose -> two-step arming
+    fly_hardware: the diagram in realtime (target_realtime_rate 1) -> controlled descent
+                  at the end of the plan
+    armed_link:   disarm -> close (however the flight ended)
 
 Stops: the e-stop is latched by SIGINT (Ctrl-C), SIGUSR1, or the key ``x`` / space on
 the terminal, and disarms every drone at once; SIGTERM asks for a controlled descent
@@ -10,6 +11,7 @@ the terminal, and disarms every drone at once; SIGTERM asks for a controlled des
 ``safety_events``, with times and reasons.
 """
 
+import contextlib
 import math
 import os
 import select
@@ -121,121 +123,122 @@ def arm(link, commands_now, period, confirm=None, timeout_s=3.0):
         time.sleep(period)
 
 
-def fly_hardware(flight, scenario, progress=True, confirm=None, keyboard=None, monitor_hook=None):
-    """Fly ``flight`` (built with vehicles: hardware); returns (flight, logs, info) as fly()."""
-    hv = flight.vehicles
-    link, sup = hv.link, hv.supervisor
-    phases = flight.phases
-    simulator = Simulator(flight.diagram)
-    simulator.set_target_realtime_rate(1.0)
-    context = simulator.get_mutable_context()
-    hv_context = hv.GetMyMutableContextFromRoot(context)
-    mux_context = flight.mux.GetMyContextFromRoot(context)
+class LinkSession:
+    """The stops a person has over one armed flight: the signals and the e-stop keys.
 
-    def commands_now():
-        link.pump()
-        hv.InitializeFromLink(hv_context)
-        return flight.mux.get_output_port(0).Eval(mux_context).reshape(hv.n, 4)
+    Before take-off a stop signal latches the e-stop and raises LinkError where the link
+    wait or the arming prompt stands; from ``take_off()`` on the Simulator monitor ends
+    the run instead (an exception must not cross Drake's C++ frames), and SIGTERM lands."""
 
-    handlers = {}
+    def __init__(self, flight, keyboard):
+        self.diagram, self.supervisor = flight.diagram, flight.vehicles.supervisor
+        self.keyboard = keyboard      # pilot.keyboard.Keyboard; the flight reads it raw
+        self.flying = False
 
-    flying = [False]
+    def take_off(self):
+        """From now on a signal stops or lands the flight through the monitor."""
+        self.flying = True
 
-    def on_signal(signum, _frame):
+    def on_signal(self, signum, _frame):
+        """SIGINT, SIGUSR1: e-stop; SIGTERM: land now in flight, e-stop before it."""
         name = signal.Signals(signum).name
-        if signum == signal.SIGTERM and flying[0]:
-            sup.start_descent("SIGTERM: land now")
+        if signum == signal.SIGTERM and self.flying:
+            self.supervisor.start_descent("SIGTERM: land now")
             return
-        sup.emergency_stop(f"signal {name}")
-        if not flying[0]:
-            # Before the flight, abort the wait or the arming prompt where it stands (during
-            # it the monitor ends the run: an exception must not cross Drake's C++ frames).
+        self.supervisor.emergency_stop(f"signal {name}")
+        if not self.flying:
             raise LinkError(f"stopped by {name} before take-off; every drone disarmed")
 
+    def stops(self, root):
+        """Monitor check: an e-stop key latches the e-stop, and a latched e-stop ends the run
+        (None: go on)."""
+        keys = self.keyboard.keys("e-stop")
+        if any(k in keys for k in _ESTOP_KEYS):
+            self.supervisor.emergency_stop(f"key {keys!r} pressed")
+        if self.supervisor.estop:
+            return EventStatus.ReachedTermination(self.diagram, "emergency stop")
+        return None
+
+
+@contextlib.contextmanager
+def armed_link(flight, commands_now, confirm=None, keyboard=None):
+    """The link of ``flight`` (vehicles: hardware) open and every drone armed, for a ``with``
+    block; yields its LinkSession.
+
+    On the way in: the link opened, the stop signals' handlers installed, every drone's
+    heartbeat and every body's pose awaited, two-step arming (``arm``). On the way out,
+    however the block is left, an exception included: every drone disarmed, said a few
+    times (UDP may drop one), the old handlers back, the link closed.
+
+    commands_now(): the controllers' commands (n, 4) now, sent while arming; confirm(step)
+    -> bool: the answer at each arming step (default: hardware.arming's prompt, or yes);
+    keyboard: the Keyboard the e-stop keys are read from (default: this terminal)."""
+    hv = flight.vehicles
+    link, sup = hv.link, hv.supervisor
+    session = LinkSession(flight, keyboard or Keyboard())
+    handlers = {}
     link.open()
-    # Wall time before the flight (link up, a person arming) is reported on its own, so the
-    # flight's realtime factor is the flight's.
-    wall = time.perf_counter()
-    preflight_s = None
-    # The link wait, the arming and the flight are the realtime part; the outputs after it
-    # are written at ordinary priority.
-    with RealtimePriority(hv.settings.realtime_priority, "qpdrake ground") as priority:
-        try:
-            for sig in (signal.SIGINT, signal.SIGUSR1, signal.SIGTERM):
-                handlers[sig] = signal.signal(sig, on_signal)
-            wait_for_link(link, hv.settings.connect_timeout_s, hv.period)
-            arm(link, commands_now, hv.period, confirm)
-            duration = scenario.simulation.duration
-            bar = Progress(duration) if progress else None
-            crash = CrashMonitor(flight, scenario.simulation, bar)
-            keyboard = keyboard or Keyboard()
+    try:
+        for sig in (signal.SIGINT, signal.SIGUSR1, signal.SIGTERM):
+            handlers[sig] = signal.signal(sig, session.on_signal)
+        wait_for_link(link, hv.settings.connect_timeout_s, hv.period)
+        arm(link, commands_now, hv.period, confirm)
+        yield session
+    finally:
+        if link.is_open:
+            if not sup.all_down():
+                sup.record(-1, "disarm on exit", "the run ended with drones still armed",
+                           once=False)
+            for _ in range(5):
+                link.send_arm(False, force=sup.estop)
+                time.sleep(0.01)
+        for sig, old in handlers.items():
+            signal.signal(sig, old)
+        link.close()
 
-            def stops(root):
-                keys = keyboard.keys("e-stop")
-                if any(k in keys for k in _ESTOP_KEYS):
-                    sup.emergency_stop(f"key {keys!r} pressed")
-                if sup.estop:
-                    return EventStatus.ReachedTermination(flight.diagram, "emergency stop")
-                if phases is not None and not sup.all_down() and \
-                        round(phases.GetOutputPort("phase").Eval(
-                            phases.GetMyContextFromRoot(root))[0]) == LANDED:
-                    # Take-off and landing put every quad on the floor: disarm them there.
-                    sup.land_now("landed: every quad down (take-off and landing phases)")
-                if sup.all_down():
-                    return EventStatus.ReachedTermination(flight.diagram, "all drones disarmed")
-                return None
 
-            def judge(root):
-                status = crash(root)
-                if crash.reason:          # mocap shows a crash: cut the motors at once
-                    sup.emergency_stop(f"crash seen by the mocap: {crash.reason}")
-                return status
+def _landed(flight):
+    """Monitor check: take-off and landing (phases) put every quad on the floor, so disarm
+    them there; end the run once every drone is disarmed (None: go on)."""
+    phases, sup = flight.phases, flight.vehicles.supervisor
 
-            simulator.set_monitor(watched(judge, monitor_hook, stops))
-            flying[0] = True
-            link.mark_flight_start()
-            hv.InitializeFromLink(hv_context)
-            preflight_s = time.perf_counter() - wall
-            wall = time.perf_counter()
-            hv.start_clock()        # Drake's realtime pacing takes its reference in Initialize
-            compiled_before = jit.compilations()
-            simulator.Initialize()
-            with keyboard:
-                simulator.AdvanceTo(duration)
-                if bar:
-                    bar.close()
-                    bar = None
-                if not sup.estop and not sup.all_down():
-                    sup.start_descent("end of the flight plan")
-                    now, longest = context.get_time(), hv.settings.max_descent_s + 1.0
-                    # The descent is its own phase: it ends at touchdown, usually early.
-                    bar = Progress(longest, label="descent", start=now) if progress else None
-                    crash.progress = bar
-                    simulator.AdvanceTo(now + longest)
-            if bar:
-                bar.close()
-        finally:
-            # Whatever happened, leave every drone disarmed and say so on the wire a few times
-            # (UDP may drop one).
-            if link.is_open:
-                if not sup.all_down():
-                    sup.record(-1, "disarm on exit", "the run ended with drones still armed",
-                               once=False)
-                for _ in range(5):
-                    link.send_arm(False, force=sup.estop)
-                    time.sleep(0.01)
-            for sig, old in handlers.items():
-                signal.signal(sig, old)
-            link.close()
-    logs, info = run_tail(flight, context, crash, compiled_before, time.perf_counter() - wall)
+    def check(root):
+        if phases is not None and not sup.all_down() and \
+                round(phases.GetOutputPort("phase").Eval(
+                    phases.GetMyContextFromRoot(root))[0]) == LANDED:
+            sup.land_now("landed: every quad down (take-off and landing phases)")
+        if sup.all_down():
+            return EventStatus.ReachedTermination(flight.diagram, "all drones disarmed")
+        return None
+
+    return check
+
+
+def _cutting_motors(crash, sup):
+    """The CrashMonitor ``crash``, with an e-stop at the crash: the mocap shows one, so cut
+    the motors at once."""
+
+    def judge(root):
+        status = crash(root)
+        if crash.reason:
+            sup.emergency_stop(f"crash seen by the mocap: {crash.reason}")
+        return status
+
+    return judge
+
+
+def _hardware_info(hv, preflight_s, realtime_scheduling):
+    """What a hardware run reports beyond every run's info (sim/run_tail.py): the wall time
+    before take-off, the safety layer's actions, and the link's numbers."""
+    sup = hv.supervisor
     lat = np.array(hv.latencies)
-    info.update(
+    return dict(
         preflight_wall_s=preflight_s,
         safety_events=[e.line() for e in sup.events],
         safety_log=[dict(unix_s=e.unix_s, flight_s=e.flight_s, drone=e.drone, action=e.action,
                          reason=e.reason) for e in sup.events],
         link=dict(
-            realtime_scheduling=priority.granted,        # SCHED_FIFO granted (sim/realtime.py)
+            realtime_scheduling=realtime_scheduling,   # SCHED_FIFO granted (sim/realtime.py)
             # ticks, deadline_misses (overruns among them: the ground's own work took longer
             # than a period; the rest, the machine's), max_lateness_s, lateness_p99_s and
             # the worst ticks (sim/realtime.py DeadlineAccount)
@@ -243,5 +246,58 @@ def fly_hardware(flight, scenario, progress=True, confirm=None, keyboard=None, m
             latency_p50_s=float(np.percentile(lat, 50)) if lat.size else None,
             latency_p99_s=float(np.percentile(lat, 99)) if lat.size else None,
             latency_max_s=float(lat.max()) if lat.size else None,
-            **link.report()))
+            **hv.link.report()))
+
+
+def fly_hardware(flight, scenario, progress=True, confirm=None, keyboard=None, monitor_hook=None):
+    """Fly ``flight`` (built with vehicles: hardware); returns (flight, logs, info) as fly()."""
+    hv = flight.vehicles
+    sup = hv.supervisor
+    simulator = Simulator(flight.diagram)
+    simulator.set_target_realtime_rate(1.0)
+    context = simulator.get_mutable_context()
+    hv_context = hv.GetMyMutableContextFromRoot(context)
+    mux_context = flight.mux.GetMyContextFromRoot(context)
+
+    def commands_now():
+        hv.link.pump()
+        hv.InitializeFromLink(hv_context)
+        return flight.mux.get_output_port(0).Eval(mux_context).reshape(hv.n, 4)
+
+    # Wall time before the flight (link up, a person arming) is reported on its own, so the
+    # flight's realtime factor is the flight's.
+    wall = time.perf_counter()
+    # The link wait, the arming and the flight are the realtime part; the outputs after it
+    # are written at ordinary priority.
+    with RealtimePriority(hv.settings.realtime_priority, "qpdrake ground") as priority, \
+            armed_link(flight, commands_now, confirm, keyboard) as session:
+        duration = scenario.simulation.duration
+        bar = Progress(duration) if progress else None
+        crash = CrashMonitor(flight, scenario.simulation, bar)
+        simulator.set_monitor(watched(_cutting_motors(crash, sup), monitor_hook, session.stops,
+                                      _landed(flight)))
+        session.take_off()
+        hv.link.mark_flight_start()
+        hv.InitializeFromLink(hv_context)
+        preflight_s = time.perf_counter() - wall
+        wall = time.perf_counter()
+        hv.start_clock()        # Drake's realtime pacing takes its reference in Initialize
+        compiled_before = jit.compilations()
+        simulator.Initialize()
+        with session.keyboard:
+            simulator.AdvanceTo(duration)
+            if bar:
+                bar.close()
+                bar = None
+            if not sup.estop and not sup.all_down():
+                sup.start_descent("end of the flight plan")
+                now, longest = context.get_time(), hv.settings.max_descent_s + 1.0
+                # The descent is its own phase: it ends at touchdown, usually early.
+                bar = Progress(longest, label="descent", start=now) if progress else None
+                crash.progress = bar
+                simulator.AdvanceTo(now + longest)
+        if bar:
+            bar.close()
+    logs, info = run_tail(flight, context, crash, compiled_before, time.perf_counter() - wall)
+    info.update(_hardware_info(hv, preflight_s, priority.granted))
     return flight, logs, info
