@@ -177,6 +177,30 @@ def test_a_stop_signal_before_take_off_aborts_the_wait_at_once(scenario):
     assert signal.getsignal(signal.SIGUSR1) is before       # handlers put back
 
 
+def test_armed_link_disarms_closes_and_restores_on_an_exception(scenario, monkeypatch):
+    """However a flight's ``with armed_link(...)`` block is left, an error included, every
+    drone is told to disarm, the stop signals' old handlers are back and the link is closed
+    (the wait and the arming, which need drones, are left out here)."""
+    import signal
+    from qpdrake.link import ground
+    flight = build_diagram(scenario)
+    link = flight.vehicles.link
+    monkeypatch.setattr(ground, "wait_for_link", lambda *args: None)
+    monkeypatch.setattr(ground, "arm", lambda *args: None)
+    sent = []
+    monkeypatch.setattr(link, "send_arm", lambda arm, force=False: sent.append((arm, force)))
+    stops = (signal.SIGINT, signal.SIGUSR1, signal.SIGTERM)
+    before = [signal.getsignal(s) for s in stops]
+    with pytest.raises(RuntimeError, match="mid-flight"):
+        with ground.armed_link(flight, commands_now=None) as session:
+            assert link.is_open
+            assert all(signal.getsignal(s) == session.on_signal for s in stops)
+            raise RuntimeError("mid-flight")
+    assert not link.is_open
+    assert sent == [(False, False)] * 5
+    assert [signal.getsignal(s) for s in stops] == before
+
+
 def test_the_lab_network_example_loads():
     from qpdrake.scenario import load_scenario
     here = os.path.dirname(os.path.abspath(__file__))
