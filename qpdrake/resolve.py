@@ -72,7 +72,7 @@ def _check_phases(scenario, nominal, world):
         return
     for params, note in ((nominal, ""), (world, " (with truth's cable lengths)")):
         try:
-            scenario.phases.check([c.length for c in params.cables], where="phases")
+            scenario.phases.validate([c.length for c in params.cables], where="phases")
         except ValueError as e:
             raise ScenarioError(f"{e}{note}") from None
 
@@ -104,12 +104,12 @@ def resolve(scenario, gains=None):
         raise _world_error(scenario, e) from None
     _check_start_above_floor(scenario, nominal)
     try:
-        scenario.hardware.check(nominal.n)
+        scenario.hardware.validate(nominal.n)
     except LinkConfigError as e:
         raise ScenarioError(str(e)) from None
     hardware = scenario.vehicles == "hardware"
     try:
-        scenario.truth.check(nominal.n)
+        scenario.truth.validate(nominal.n)
         # On hardware the world is the real one; the truth perturbs simulations only.
         world = nominal if hardware else scenario.truth.apply(nominal)
     except ParameterError as e:

@@ -225,8 +225,8 @@ class Scenario:
             raise ScenarioError(f"thrust_map: expected 'small_angle' or 'exact', got "
                                 f"{self.thrust_map!r}")
         try:
-            self.envelope.check("envelope")
-            self.gain_design.check("gain_design")
+            self.envelope.validate("envelope")
+            self.gain_design.validate("gain_design")
         except ValueError as e:
             raise ScenarioError(str(e)) from None
         if self.follower_errors not in ("spin_invariant", "plain"):
@@ -240,7 +240,7 @@ class Scenario:
             raise ScenarioError("pilot.kind: expected 'pilot_model', 'recorded' or "
                                 f"'random_sticks', got {self.pilot.kind!r}")
         try:
-            self.pilot.random_sticks.check()
+            self.pilot.random_sticks.validate()
         except ValueError as e:
             raise ScenarioError(str(e)) from None
         if self.pilot.kind == "recorded":
@@ -313,7 +313,7 @@ class Scenario:
                 raise ScenarioError(f"leader.{name}: expected 3 positive numbers, got {values!r}")
         self._check_phases()
         try:
-            self.truth.check(None)       # its per-quad lists are resolve's to check
+            self.truth.validate(None)       # its per-quad lists are resolve's to check
         except ParameterError as e:
             raise ScenarioError(str(e)) from None
         if self.truth.link_faults() and self.simulation.engine != "compiled":
@@ -326,7 +326,7 @@ class Scenario:
                                 f"below one frame ({period:g} s); use command_latency_frames "
                                 "for whole frames")
         try:
-            self.hwsim.check()
+            self.hwsim.validate()
         except LinkConfigError as e:
             raise ScenarioError(str(e)) from None
         return self

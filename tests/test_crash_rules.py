@@ -1,5 +1,5 @@
 """The crash rules' compiled screen (model.crash.crash_screen) never hides a crash: on random
-states, near and past every rule's threshold, check_state with the screen gives exactly what
+states, near and past every rule's threshold, judge_state with the screen gives exactly what
 its full Python path gives."""
 
 import numpy as np
@@ -13,11 +13,11 @@ from qpdrake.resolve import resolve
 
 
 def _unscreened(rules, x):
-    """check_state with the screen forced to say 'look'."""
+    """judge_state with the screen forced to say 'look'."""
     screen = rules._screen
     rules._screen = lambda *args: True
     try:
-        return rules.check_state(x)
+        return rules.judge_state(x)
     finally:
         rules._screen = screen
 
@@ -45,7 +45,7 @@ def test_the_screen_agrees_with_the_rules_everywhere():
             if trial % 50 == 0:
                 x[rng.integers(len(x))] = (np.nan, np.inf, -np.inf)[trial // 50 % 3]
             for r in rules:
-                screened, full = r.check_state(x), _unscreened(r, x)
+                screened, full = r.judge_state(x), _unscreened(r, x)
                 assert screened == full, (name, trial, screened, full)
                 kinds.add(None if full is None else " ".join(full.split()[:2]))
         # Clean states and crashes of every kind were among them.
@@ -78,26 +78,26 @@ def test_every_rule_of_the_mechanism_running_into_itself_is_a_crash():
     tri = load_scenario(scenario_name="three_quad_triangle_airborne").system.build()
     rules, layout = _rules(rod)
     st = _hover(rod)
-    assert rules.check_state(layout.pack(st)) is None
+    assert rules.judge_state(layout.pack(st)) is None
     # The rod's two quads swung towards each other over the strip, 0.6 - sin(a) m apart
     # (cables tilted by a): their rotor discs (0.09 m each) meet past 24.8 deg.
     for angle, crash in ((20.0, False), (26.0, True)):
         a = np.radians(angle)
         st.q = np.array([[np.sin(a), 0.0, -np.cos(a)], [-np.sin(a), 0.0, -np.cos(a)]])
-        why = rules.check_state(layout.pack(st))
+        why = rules.judge_state(layout.pack(st))
         assert (why is not None) == crash, (angle, why)
     assert why.startswith("quads 0 and 1 collided: their rotor discs overlap")
     # Tilted further, past each other: the drones clear, the cables cross.
     a = np.radians(60.0)
     st.q = np.array([[np.sin(a), 0.01, -np.cos(a)], [-np.sin(a), -0.01, -np.cos(a)]])
     st.q = np.array([_tilted(q) for q in st.q])
-    assert rules.check_state(layout.pack(st)).startswith("cables 0 and 1 crossed")
+    assert rules.judge_state(layout.pack(st)).startswith("cables 0 and 1 crossed")
     # A cable near horizontal: its drone barely above its attachment point.
     st = _hover(rod)
     for angle, crash in ((75.0, False), (80.0, True)):           # 0.129 m and 0.087 m up
         a = np.radians(angle)
         st.q = np.array([[-np.sin(a), 0.0, -np.cos(a)], [0.0, 0.0, -1.0]])
-        why = rules.check_state(layout.pack(st))
+        why = rules.judge_state(layout.pack(st))
         assert (why is not None) == crash, (angle, why)
     assert why.startswith("quad 0 only 0.087 m above its own cable's attachment point")
     # The triangle: quad 0's slack cable lets it sink onto the plate; quad 1 swung into
@@ -109,7 +109,7 @@ def test_every_rule_of_the_mechanism_running_into_itself_is_a_crash():
     for drop, crash in ((0.35, False), (0.4999, True)):
         st.q = st.q.copy()
         st.q[0] = np.array([0.0, 0.0, -(0.5 - drop) / 0.5])  # a slack slot: |r| < 1
-        why = rules.check_state(layout.pack(st, taut=[0, 1, 1]))
+        why = rules.judge_state(layout.pack(st, taut=[0, 1, 1]))
         assert (why is not None) == crash, (drop, why)
     assert why.startswith("quad 0's rotors hit the payload")
     st = _hover(tri)
@@ -124,7 +124,7 @@ def test_every_rule_of_the_mechanism_running_into_itself_is_a_crash():
     quad1 = mid + 0.05 * np.cross([0.0, 0.0, 1.0], u)
     st.q[1] = (a1 - quad1) / l[1]
     assert np.linalg.norm(st.q[1]) < 1
-    why = rules.check_state(layout.pack(st, taut=[1, 0, 1]))
+    why = rules.judge_state(layout.pack(st, taut=[1, 0, 1]))
     assert why.startswith("quad 1's rotors hit cable 2"), why
 
 
@@ -174,9 +174,9 @@ def test_a_rotor_disc_is_flat_against_the_payload():
     # Its cable taut along the floor, the drone landing 4 cm up beside the rod: no crash
     # with the rod on the floor, its cable in its rotors with the rod 2 mm higher.
     st.q[0] = _tilted([-np.sqrt(l[0] ** 2 - 0.04 ** 2), 0.0, -0.04])
-    assert rest.check_state(layout.pack(st)) is None
+    assert rest.judge_state(layout.pack(st)) is None
     st.x0 = np.array([0.0, 0.0, 0.002])
-    assert "its cable is in its rotors" in rest.check_state(layout.pack(st))
+    assert "its cable is in its rotors" in rest.judge_state(layout.pack(st))
 
 
 def test_the_closest_approaches_agree_with_a_sampled_geometry():

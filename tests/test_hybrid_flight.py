@@ -74,9 +74,9 @@ def test_floor_contact_makes_touching_no_crash_but_a_hard_landing_one():
     for sink, crashes_soft in ((0.5 * depth, False), (2.0 * depth, True)):
         st.x0 = np.array([0.0, 0.0, -low - sink])
         x = layout.pack(st)
-        assert (soft.check_state(x) is not None) == crashes_soft
-        assert hard.check_state(x) is not None           # without contact: below the floor
-    assert "too fast" in soft.check_state(layout.pack(st))
+        assert (soft.judge_state(x) is not None) == crashes_soft
+        assert hard.judge_state(x) is not None           # without contact: below the floor
+    assert "too fast" in soft.judge_state(layout.pack(st))
 
 
 def test_tension_plot_shades_slack_and_marks_jerks(tmp_path):

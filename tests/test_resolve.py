@@ -105,9 +105,9 @@ class _Mute(LeafSystem):
 def test_a_vehicles_contract_is_checked_against_the_ports():
     block = _Mute()
     with pytest.raises(TypeError, match="'true_state'"):
-        VehiclesContract(holds_commands=True).check(block)
+        VehiclesContract(holds_commands=True).verify(block)
     with pytest.raises(TypeError, match="unknown extra outputs"):
-        VehiclesContract(holds_commands=True, extra_outputs=("radar",)).check(block)
+        VehiclesContract(holds_commands=True, extra_outputs=("radar",)).verify(block)
     flight = build_diagram(prepare(load_scenario(scenario_name=ROD,
                                                  scenario_text="{simulation: {engine: drake}}")))
     # The Drake engine's vehicles do not hold their commands: the command link does

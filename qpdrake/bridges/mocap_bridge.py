@@ -108,7 +108,7 @@ class MocapConfig:
     # Names of the rigid bodies.
     rigid_bodies: RigidBodyNames = field(default_factory=RigidBodyNames)
 
-    def check(self, n, where="mocap config"):
+    def validate(self, n, where="mocap config"):
         m = self.mocap
         if m.backend not in BACKENDS:
             raise LinkConfigError(f"{where}: mocap.backend: expected one of {BACKENDS}, got "
@@ -139,7 +139,7 @@ class MocapConfig:
 
 def load_mocap_config(path, n):
     """A checked MocapConfig from YAML; errors name the file and the field."""
-    return load_typed_file(MocapConfig, path, LinkConfigError, "mocap config").check(n, path)
+    return load_typed_file(MocapConfig, path, LinkConfigError, "mocap config").validate(n, path)
 
 
 def _motioncapture():
@@ -322,8 +322,8 @@ class MocapBridge:
     def __init__(self, scenario, config, source=None):
         hw = scenario.hardware
         self.n = n = scenario.system.build().n
-        hw.check(n)
-        self.config = config.check(n)
+        hw.validate(n)
+        self.config = config.validate(n)
         self.names = [config.rigid_bodies.payload] + list(config.rigid_bodies.quads)
         self.labels = ["payload"] + [f"quad {i}" for i in range(n)]
         self.ground = parse_address(hw.ground_address, "hardware.ground_address")

@@ -367,7 +367,7 @@ def make_bridges(scenario, drones=None):
     """A PlutoBridge for each drone index in ``drones`` (all if None) of the scenario."""
     hw = scenario.hardware
     n = scenario.system.build().n
-    hw.check(n)
+    hw.validate(n)
     links = hw.drone_links(n)
     profiles = drone_profiles(hw, n, drones)
     ground = parse_address(hw.ground_address, "hardware.ground_address")

@@ -70,7 +70,7 @@ class PlutoProfile:
     vbat_warn_v: float = 3.5
     vbat_land_v: float = 3.3
 
-    def check(self, where="profile"):
+    def validate(self, where="profile"):
         if not self.send_rate_hz >= 45:
             raise PlutoProfileError(f"{where}.send_rate_hz: must be >= 45 Hz, got "
                                     f"{self.send_rate_hz}")
@@ -173,7 +173,7 @@ class PlutoProfile:
 
 def load_pluto_profile(path):
     """A checked PlutoProfile from YAML; errors name the file and field."""
-    return load_typed_file(PlutoProfile, path, PlutoProfileError, "profile").check(path)
+    return load_typed_file(PlutoProfile, path, PlutoProfileError, "profile").validate(path)
 
 
 def drone_profiles(hardware, n, served=None):
@@ -191,7 +191,7 @@ def drone_profiles(hardware, n, served=None):
     for i, d in enumerate(hardware.drones):
         where = f"hardware.drones[{i}]"
         profile = load_pluto_profile(d.profile) if d.profile else \
-            PlutoProfile().check(f"{where} (built-in PlutoX profile)")
+            PlutoProfile().validate(f"{where} (built-in PlutoX profile)")
         field_name = "pluto_address" if d.pluto_address else "profile address"
         address = parse_address(d.pluto_address or profile.address, f"{where}.{field_name}")
         out.append((profile, address))

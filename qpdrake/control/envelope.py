@@ -105,7 +105,7 @@ class EnvelopeSettings:
     # quads go, measured over the any_pilot sweep (docs/envelope.md).
     model_margin_m: float = 0.15
 
-    def check(self, where="envelope"):
+    def validate(self, where="envelope"):
         """Raise ValueError naming the field when a value is out of range; returns self."""
         for name in ("max_lean_deg", "max_lean_rate_deg_s", "max_yaw_rate_deg_s",
                      "max_accel_mps2", "max_speed_mps",
@@ -178,7 +178,7 @@ class Envelope(LeafSystem):
 
     def __init__(self, params, settings, period, model, offset=0.0, floor_z=0.0):
         super().__init__()
-        self.settings = settings.check()
+        self.settings = settings.validate()
         self.period = float(period)
         self.model = model
         self.floor_z = float(floor_z)

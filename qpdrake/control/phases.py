@@ -86,7 +86,7 @@ class PhaseSettings:
     # forced (climb and pull: back to the floor), s.
     timeout_s: float = 20.0
 
-    def check(self, cable_lengths, where="phases"):
+    def validate(self, cable_lengths, where="phases"):
         """Raise ValueError naming the field when a value is out of range."""
         positive = ("quad_spacing_m", "climb_speed_mps", "pull_time_s", "descent_speed_mps",
                     "hold_frequency", "timeout_s")

@@ -178,7 +178,7 @@ def _make_gains(scenario, params):
     if params.n < 2 or not scenario.pac_cac:
         zero = np.zeros((3 * max(params.n - 1, 0), MinimalLayout(params.n).size))
         return FollowerGains.from_matrix(zero, params.n), None
-    settings = scenario.gain_design.check()
+    settings = scenario.gain_design.validate()
     if settings.method == "baseline":
         return baseline_follower_gains(params, settings), None
     result = design_follower_gains(params, scenario.leader, settings)

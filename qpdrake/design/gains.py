@@ -101,7 +101,7 @@ class GainDesignSettings:
     max_iterations: int = 2000
     refine_iterations: int = 150
 
-    def check(self, where="gain_design"):
+    def validate(self, where="gain_design"):
         """Raise ValueError naming the field when a setting is unusable; returns self."""
         if self.method not in ("structured_lqr", "baseline"):
             raise ValueError(f"{where}.method: expected 'structured_lqr' or 'baseline', got "

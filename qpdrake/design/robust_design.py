@@ -100,7 +100,7 @@ def robust_design(scenario, start_gains, params=None, settings=None, margin=0.05
     """
     params = params or scenario.system.build()
     settings = settings or scenario.gain_design
-    settings.check()
+    settings.validate()
     longest = max(settings.robust_delays_s)
     start, start_report = design_on_full_loop(
         scenario, start_gains, params, dataclasses.replace(settings, design_delay_s=longest),

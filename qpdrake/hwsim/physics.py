@@ -149,7 +149,7 @@ class HwsimPhysics:
         self.commands = np.concatenate([f.output(now, self.flight_t) for f in firmware])
         self.motors = np.array([float(f.armed) for f in firmware])
 
-    def check(self, t):
+    def judge(self, t):
         """Judge the state at flight time ``t``: records touchdowns, sets ``crash``."""
         x = self.x
         if np.all(np.isfinite(x)):
@@ -168,6 +168,6 @@ class HwsimPhysics:
                     self.touchdown = dict(time_s=t, sink_speed_mps=self.touchdowns[-1]["speed_mps"])
             # the speed it comes down at is the frame's before contact stops it
             self._last_sinks = sinks
-        why = self.rules.check_state(x)
+        why = self.rules.judge_state(x)
         if why:
             self.crash = (t, why)

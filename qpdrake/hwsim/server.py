@@ -60,8 +60,8 @@ class Hwsim:
         hw, self.s = scenario.hardware, scenario.hwsim
         self.params = params = scenario.system.build()
         self.n = n = params.n
-        hw.check(n)
-        self.s.check()
+        hw.validate(n)
+        self.s.validate()
         self.clock = clock
         self.links = hw.drone_links(n)
         self.ground = parse_address(hw.ground_address, "hardware.ground_address")
@@ -268,7 +268,7 @@ class Hwsim:
                 self.physics.step(now, False, self.firmware, deadline)
             if frame_due:
                 if self.released_at is not None:
-                    self.physics.check(self.flight_t)
+                    self.physics.judge(self.flight_t)
                 self._mocap_frame(now, now_unix)
             if k % tele_every == 0:
                 self._telemetry(now, heartbeat=k % hb_every == 0)

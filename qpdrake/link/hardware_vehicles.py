@@ -55,7 +55,7 @@ class HardwareVehicles(LeafSystem):
         super().__init__()
         hw = hardware
         self.n = n = params.n
-        hw.check(n)
+        hw.validate(n)
         self.settings, self.clock = hw, clock
         self._p = a = params.arrays()
         poses.compiled()            # estimate_vector's kernel, compiled or loaded now

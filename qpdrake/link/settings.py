@@ -127,7 +127,7 @@ class HardwareSettings:
                                   f"mocap_system_id {self.mocap_system_id}), got {ids}")
         return out
 
-    def check(self, n):
+    def validate(self, n):
         """Raise LinkConfigError naming the first bad field."""
         self.drone_links(n)
         parse_address(self.ground_address, "hardware.ground_address")
@@ -196,7 +196,7 @@ class HwsimSettings:
     pluto_battery_v: float = 4.1
     pluto_battery_drain_v_per_s: float = 0.002
 
-    def check(self):
+    def validate(self):
         for name in ("io_rate_hz", "physics_rate_hz", "mocap_rate_hz", "telemetry_rate_hz",
                      "setpoint_timeout_s",
                      "failsafe_disarm_s"):

@@ -191,13 +191,13 @@ def geometry(x, rho, length, radius, extents, n, rest_z, out):
 
 def crash_screen(x, rho, length, n, frame, floor_limit, cos_max_tilt, radius, extents,
                  rest_z, limits, near):
-    """True when state x may break a rule CrashRules.check_state judges: a non-finite
+    """True when state x may break a rule CrashRules.judge_state judges: a non-finite
     entry, a body below floor_limit (m, world z; -inf: no floor rule), a quad whose thrust
     axis' vertical component is below cos_max_tilt[i] (-2: no tilt rule), or a closest
     approach (``geometry``, into ``near``) below its limit (limits: 5, m, APPROACHES
-    order; -inf: no such rule; rest_z as geometry's). The same arithmetic as check_state's,
+    order; -inf: no such rule; rest_z as geometry's). The same arithmetic as judge_state's,
     as a scalar loop compiled once: a flight's every logged step passes through it, and
-    check_state only words the reason when it says True."""
+    judge_state only words the reason when it says True."""
     for k in range(x.shape[0]):
         if not (abs(x[k]) < np.inf):
             return True
@@ -294,10 +294,10 @@ class CrashRules:
                        self._extents, self.n, self._rest_z, self._near)
         return self._near[:len(APPROACHES)].copy()
 
-    def check_state(self, x):
+    def judge_state(self, x):
         """Why the state vector ``x`` is a crash (a sentence), or None."""
         if not self.layout.quad_attitudes:
-            raise ValueError("CrashRules.check_state: needs states with quad attitudes")
+            raise ValueError("CrashRules.judge_state: needs states with quad attitudes")
         x = np.ascontiguousarray(x, float)
         if not self._screen(x, self._rho, self._l, self.n, self._frame, *self._screen_args):
             return None
@@ -357,14 +357,14 @@ class CrashRules:
                 self._slack_since.pop(i, None)
         return now
 
-    def check_tension(self, t, tension):
+    def judge_tension(self, t, tension):
         """Why the tensions at time t are a crash (a cable slack too long), or None."""
         for i, _, duration in self.slack(t, tension):
             if duration > self.max_slack_s or self.max_slack_s <= 0:
                 return f"cable {i} slack for {duration:.3f} s"
         return None
 
-    def check_slack_durations(self, durations):
+    def judge_slack_durations(self, durations):
         """Why cables slack for ``durations`` (s each, 0 when taut, timed by the caller) are
         a crash, or None."""
         for i, duration in enumerate(durations):
@@ -372,6 +372,3 @@ class CrashRules:
                 return f"cable {i} slack for {duration:.3f} s"
         return None
 
-    def check(self, t, x, tension=None):
-        """check_state, then (when tensions are known) check_tension."""
-        return self.check_state(x) or (None if tension is None else self.check_tension(t, tension))

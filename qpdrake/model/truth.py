@@ -69,7 +69,7 @@ class TruthSettings:
     # Seed of the link's losses and the start's axes: the same on every machine.
     seed: int = 0
 
-    def check(self, n, where="truth"):
+    def validate(self, n, where="truth"):
         """Raise ParameterError naming the field when a value is out of range; n: the number
         of quads the per-quad lists must match (None: not known yet, not checked)."""
         for name in ("payload_mass_scale", "payload_inertia_scale", "cable_length_scale",
@@ -81,7 +81,7 @@ class TruthSettings:
         if not np.isfinite(self.drag_scale) or self.drag_scale < 0:
             raise ParameterError(f"{where}.drag_scale: must be >= 0, got {self.drag_scale!r}")
         try:
-            self.wind.check(f"{where}.wind")
+            self.wind.validate(f"{where}.wind")
         except ValueError as e:
             raise ParameterError(str(e)) from None
         if len(self.payload_com_offset_m) != 3 or not np.all(np.isfinite(
@@ -118,7 +118,7 @@ class TruthSettings:
 
     def apply(self, params):
         """The true SystemParams: a perturbed copy of the designed ``params`` (unchanged)."""
-        self.check(params.n)
+        self.validate(params.n)
         p = copy.deepcopy(params)
         p.payload.mass *= self.payload_mass_scale
         p.payload.inertia = (np.asarray(p.payload.inertia, float) *

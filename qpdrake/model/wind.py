@@ -33,7 +33,7 @@ class WindSettings:
     # Seed of the gusts: the same seed gives the same gusts on every machine.
     seed: int = 0
 
-    def check(self, where="wind"):
+    def validate(self, where="wind"):
         """Raise ValueError naming the field when a value is out of range; returns self."""
         for name in ("velocity", "gust_std"):
             v = np.asarray(getattr(self, name), float)
@@ -53,7 +53,7 @@ class WindSettings:
 
     def field(self):
         """The WindField these settings describe."""
-        return WindField(self.check())
+        return WindField(self.validate())
 
 
 class WindField:

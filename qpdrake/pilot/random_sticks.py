@@ -33,7 +33,7 @@ class RandomSticks:
     # centred otherwise.
     full_share: float = 0.7
 
-    def check(self, where="pilot.random_sticks"):
+    def validate(self, where="pilot.random_sticks"):
         """Raise ValueError naming the field when a value is out of range; returns self."""
         if not (isinstance(self.duration_s, (int, float)) and self.duration_s > 0):
             raise ValueError(f"{where}.duration_s: must be positive, got {self.duration_s!r}")

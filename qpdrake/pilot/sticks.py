@@ -61,7 +61,7 @@ class StickProfile:
     # Button that asks for the landing (SDL button index, -1: none).
     land_button: int = 1
 
-    def check(self, where="profile"):
+    def validate(self, where="profile"):
         for name in ("roll", "pitch", "yaw", "throttle"):
             a = getattr(self, name)
             if a.index < 0:
@@ -95,7 +95,7 @@ class StickProfile:
 
 def load_stick_profile(path):
     """A checked StickProfile from a YAML file; errors name the file and field."""
-    return load_typed_file(StickProfile, path, StickProfileError, "--profile").check(path)
+    return load_typed_file(StickProfile, path, StickProfileError, "--profile").validate(path)
 
 
 def shape_axis(raw, axis):

@@ -69,15 +69,15 @@ class CrashMonitor:
         self._last_check = t
         vehicles = self.flight.vehicles
         vc = vehicles.GetMyContextFromRoot(root)
-        why = self.rules.check_state(vehicles.GetOutputPort("true_state").Eval(vc))
+        why = self.rules.judge_state(vehicles.GetOutputPort("true_state").Eval(vc))
         if not self._judge_slack:
             pass
         elif why is None and "cable_slack_s" in vehicles.contract.extra_outputs:
             # The compiled vehicles time each slack spell at every RK4 step themselves.
-            why = self.rules.check_slack_durations(
+            why = self.rules.judge_slack_durations(
                 vehicles.GetOutputPort("cable_slack_s").Eval(vc))
         elif why is None and not self.flight.hardware:
-            why = self.rules.check_tension(t, vehicles.GetOutputPort("cable_tensions").Eval(vc))
+            why = self.rules.judge_tension(t, vehicles.GetOutputPort("cable_tensions").Eval(vc))
         if why is None:
             return EventStatus.Succeeded()
         self.reason, self.time = why, t

@@ -52,7 +52,7 @@ class FlightDiagram:
 
 def add_vehicles(builder, vehicles):
     """The Vehicles block, checked against the contract it declares."""
-    return builder.AddNamedSystem("vehicles", vehicles.contract.check(vehicles))
+    return builder.AddNamedSystem("vehicles", vehicles.contract.verify(vehicles))
 
 
 def add_pilot(builder, setup, vehicles, human=None):

@@ -56,7 +56,7 @@ class VehiclesContract:
         """Every output the block has: OUTPUTS, then extra_outputs."""
         return OUTPUTS + tuple(self.extra_outputs)
 
-    def check(self, system):
+    def verify(self, system):
         """Raise TypeError naming the block and the port when ``system`` lacks a port its
         contract promises (the one place that asks a block for a port by name)."""
         unknown = [name for name in self.extra_outputs if name not in EXTRA_OUTPUTS]
