@@ -197,3 +197,33 @@ def test_the_call_rules_see_calls(tmp_path):
     f.write_text("def g(s, v):\n    x = resolve(s)\n    return v.HasOutputPort('a') and x\n")
     assert _calls(f, TOP_ONLY_CALLS) == [("resolve", 2)]
     assert _calls(f, PORT_PROBES) == [("HasOutputPort", 3)]
+
+
+def _block_names(system, depth):
+    names = []
+    for s in system.GetSystems():
+        names.append(s.get_name())
+        if depth > 1 and hasattr(s, "GetSystems"):
+            names += _block_names(s, depth - 1)
+    return names
+
+
+@pytest.mark.parametrize("picture, scenario_name, text", [
+    ("two_quad_rod.svg", "two_quad_rod", None),
+    ("two_quad_rod_drake.svg", "two_quad_rod", "{simulation: {engine: drake}}"),
+    ("three_quad_triangle.svg", "three_quad_triangle", None),
+])
+def test_the_diagram_pictures_show_the_blocks_the_code_builds(picture, scenario_name, text):
+    # docs/architecture.md shows these pictures; `qpdrake diagram` redraws them.
+    import re
+    from qpdrake.flight import build_diagram
+    from qpdrake.resolve import prepare
+    from qpdrake.scenario import load_scenario
+    flight = build_diagram(prepare(load_scenario(scenario_name=scenario_name,
+                                                 scenario_text=text)))
+    built = {flight.diagram.get_name(), *_block_names(flight.diagram, 2)}
+    svg = (ROOT.parent / "diagrams" / picture).read_text()
+    drawn = set(re.findall(r"name=([^<&\s]+)", svg))
+    assert drawn == built, (f"diagrams/{picture} is stale: redraw it with qpdrake diagram "
+                            f"(missing {sorted(built - drawn)}, gone {sorted(drawn - built)})")
+    assert {"PAC", "CAC[0]"} <= drawn

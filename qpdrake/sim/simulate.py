@@ -152,6 +152,8 @@ def add_loggers(builder, period, vehicles, commands, phases, envelope):
     for name in ("cable_taut", "cable_jerks", "link_health"):
         if name in contract.extra_outputs:
             loggers[name] = LogVectorOutput(vehicles.GetOutputPort(name), builder, period)
+    for key, logger in loggers.items():
+        logger.set_name(f"log_{key}")     # else a memory address, in every picture
     return loggers
 
 
