@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..common.keys import canonical_key, json_ready
 from ..control.loop import build_closed_loop
 from .controllability import kalman_decomposition, uncontrollable_rotation_axis
 from .coordinates import MinimalLayout
@@ -68,10 +69,8 @@ class DesignInputs:
 
 
 def design_key(inputs):
-    """The cache key of a design: its inputs (DesignInputs) as canonical JSON, every number
-    exact (repr of a float round-trips)."""
-    return json.dumps(_json_ready(dataclasses.asdict(inputs)), sort_keys=True,
-                      separators=(",", ":"))
+    """The cache key of a design: its inputs (DesignInputs) as canonical JSON (common.keys)."""
+    return canonical_key(inputs)
 
 
 # The design cache. Designs take 3 s (rod) to 6 s (triangle), and a test run, a session of
@@ -108,18 +107,6 @@ def _disk_path(key):
         (key + _source_digest()).encode()).hexdigest()[:32] + ".json")
 
 
-def _json_ready(value):
-    if isinstance(value, dict):
-        return {k: _json_ready(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_json_ready(v) for v in value]
-    if isinstance(value, np.ndarray):
-        return _json_ready(value.tolist())
-    if isinstance(value, np.generic):
-        return value.item()
-    return value
-
-
 def _load_design(key):
     try:
         with open(_disk_path(key)) as f:
@@ -136,8 +123,8 @@ def _store_design(key, gains, report):
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         temp = path.with_suffix(f".{os.getpid()}.tmp")
-        temp.write_text(json.dumps(dict(key=key, gains=_json_ready(dataclasses.asdict(gains)),
-                                        report=_json_ready(report))))
+        temp.write_text(json.dumps(dict(key=key, gains=json_ready(dataclasses.asdict(gains)),
+                                        report=json_ready(report))))
         os.replace(temp, path)              # whole or not at all, for a reader elsewhere
         entries = sorted(path.parent.glob("*.json"), key=lambda p: p.stat().st_mtime)
         for old in entries[:-_DISK_ENTRIES]:

@@ -41,6 +41,7 @@ import scipy.linalg
 from pydrake.systems.framework import DiagramBuilder, OutputPortSelection
 from pydrake.systems.primitives import Linearize, Multiplexer
 
+from ..common.keys import canonical_key
 from ..control.envelope import EnvelopeModel
 from ..control.loop import connect_followers
 from ..model import dynamics
@@ -113,8 +114,10 @@ def envelope_model(params, gains, settings, period, target, thrust_map="small_an
     """The EnvelopeModel (control/envelope.py) of a mechanism flown with ``gains``, for
     EnvelopeSettings ``settings`` and a command period ``period`` (s), at hover at
     ``target`` (m). Raises ValueError if the loop does not brake (it always should)."""
-    key = repr((params, gains, settings.brake_rate, settings.horizon_s, float(period),
-                list(map(float, target)), thrust_map, pac_cac))
+    key = canonical_key(dict(params=params, gains=gains, brake_rate=settings.brake_rate,
+                             horizon_s=settings.horizon_s, period=float(period),
+                             target=list(map(float, target)), thrust_map=thrust_map,
+                             pac_cac=pac_cac))
     if key not in _MODELS:
         _MODELS[key] = _model(params, gains, settings.brake_rate, settings.horizon_s,
                               float(period), target, thrust_map, pac_cac)
@@ -123,8 +126,9 @@ def envelope_model(params, gains, settings, period, target, thrust_map="small_an
     return _MODELS[key]
 
 
-# Models made in this process, by everything they depend on (a sweep flies many worlds on
-# one design; each model takes ~0.1 s to make).
+# Models made in this process, keyed on everything they depend on as canonical JSON
+# (common.keys), the newest 16 kept: a sweep flies many worlds on one design, and each model
+# takes ~0.1 s to make.
 _MODELS = {}
 
 
