@@ -93,3 +93,29 @@ def test_stored_coordinates_stay_close_at_tight_accuracy():
     worst = _drift_run(10.0, duration=60.0, accuracy=1e-6)
     assert worst["q_out"] < 1e-12 and worst["R_out"] < 1e-12, worst
     assert worst["s_stored"] < 1e-7 and worst["quat_stored"] < 1e-7, worst
+
+
+def test_a_whole_log_unpacks_as_each_of_its_rows_does():
+    # unpack_all (the metrics' batch read) against unpack row by row, slack cables
+    # included, and the batch kinematics against the single-state ones: exactly.
+    from qpdrake.model import dynamics
+    from qpdrake.model.state import StateLayout
+    rng = np.random.default_rng(7)
+    params = paper_triangle_system()
+    n, p = params.n, params.arrays()
+    layout = StateLayout(n, quad_attitudes=True)
+    X = np.array([layout.pack(random_state(rng, n)) for _ in range(40)])
+    X[:, layout["quat0"]] *= rng.uniform(0.5, 2.0, size=(40, 1))   # off the unit sphere
+    modes = (rng.random((40, n)) > 0.3).astype(float)
+    # a slack cable's slot holds r_i, |r_i| < 1, and r_i'
+    X[:, layout["q"]] *= np.repeat(np.where(modes > 0.5, 1.0, 0.7), 3, axis=1)
+    batch = layout.unpack_all(X, modes)
+    assert batch.q.shape == (40, n, 3) and batch.R.shape == (40, n, 3, 3)
+    for k, x in enumerate(X):
+        st = layout.unpack(x, modes[k])
+        for name in ("x0", "R0", "v0", "Omega0", "q", "omega", "R", "Omega"):
+            np.testing.assert_array_equal(getattr(batch, name)[k], getattr(st, name), name)
+        for f in (dynamics.attachment_points, dynamics.quad_positions,
+                  dynamics.quad_velocities, dynamics.com_velocity):
+            np.testing.assert_array_equal(f(p, batch)[k], f(p, st), f.__name__)
+    assert not np.allclose(np.linalg.norm(batch.q, axis=-1), 1.0)   # the slack rows kept r_i

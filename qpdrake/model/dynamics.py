@@ -48,9 +48,25 @@ def cable_tensions(p, layout, x, inputs):
     return _evaluate(p, layout, x, inputs, 0.0)[1]
 
 
+def _transposed(R):
+    """R^T of one rotation (3, 3) or of each of a stack (..., 3, 3)."""
+    return np.swapaxes(R, -1, -2)
+
+
+# quad_positions, quad_velocities and com_velocity take one state or a whole log of them:
+# a PlantState whose arrays have a leading axis of k rows (StateLayout.unpack_all) gives
+# k rows back, each the same numbers as the state alone (the metrics read logs this way).
+
+
+def attachment_points(p, st):
+    """x0 + R0 rho_i, (n,3), m: where the cables hold the payload; (k, n, 3) for k states."""
+    return st.x0[..., None, :] + p["rho"] @ _transposed(st.R0)
+
+
 def quad_positions(p, st):
-    """x_i = x0 + R0 rho_i - l_i q_i, (n,3), m (q_i is r_i for a slack cable: the same)."""
-    return st.x0 + p["rho"] @ st.R0.T - p["l"][:, None] * st.q
+    """x_i = x0 + R0 rho_i - l_i q_i, (n,3), m (q_i is r_i for a slack cable: the same);
+    (k, n, 3) for k states."""
+    return attachment_points(p, st) - p["l"][:, None] * st.q
 
 
 def quad_velocities(p, st):
@@ -58,13 +74,14 @@ def quad_velocities(p, st):
     (st.taut False) x_i' = v0 + R0 (Omega0 x rho_i) - l_i r_i'."""
     rel = cross(st.omega, st.q)
     if st.taut is not None:
-        rel = np.where(np.asarray(st.taut, bool)[:, None], rel, st.omega)
-    return st.v0 + cross(st.Omega0, p["rho"]) @ st.R0.T - p["l"][:, None] * rel
+        rel = np.where(np.asarray(st.taut, bool)[..., None], rel, st.omega)
+    return (st.v0[..., None, :] + cross(st.Omega0[..., None, :], p["rho"]) @ _transposed(st.R0)
+            - p["l"][:, None] * rel)
 
 
 def com_velocity(p, st):
-    """The whole mechanism's centre-of-mass velocity (3, m/s, world): its linear momentum
-    over its mass."""
+    """The whole mechanism's centre-of-mass velocity (3, m/s, world; (k, 3) for k states):
+    its linear momentum over its mass."""
     return (p["m0"] * st.v0 + p["m"] @ quad_velocities(p, st)) / (p["m0"] + p["m"].sum())
 
 

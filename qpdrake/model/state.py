@@ -109,6 +109,32 @@ class StateLayout:
             st.Omega = x[self["Omega"]].reshape(n, 3)
         return st
 
+    def unpack_all(self, X, taut=None):
+        """unpack of every row of X (k, size) at once: a PlantState whose arrays have a
+        leading axis of k (x0 (k, 3), R0 (k, 3, 3), q (k, n, 3), ...), each row the same
+        numbers unpack gives; ``taut`` (k, n) the rows' cable modes (None: all taut)."""
+        X = np.asarray(X, float).reshape(-1, self.size)
+        k, n = len(X), self.n
+        s = X[:, self["q"]].reshape(k, n, 3)
+        norms = np.sqrt(np.sum(s * s, axis=-1))
+        q = s / norms[..., None]
+        omega_raw = X[:, self["omega"]].reshape(k, n, 3)
+        omega = omega_raw - np.sum(omega_raw * q, axis=-1)[..., None] * q
+        R_all = rotations_from_quaternions(X[:, self.all_quaternions].reshape(k, -1, 4))
+        st = PlantState(x0=X[:, self["x0"]], R0=R_all[:, 0], v0=X[:, self["v0"]],
+                        Omega0=X[:, self["Omega0"]], q=q, omega=omega)
+        if self.quad_attitudes:
+            st.R = R_all[:, 1:]
+            st.Omega = X[:, self["Omega"]].reshape(k, n, 3)
+        if taut is not None:
+            modes = np.asarray(taut, float).reshape(k, n) > 0.5
+            if not modes.all():
+                # Slack cables keep r_i and r_i' as stored (_unpack_modes).
+                st.q = np.where(modes[..., None], q, s)
+                st.omega = np.where(modes[..., None], omega, omega_raw)
+                st.taut = modes
+        return st
+
     def _unpack_modes(self, x, taut):
         """unpack with some cables slack: those keep r_i and r_i' as stored."""
         st = self.unpack(x)

@@ -29,17 +29,14 @@ def performance(layout, params, states, modes=None):
     """
     p = params.arrays()
     axis = collinear_spin_axis(params.arrays()["rho"])
-    psi_q, psi_R, xq, tilt = [], [], [], []
-    for k, x in enumerate(states):
-        st = layout.unpack(x, None if modes is None else modes[k])
-        psi_q.append(1.0 + st.q[:, 2])
-        if axis is None:
-            psi_R.append(0.5 * (3.0 - np.trace(st.R0)))
-        else:
-            psi_R.append(1.0 - axis @ st.R0 @ axis)
-        xq.append(dynamics.quad_positions(p, st))
-        tilt.append(np.degrees(np.arccos(np.clip(st.R[:, 2, 2], -1, 1))))
-    return np.array(psi_q), np.array(psi_R), np.array(xq), np.array(tilt)
+    st = layout.unpack_all(states, modes)
+    psi_q = 1.0 + st.q[..., 2]
+    if axis is None:
+        psi_R = 0.5 * (3.0 - np.trace(st.R0, axis1=-2, axis2=-1))
+    else:
+        psi_R = 1.0 - (axis @ st.R0) @ axis
+    tilt = np.degrees(np.arccos(np.clip(st.R[..., 2, 2], -1, 1)))
+    return psi_q, psi_R, dynamics.quad_positions(p, st), tilt
 
 
 def flight_metrics(layout, params, logs, info, floor_z=0.0, envelope=None):
@@ -124,24 +121,22 @@ def envelope_reach(layout, params, t, X, commands, flying, floor_z, envelope):
     kept)."""
     p = params.arrays()
     X = X[flying] if flying.any() else X[:0]
-    v, heights, bodies, tilt, rate = [], [], [], [], []
-    for x in X:
-        st = layout.unpack(x)
-        v.append(dynamics.com_velocity(p, st))
-        heights.append(min(st.x0[2], (st.x0 + p["rho"] @ st.R0.T)[:, 2].min()) - floor_z)
-        bodies.append(np.vstack([st.x0, dynamics.quad_positions(p, st)]))
-        tilt.append(np.degrees(np.arccos(np.clip(st.R[0][2, 2], -1.0, 1.0))))
-        rate.append(np.degrees(np.abs(st.Omega0).max()))
+    st = layout.unpack_all(X)
+    v = dynamics.com_velocity(p, st)
+    heights = np.minimum(st.x0[:, 2], dynamics.attachment_points(p, st)[..., 2].min(
+        axis=-1, initial=np.inf)) - floor_z
+    bodies = np.concatenate([st.x0[:, None, :], dynamics.quad_positions(p, st)], axis=1)
+    tilt = np.degrees(np.arccos(np.clip(st.R[:, 0, 2, 2], -1.0, 1.0)))
+    rate = np.degrees(np.abs(st.Omega0).max(axis=-1, initial=0.0))
     out = dict(max_com_speed_mps=None, max_climb_mps=None, max_sink_mps=None,
                max_lean_asked_deg=None, max_leader_tilt_deg=None, max_payload_rate_deg_s=None,
                floor_clearance_lost_m=None, geofence_excess_m=None)
     if not len(X):
         return out
-    v = np.array(v)
     out.update(max_com_speed_mps=float(np.hypot(v[:, 0], v[:, 1]).max()),
                max_climb_mps=float(max(v[:, 2].max(), 0.0)),
                max_sink_mps=float(max(-v[:, 2].min(), 0.0)),
-               max_leader_tilt_deg=float(max(tilt)), max_payload_rate_deg_s=float(max(rate)))
+               max_leader_tilt_deg=float(tilt.max()), max_payload_rate_deg_s=float(rate.max()))
     if commands is not None:
         # The leader's command (the log's first four entries) where the flight was flying.
         tc, c = commands
@@ -152,12 +147,11 @@ def envelope_reach(layout, params, t, X, commands, flying, floor_z, envelope):
     if envelope is not None:
         # A clearance is lost only once it was had: a payload climbing from the floor is
         # below it by design (the envelope then holds it to the highest it has been).
-        heights = np.array(heights)
         had = np.maximum.accumulate(heights) >= envelope.floor_clearance_m
         if had.any():
             out["floor_clearance_lost_m"] = float(envelope.floor_clearance_m
                                                   - heights[had].min())
-        b = np.array(bodies)
+        b = bodies
         (x0, x1), (y0, y1) = envelope.geofence_x_m, envelope.geofence_y_m
         excess = np.stack([x0 - b[..., 0], b[..., 0] - x1, y0 - b[..., 1], b[..., 1] - y1,
                            b[..., 2] - envelope.ceiling_m])
@@ -221,14 +215,10 @@ def ground_metrics(layout, params, logs, floor_z):
     for k in np.flatnonzero(np.diff(phase, prepend=-1)):
         times.setdefault(PHASE_NAMES[phase[k]], float(t[k]))
     p = params.arrays()
-    heights, sinks = [], []
-    for k, x in enumerate(X):
-        st = layout.unpack(x, None if modes is None else modes[k])
-        attach = st.x0 + p["rho"] @ st.R0.T
-        heights.append(np.concatenate([[attach[:, 2].min()],
-                                       dynamics.quad_positions(p, st)[:, 2]]) - floor_z)
-        sinks.append(-np.concatenate([[st.v0[2]], dynamics.quad_velocities(p, st)[:, 2]]))
-    heights, sinks = np.array(heights), np.array(sinks)
+    st = layout.unpack_all(X, modes)
+    heights = np.concatenate([dynamics.attachment_points(p, st)[..., 2].min(axis=-1)[:, None],
+                              dynamics.quad_positions(p, st)[..., 2]], axis=1) - floor_z
+    sinks = -np.concatenate([st.v0[:, 2:3], dynamics.quad_velocities(p, st)[..., 2]], axis=1)
     bodies = ["payload"] + [f"quad {i}" for i in range(params.n)]
     touchdowns = []
     for b, name in enumerate(bodies):
