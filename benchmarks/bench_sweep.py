@@ -31,6 +31,8 @@ import sys
 import tempfile
 import time
 
+import numpy as np
+
 from repeat import (add_repeats, column, interleave, machine_line, ratio,  # benchmarks/
                     summary)
 
@@ -109,6 +111,12 @@ def throughput(samples, repeats):
           f"efficiency 2 workers / (2 x 1 worker): "
           f"{summary(ratio(rate['dask2'], 2 * rate['dask1']))}")
     print(f"  2 workers / serial: {summary(ratio(rate['dask2'], rate['serial']))}")
+    # What a sample costs beyond its flight: loading, resolving, building, judging.
+    overhead = np.array([sum(r["wall_s"] for r in s["rows"])
+                         / sum(r["flight_wall_s"] for r in s["rows"])
+                         for s in results["serial"]])
+    print(f"  serial, a sample's whole wall / its simulation's wall: {summary(overhead)} "
+          "(target <= 1.2)")
     return {k: v.tolist() for k, v in rate.items()}
 
 

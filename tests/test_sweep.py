@@ -40,7 +40,7 @@ broken:
     simulation.duration: {choice: [2.0]}
 """
 # What differs between two runs of one sample: when and where it ran.
-RUN_ONLY = ("wall_s", "worker", "traceback")
+RUN_ONLY = ("wall_s", "flight_wall_s", "worker", "traceback")
 
 
 @pytest.fixture(scope="module")

@@ -62,13 +62,15 @@ def run_sample(nominal_file, scenario_name, spec, k):
     started = time.perf_counter()
     values = spec.values(k)
     row = dict(sample=k, **{p: _cell(v) for p, v in values.items()}, crashed=False,
-               crash_reason=None, error=None, **dict.fromkeys(METRICS))
+               crash_reason=None, error=None, **dict.fromkeys(METRICS), flight_wall_s=None)
     try:
         scenario = load_scenario(nominal_file, scenario_name, sample_text(spec, k))
         flight, logs, info = fly(prepare(scenario), progress=False)
         m = flight_metrics(flight.layout, flight.params, logs, info, flight.floor_z,
                            flight.envelope)
+        # flight_wall_s: the simulation alone (s), against wall_s, the whole sample's.
         row.update(crashed=bool(m["crashed"]), crash_reason=m["crash_reason"],
+                   flight_wall_s=float(info["wall_s"]),
                    **{name: m.get(name) for name in METRICS})
     except Exception as e:                  # noqa: BLE001 - a sample's failure is a result
         text = str(e).strip() or type(e).__name__
@@ -198,7 +200,8 @@ def run_sweep(output_dir, scenario_file, scenario_name, spec, scenario_text=None
                         row = dict(sample=k, **{p: _cell(v) for p, v in spec.values(k).items()},
                                    crashed=False, crash_reason=None,
                                    error=f"{type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''}",
-                                   **dict.fromkeys(METRICS), wall_s=None, worker=None)
+                                   **dict.fromkeys(METRICS), flight_wall_s=None, wall_s=None,
+                                   worker=None)
                     rows[k] = row
                     journal.write(json.dumps(row) + "\n")
                     journal.flush()
