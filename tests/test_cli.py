@@ -53,3 +53,20 @@ def test_scenarios_of_another_file_and_a_missing_one(tmp_path):
     assert "(no description)" in r.stdout
     r = _run("scenarios", "--scenario_file", os.path.join(str(tmp_path), "nope.yaml"))
     assert r.returncode == 2 and "--scenario_file: no such file" in r.stderr
+
+
+def test_diagram_draws_the_flight_as_built(tmp_path, capsys):
+    from qpdrake.cli import main
+    out = tmp_path / "rod.svg"
+    assert main(["diagram", "--scenario_name", "two_quad_rod_airborne", "--scenario_text",
+                 "{simulation: {engine: drake}}", "--output", str(out)]) == 0
+    svg = out.read_text()
+    # the Drake engine's own blocks, and the followers' PAC and CAC
+    for name in ("name=plant", "name=attitude_pid", "name=command_link", "name=PAC",
+                 "name=CAC[0]"):
+        assert name in svg
+    assert (tmp_path / "rod.dot").is_file()
+    assert main(["diagram", "--scenario_name", "two_quad_rod_airborne", "--output",
+                 str(tmp_path / "no" / "such" / "x.svg")]) == 1
+    assert "--output: cannot write" in capsys.readouterr().err
+    assert main(["diagram", "--scenario_name", "nope", "--output", str(out)]) == 2
