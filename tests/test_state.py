@@ -119,3 +119,6 @@ def test_a_whole_log_unpacks_as_each_of_its_rows_does():
                   dynamics.quad_velocities, dynamics.com_velocity):
             np.testing.assert_array_equal(f(p, batch)[k], f(p, st), f.__name__)
     assert not np.allclose(np.linalg.norm(batch.q, axis=-1), 1.0)   # the slack rows kept r_i
+    # no rows (a flight that never reached phase flight): empty, shaped arrays
+    empty = layout.unpack_all(X[:0])
+    assert empty.R.shape == (0, n, 3, 3) and dynamics.com_velocity(p, empty).shape == (0, 3)

@@ -120,7 +120,8 @@ class StateLayout:
         q = s / norms[..., None]
         omega_raw = X[:, self["omega"]].reshape(k, n, 3)
         omega = omega_raw - np.sum(omega_raw * q, axis=-1)[..., None] * q
-        R_all = rotations_from_quaternions(X[:, self.all_quaternions].reshape(k, -1, 4))
+        quats = (self.all_quaternions.stop - self.all_quaternions.start) // 4
+        R_all = rotations_from_quaternions(X[:, self.all_quaternions].reshape(k, quats, 4))
         st = PlantState(x0=X[:, self["x0"]], R0=R_all[:, 0], v0=X[:, self["v0"]],
                         Omega0=X[:, self["Omega0"]], q=q, omega=omega)
         if self.quad_attitudes:
