@@ -56,16 +56,24 @@ def test_scenarios_of_another_file_and_a_missing_one(tmp_path):
 
 
 def test_diagram_draws_the_flight_as_built(tmp_path, capsys):
+    import shutil
     from qpdrake.cli import main
     out = tmp_path / "rod.svg"
-    assert main(["diagram", "--scenario_name", "two_quad_rod_airborne", "--scenario_text",
-                 "{simulation: {engine: drake}}", "--output", str(out)]) == 0
-    svg = out.read_text()
-    # the Drake engine's own blocks, and the followers' PAC and CAC
-    for name in ("name=plant", "name=attitude_pid", "name=command_link", "name=PAC",
-                 "name=CAC[0]"):
-        assert name in svg
-    assert (tmp_path / "rod.dot").is_file()
+    status = main(["diagram", "--scenario_name", "two_quad_rod_airborne", "--scenario_text",
+                   "{simulation: {engine: drake}}", "--output", str(out)])
+    # The Graphviz text is written either way; the picture only where `dot` is installed
+    # (else the command says so and exits 1, as a run writes diagram.dot alone).
+    drawn = [(tmp_path / "rod.dot").read_text()]
+    if shutil.which("dot"):
+        assert status == 0
+        drawn.append(out.read_text())
+    else:
+        assert status == 1 and "Graphviz 'dot' not found" in capsys.readouterr().err
+    for text in drawn:
+        # the Drake engine's own blocks, and the followers' PAC and CAC
+        for name in ("name=plant", "name=attitude_pid", "name=command_link", "name=PAC",
+                     "name=CAC[0]"):
+            assert name in text
     assert main(["diagram", "--scenario_name", "two_quad_rod_airborne", "--output",
                  str(tmp_path / "no" / "such" / "x.svg")]) == 1
     assert "--output: cannot write" in capsys.readouterr().err
