@@ -123,7 +123,7 @@ def _store_design(key, gains, report):
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         temp = path.with_suffix(f".{os.getpid()}.tmp")
-        temp.write_text(json.dumps(dict(key=key, gains=json_ready(dataclasses.asdict(gains)),
+        temp.write_text(json.dumps(dict(key=key, gains=json_ready(gains),
                                         report=json_ready(report))))
         os.replace(temp, path)              # whole or not at all, for a reader elsewhere
         entries = sorted(path.parent.glob("*.json"), key=lambda p: p.stat().st_mtime)

@@ -123,11 +123,11 @@ def envelope_reach(layout, params, t, X, commands, flying, floor_z, envelope):
     X = X[flying] if flying.any() else X[:0]
     st = layout.unpack_all(X)
     v = dynamics.com_velocity(p, st)
-    heights = np.minimum(st.x0[:, 2], dynamics.attachment_points(p, st)[..., 2].min(
-        axis=-1, initial=np.inf)) - floor_z
+    heights = np.minimum(st.x0[:, 2],
+                         dynamics.attachment_points(p, st)[..., 2].min(axis=-1)) - floor_z
     bodies = np.concatenate([st.x0[:, None, :], dynamics.quad_positions(p, st)], axis=1)
     tilt = np.degrees(np.arccos(np.clip(st.R[:, 0, 2, 2], -1.0, 1.0)))
-    rate = np.degrees(np.abs(st.Omega0).max(axis=-1, initial=0.0))
+    rate = np.degrees(np.abs(st.Omega0).max(axis=-1))
     out = dict(max_com_speed_mps=None, max_climb_mps=None, max_sink_mps=None,
                max_lean_asked_deg=None, max_leader_tilt_deg=None, max_payload_rate_deg_s=None,
                floor_clearance_lost_m=None, geofence_excess_m=None)

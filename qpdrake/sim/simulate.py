@@ -232,7 +232,7 @@ def run_simulation(flight, scenario, progress=True, initial_state=None, realtime
     # the controllers give for the first mocap frame, as a ground station does before
     # take-off, and do it before Initialize so the t = 0 log rows are right too.
     commands_context = flight.commands.GetMyContextFromRoot(context)
-    if flight.command_hold is None:  # CompiledVehicles: SetState measured the first frame
+    if flight.vehicles.contract.holds_commands:   # SetState measured the first frame
         initial = flight.commands.get_output_port(0).Eval(commands_context)
         flight.vehicles.SetCommands(flight.vehicles.GetMyMutableContextFromRoot(context), initial)
     else:
