@@ -57,20 +57,26 @@ def fly(setup, progress=True, initial_state=None, flight=None, realtime_rate=0.0
     """Fly a FlightSetup (or a Scenario: resolved, and its gains designed, here with
     qpdrake.resolve.prepare); returns (flight, logs dict, run info dict).
 
-    ``flight`` is a prebuilt FlightDiagram (default: build_diagram(setup));
+    ``flight`` is a prebuilt FlightDiagram (default: build_diagram(setup)) of the same
+    ``setup.structure``: it flies this set-up's world, set in its Context, no rebuild;
     ``realtime_rate`` 1 paces a simulation to the wall clock (0: as fast as it goes);
     ``monitor_hook(root)`` runs at every step and may return an EventStatus to end the
     run (a person quitting). With ``vehicles: hardware`` it flies the real link
     (link.ground), always in realtime."""
     if not isinstance(setup, FlightSetup):
         setup = prepare(setup)
+    if flight is not None and flight.structure != setup.structure:
+        raise ValueError("fly: the prebuilt flight was built for another structure than this "
+                         "set-up's (FlightSetup.structure: the scenario but for truth's "
+                         "parameters, the engine, the gains); build one for it")
     flight = flight or build_diagram(setup)
     if flight.hardware:
         from .link.ground import fly_hardware
         return fly_hardware(flight, setup.scenario, progress=progress, keyboard=keyboard,
                             monitor_hook=monitor_hook)
     return run_simulation(flight, setup.scenario, progress=progress, initial_state=initial_state,
-                          realtime_rate=realtime_rate, monitor_hook=monitor_hook)
+                          realtime_rate=realtime_rate, monitor_hook=monitor_hook,
+                          world=setup.world)
 
 
 def write_outputs(folder, scenario, scenario_name, flight, logs, info, replay=True):

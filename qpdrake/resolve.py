@@ -16,6 +16,7 @@ import typing
 
 import numpy as np
 
+from .common.keys import canonical_key
 from .design.analysis import gains_for
 from .design.gains import FollowerGains
 from .link.settings import LinkConfigError, LinkRates
@@ -43,6 +44,16 @@ class FlightSetup:
     def n(self):
         """Number of quads."""
         return self.nominal.n
+
+    @property
+    def structure(self):
+        """The key of what a flight built from this set-up is made of (canonical JSON): the
+        scenario but for the truth's parameters (TruthSettings.structure keeps the rest),
+        the engine and the gains. A flight built once flies every set-up of its key, each
+        world set in its Context (qpdrake.flight.fly with ``flight=``)."""
+        return canonical_key(dict(scenario=dataclasses.replace(self.scenario, truth=None),
+                                  truth=self.scenario.truth.structure(), engine=self.engine,
+                                  gains=self.gains))
 
 
 def _world_error(scenario, e):

@@ -2,7 +2,7 @@
 
 A cache (the gain designs, the envelope's models) is keyed on its inputs written out as
 JSON with sorted keys: dataclasses by their fields, numpy arrays and scalars as plain
-numbers, every float exact (JSON writes a float's shortest round-tripping repr). Two keys
+numbers, Drake's structs by their ``__fields__``, every float exact (JSON writes a float's shortest round-tripping repr). Two keys
 are equal exactly when the inputs are.
 """
 
@@ -16,6 +16,9 @@ def json_ready(value):
     """``value`` with dataclasses, tuples and numpy values turned into JSON's own types."""
     if dataclasses.is_dataclass(value) and not isinstance(value, type):
         return json_ready(dataclasses.asdict(value))
+    if hasattr(type(value), "__fields__") and not isinstance(value, type):
+        # A Drake struct (SimulatorConfig, ...): its serialized fields, as Drake's YAML has them.
+        return {f.name: json_ready(getattr(value, f.name)) for f in type(value).__fields__}
     if isinstance(value, dict):
         return {str(k): json_ready(v) for k, v in value.items()}
     if isinstance(value, (list, tuple)):

@@ -10,7 +10,7 @@ on object arrays of AutoDiffXd alike; thrust_map.py uses them too.
 import numpy as np
 import pydrake.math as drake_math
 from pydrake.autodiffutils import AutoDiffXd
-from pydrake.systems.framework import LeafSystem_
+from pydrake.systems.framework import BasicVector_, LeafSystem_
 from pydrake.systems.scalar_conversion import TemplateSystem
 
 from . import pid_kernel
@@ -116,6 +116,9 @@ def AttitudePid_(T):
                               ("max_moment", lambda q: q.max_moment)):
                 _per_quad(self.quads, get, name)
             self._pp = pid_kernel.pack_pid_params(self.quads)
+            # Every quad's gains and limits (pid_kernel.pack_pid_params), a numeric
+            # parameter: SetGains flies other onboard gains in a built Diagram's Context.
+            self._gains = self.DeclareNumericParameter(BasicVector_[T](self._pp))
             self._is_float = T is float
             if self._is_float:
                 pid_kernel.compiled_pid()       # compile or load now, never mid-flight
@@ -130,13 +133,24 @@ def AttitudePid_(T):
         def _construct_copy(self, other, converter=None):
             Impl._construct(self, other.quads, converter=converter)
 
+        def SetGains(self, context, quads, thrust_scale=1.0):
+            """Fly the onboard gains and limits of ``quads`` (QuadParams, one per quad) in
+            ``context``; thrust_scale: the motors' true thrust per newton commanded."""
+            if len(quads) != self.n:
+                raise ValueError(f"AttitudePid.SetGains: {self.n} quads, got {len(quads)}")
+            context.get_mutable_numeric_parameter(self._gains).SetFromVector(
+                pid_kernel.pack_pid_params(quads, thrust_scale))
+
         def _law(self, context):
             """(thrust_moment (4n), integral rates (3n)) from pid_kernel.pid at this context."""
             x = self._plant_state.Eval(context)
             cmd = self._commands.Eval(context)
             integ = context.get_continuous_state_vector().CopyToVector()
             n, L = self.n, self.layout
-            args = (self._pp, n, L["quat"].start, L["Omega"].start)
+            pp = context.get_numeric_parameter(self._gains).get_value()
+            if not self._is_float:
+                pp = np.array([a.value() for a in pp], float)    # no gradient in the gains
+            args = (pp, n, L["quat"].start, L["Omega"].start)
             if self._is_float:
                 tm, dinteg = np.empty(4 * n), np.empty(3 * n)
                 pid_kernel.compiled_pid()(np.require(x, float, "C"), np.require(cmd, float, "C"),

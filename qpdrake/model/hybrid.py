@@ -95,7 +95,7 @@ class HybridCables:
         fired = np.zeros(n, dtype=bool)
         fired[i] = True
         switches.compiled()["switch"](x, np.asarray(p._u_port.Eval(context), float), taut,
-                                      p._env, p._prm, n, p.layout.quad_attitudes,
+                                      p._env, p.world(context), n, p.layout.quad_attitudes,
                                       p.stabilization_rate, fired, context.get_time(), jerks,
                                       np.empty(len(x)), np.empty(n),
                                       np.empty(kernel.work_size(n)))

@@ -46,6 +46,19 @@ def pack_params(p):
                            per_quad.ravel(), drag0, drag]).astype(float)
 
 
+def unpack_params(prm, n):
+    """SystemParams.arrays()'s dict back from a pack_params vector (the world a system keeps
+    as a Drake numeric parameter; model.dynamics reads this dict)."""
+    prm = np.asarray(prm, float)
+    q = prm[_HEAD:_HEAD + _PER_QUAD * n].reshape(n, _PER_QUAD)
+    base = _HEAD + _PER_QUAD * n
+    return dict(m0=float(prm[0]), g=float(prm[1]), J0=prm[2:11].reshape(3, 3).copy(),
+                m=q[:, 0].copy(), l=q[:, 1].copy(), rho=q[:, 2:5].copy(),
+                J=q[:, 5:14].reshape(n, 3, 3).copy(), J_inv=q[:, 14:23].reshape(n, 3, 3).copy(),
+                drag0=prm[base:base + _DRAG].copy(),
+                drag=prm[base + _DRAG:base + _DRAG * (n + 1)].reshape(n, _DRAG).copy())
+
+
 def work_size(n):
     """Length of the scratch array eom needs for n quads (entries, no unit)."""
     return _CABLES + _PER_CABLE * n + 24

@@ -14,7 +14,7 @@ Two input modes share those equations:
 
 import numpy as np
 from pydrake.autodiffutils import AutoDiffXd
-from pydrake.systems.framework import LeafSystem_
+from pydrake.systems.framework import BasicVector_, LeafSystem_
 from pydrake.systems.scalar_conversion import TemplateSystem
 
 from . import dynamics, kernel
@@ -63,8 +63,11 @@ def PayloadQuadsPlant_(T):
                     kernel.compiled_hybrid()
             self._xdot = np.empty(self.layout.size)
             self._tension = np.empty(n)
-            self._kernel_args = (self._prm, n, self._quad_attitudes, self.stabilization_rate,
-                                 self._xdot, self._tension, np.empty(kernel.work_size(n)))
+            self._work = np.empty(kernel.work_size(n))
+            # The world the equations fly (masses, inertias, cables, attachments, drag:
+            # kernel.pack_params), a numeric parameter, as MultibodyPlant keeps its masses:
+            # SetWorld gives a built plant another world in its Context, no rebuild.
+            self._world = self.DeclareNumericParameter(BasicVector_[T](self._prm))
             self.DeclareContinuousState(self.layout.size)
             # hybrid: cables may go slack and jerk taut again (model/hybrid.py); floor: a
             # FloorContact (model/floor.py) or None, at height floor_z (m). Neither:
@@ -112,6 +115,35 @@ def PayloadQuadsPlant_(T):
             Impl._construct(self, other.params, other.input_mode, other.stabilization_rate,
                             other.hybrid, other.floor, other.floor_z, other.wind_input,
                             converter=converter)
+
+        # --- the world ----------------------------------------------------
+
+        def SetWorld(self, context, params):
+            """Fly ``params`` (SystemParams of this plant's n quads) in ``context``: its
+            masses, inertias, cables, attachments and drag. Whether there is any drag at all
+            is fixed when the plant is built (it decides whether the wind input is read)."""
+            if params.n != self.n:
+                raise ValueError(f"PayloadQuadsPlant.SetWorld: the plant has {self.n} quads, "
+                                 f"the world {params.n}")
+            prm = kernel.pack_params(params.arrays())
+            if kernel.has_drag(prm, self.n) != self._has_drag:
+                raise ValueError("PayloadQuadsPlant.SetWorld: truth.drag_scale: this plant "
+                                 "was built " + ("with" if self._has_drag else "without") +
+                                 " air drag; build one for the other world")
+            context.get_mutable_numeric_parameter(self._world).SetFromVector(prm)
+
+        def world(self, context):
+            """The packed world (kernel.pack_params) the context flies, as floats."""
+            v = context.get_numeric_parameter(self._world).get_value()
+            if self._is_float:
+                return v
+            # AutoDiffXd copies linearize about the state and input; no gradient is taken
+            # with respect to the world.
+            return np.array([a.value() for a in v], float)
+
+        def world_arrays(self, context):
+            """The context's world as SystemParams.arrays()'s dict (model.dynamics)."""
+            return kernel.unpack_params(self.world(context), self.n)
 
         # --- state access -------------------------------------------------
 
@@ -180,31 +212,36 @@ def PayloadQuadsPlant_(T):
             windy = self._wind(context)
             if (self.hybrid or self.floor is not None or windy) and not self._is_float:
                 x, u = self._x(context), self._u_port.Eval(context)
-                return self._hybrid_kernel(x, u, self.taut(context))
+                return self._hybrid_kernel(x, u, self.taut(context), self.world(context))
             if not self._is_float:
-                return kernel.evaluate(self._x(context), self._u_port.Eval(context), self._prm,
-                                       self.n, self._quad_attitudes, self.stabilization_rate)
+                return kernel.evaluate(self._x(context), self._u_port.Eval(context),
+                                       self.world(context), self.n, self._quad_attitudes,
+                                       self.stabilization_rate)
             # Read-only views of the context's vectors: the kernel only reads them, and a
             # copy of each would cost as much as the compiled kernel itself.
             u = self.EvalVectorInput(context, self._u_index)
             if u is None:
                 self._u_port.Eval(context)  # raises Drake's "not connected" error
             x = context.get_continuous_state_vector().get_value()
+            prm = context.get_numeric_parameter(self._world).get_value()
             if self.hybrid or self.floor is not None or windy:
                 # Same buffers as the taut path: no allocation per evaluation.
                 kernel.compiled_hybrid()(x, u.get_value(), self.taut(context), self._env,
-                                         self._prm, self.n, self._quad_attitudes,
-                                         self.stabilization_rate, *self._kernel_args[4:])
+                                         prm, self.n, self._quad_attitudes,
+                                         self.stabilization_rate, self._xdot, self._tension,
+                                         self._work)
             else:
-                kernel.compiled()(x, u.get_value(), *self._kernel_args)
+                kernel.compiled()(x, u.get_value(), prm, self.n, self._quad_attitudes,
+                                  self.stabilization_rate, self._xdot, self._tension,
+                                  self._work)
             return self._xdot, self._tension
 
-        def _hybrid_kernel(self, x, u, taut):
+        def _hybrid_kernel(self, x, u, taut, prm):
             """(xdot, T_i) from kernel.eom_hybrid with the given cable modes and this floor."""
             f = kernel.compiled_hybrid() if self._is_float else kernel.python_hybrid()
             dtype = float if self._is_float else object
             xdot, tension = np.empty(len(x), dtype=dtype), np.empty(self.n, dtype=dtype)
-            f(x, u, np.asarray(taut, float), self._env, self._prm, self.n, self._quad_attitudes,
+            f(x, u, np.asarray(taut, float), self._env, prm, self.n, self._quad_attitudes,
               self.stabilization_rate, xdot, tension,
               np.empty(kernel.work_size(self.n), dtype=dtype))
             return xdot, tension
@@ -228,7 +265,8 @@ def PayloadQuadsPlant_(T):
 
         def _calc_quad_positions(self, context, output):
             st = self.layout.unpack(self._x(context))
-            output.SetFromVector(dynamics.quad_positions(self._p, st).ravel())
+            output.SetFromVector(dynamics.quad_positions(self.world_arrays(context),
+                                                         st).ravel())
 
         def _calc_cable_dirs(self, context, output):
             output.SetFromVector(self.layout.unpack(self._x(context)).q.ravel())
@@ -242,7 +280,7 @@ def PayloadQuadsPlant_(T):
 
         def _calc_energy(self, context, output):
             st = self.layout.unpack(self._x(context))
-            output.SetFromVector(np.array([dynamics.energy(self._p, st)]))
+            output.SetFromVector(np.array([dynamics.energy(self.world_arrays(context), st)]))
 
     return Impl
 

@@ -18,6 +18,8 @@ import numpy as np
 
 # Sinusoids per axis: enough for a gust record that does not look periodic over minutes.
 _TONES = 24
+# Length of WindField.vector(): [still (1 or 0), mean (3), freq, phase, amp (3 x _TONES each)].
+VECTOR_SIZE = 4 + 9 * _TONES
 
 
 @dataclass
@@ -59,7 +61,9 @@ class WindSettings:
 class WindField:
     """velocity(t): the air's velocity (m/s, world, 3) at time t (s)."""
 
-    def __init__(self, settings):
+    def __init__(self, settings=None):
+        if settings is None:
+            return              # from_vector fills it
         self.mean = np.asarray(settings.velocity, float).copy()
         std = np.asarray(settings.gust_std, float)
         rng = np.random.default_rng([int(settings.seed), 7])
@@ -74,6 +78,23 @@ class WindField:
         self.amp = amp
         self.still = not (np.any(self.mean) or np.any(std))
 
+    def vector(self):
+        """The field as one vector (VECTOR_SIZE): what a system keeps as a numeric
+        parameter, so a built flight flies another wind by setting its Context."""
+        return np.concatenate([[1.0 if self.still else 0.0], self.mean, self.freq.ravel(),
+                               self.phase.ravel(), self.amp.ravel()])
+
+    @classmethod
+    def from_vector(cls, v):
+        """The WindField whose vector() is ``v`` (the same velocity at every t, bit for bit)."""
+        w = cls()
+        k = 3 * _TONES
+        w.still = bool(v[0])
+        w.mean = v[1:4]
+        w.freq, w.phase, w.amp = (v[4 + j * k:4 + (j + 1) * k].reshape(3, _TONES)
+                                  for j in range(3))
+        return w
+
     def velocity(self, t):
         """The wind (m/s, world, shape (3,)) at time t (s)."""
         if self.still:
@@ -85,9 +106,7 @@ def Wind(settings):
     """A Drake source system: output ``wind_velocity`` (3, m/s, world) = the WindField of
     ``settings`` (WindSettings) at the context's time; feeds PayloadQuadsPlant's
     ``wind_velocity`` input (built with wind_input=True)."""
-    from pydrake.systems.framework import LeafSystem
-
-    wind_field = settings.field()
+    from pydrake.systems.framework import BasicVector, LeafSystem, NumericParameterIndex
 
     class _Wind(LeafSystem):
         """The air's velocity over time (model/wind.py)."""
@@ -95,10 +114,21 @@ def Wind(settings):
         def __init__(self):
             super().__init__()
             self.settings = settings
+            # The field (WindField.vector), a numeric parameter SetWind changes.
+            self._field = self.DeclareNumericParameter(BasicVector(settings.field().vector()))
             # The wind, m/s, world, at the context's time.
             self.DeclareVectorOutputPort(
-                "wind_velocity", 3,
-                lambda context, out: out.SetFromVector(wind_field.velocity(context.get_time())),
-                prerequisites_of_calc={self.time_ticket()})
+                "wind_velocity", 3, self._calc, prerequisites_of_calc={
+                    self.time_ticket(),
+                    self.numeric_parameter_ticket(NumericParameterIndex(self._field))})
+
+        def SetWind(self, context, wind_settings):
+            """Blow ``wind_settings`` (WindSettings) in ``context``."""
+            context.get_mutable_numeric_parameter(self._field).SetFromVector(
+                wind_settings.field().vector())
+
+        def _calc(self, context, out):
+            field = WindField.from_vector(context.get_numeric_parameter(self._field).get_value())
+            out.SetFromVector(field.velocity(context.get_time()))
 
     return _Wind()

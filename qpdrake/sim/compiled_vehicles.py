@@ -13,6 +13,12 @@ per simulated second (plant and PIDs at every integrator stage, around two event
 2 ms apart). Here it is one callback per frame; every output is a state output port, read
 in C++ with no callback at all.
 
+The world it flies is in the Context, as Drake numeric parameters (``SetWorld``): the
+bodies (kernel.pack_params), the onboard gains and thrust map (pid_kernel.pack_pid_params),
+the mocap's geometry, the link's faults, the wind and the hover thrusts. One built block
+flies any world of its structure; what sizes its state (n, mocap latency, the link's
+latency in frames) or picks its code (hybrid, floor) is fixed when it is built.
+
 Ports (the Vehicles contract, plus what the flight logs):
 - input  ``commands`` (4n): per quad [roll_d, pitch_d, yaw_d (rad), thrust_d (N)];
 - output ``measured_state`` (plant layout): the estimate from the last mocap frames;
@@ -29,8 +35,11 @@ import numpy as np
 from pydrake.systems.framework import BasicVector, LeafSystem
 
 from ..model import kernel, pid_kernel, stepper
+from ..model.hover import hover_equilibrium
 from ..model.switches import JERK_FIELDS as JERKS
 from ..model.plant import PayloadQuadsPlant
+from ..model.truth import TruthSettings
+from ..model.wind import WindField, WindSettings
 from .mocap import MocapFrames, MocapSettings
 from .vehicles import VehiclesContract
 
@@ -67,24 +76,20 @@ class CompiledVehicles(LeafSystem):
             raise ValueError(f"simulation.step_s: must be in (0, {self.period}] s, got "
                              f"{step_s!r}")
         self.compute_delay_s, self.step_s = float(compute_delay_s), float(step_s)
-        self._prm = kernel.pack_params(params.arrays())
-        self.faults = link = faults
-        self._pp = pid_kernel.pack_pid_params(
-            params.quads, thrust_scale=link.thrust_scale if link is not None else 1.0)
+        faults = faults if faults is not None else TruthSettings()
+        self.faults = faults
         self._k_stab = self._plant.stabilization_rate
         self._motors = np.ones(n)               # simulated drones fly armed throughout
         self.hybrid, self.floor = bool(hybrid), floor
-        # The link loses a fraction of the ground's command frames (drones hold the last),
-        # delays them by whole frames and jitters their arrival; which and how much is a
-        # function of (seed, frame number) only, so a rerun is the same flight.
-        self.command_loss = link.command_loss if link is not None else 0.0
-        self._latency = int(link.command_latency_frames) if link is not None else 0
-        self._jitter = float(link.command_jitter_s) if link is not None else 0.0
-        self._seed = int(link.seed) if link is not None else 0
+        # The link delays the ground's commands by whole frames: the queue of commands on
+        # their way is state, so its length is fixed here.
+        self._latency = int(faults.command_latency_frames)
         self.commands_lost = 0
         self._env = floor.env(floor_z) if floor is not None else np.zeros(kernel.ENV_SIZE)
-        self._wind = wind.field() if wind is not None and not wind.is_still() else None
         self._step = stepper.compiled_step()     # compile or load now, never mid-flight
+        # The world, one numeric parameter each (module docstring); SetWorld sets them all.
+        self._param = {name: self.DeclareNumericParameter(BasicVector(value)) for name, value
+                       in self._world_vectors(params, faults, wind or WindSettings()).items()}
         size = self.layout.size
         self._commands = self.DeclareVectorInputPort("commands", 4 * n)
         groups = dict(true_state=size, pid_integrals=3 * n, applied_commands=4 * n,
@@ -106,6 +111,48 @@ class CompiledVehicles(LeafSystem):
             "applied_commands", "cable_slack_s", "cable_taut", "cable_jerks"))
         self.physics = self
 
+    # --- the world ------------------------------------------------------------------
+
+    def _world_vectors(self, params, faults, wind):
+        """The numeric parameters' values for a world: params (SystemParams), faults
+        (TruthSettings: thrust_scale and the link's loss, jitter and seed), wind
+        (WindSettings)."""
+        if params.n != self.n:
+            raise ValueError(f"CompiledVehicles: built for {self.n} quads, the world has "
+                             f"{params.n}")
+        if int(faults.command_latency_frames) != self._latency:
+            raise ValueError(f"truth.command_latency_frames: these vehicles were built for "
+                             f"{self._latency} frames, the world has "
+                             f"{faults.command_latency_frames}; build them for it")
+        return dict(
+            # kernel.pack_params: masses, inertias, cables, attachments, drag.
+            bodies=kernel.pack_params(params.arrays()),
+            # pid_kernel.pack_pid_params: the onboard gains, limits and thrust map.
+            pids=pid_kernel.pack_pid_params(params.quads, thrust_scale=faults.thrust_scale),
+            # MocapFrames.geometry: attachment points and cable lengths, m.
+            mocap=self.frames.geometry(params),
+            # The link loses a fraction of the ground's command frames (drones hold the
+            # last) and jitters their arrival (s); which and how much is a function of (seed,
+            # frame number) only, so a rerun is the same flight.
+            link=np.array([faults.command_loss, faults.command_jitter_s, faults.seed], float),
+            # WindField.vector: the air's velocity over the flight.
+            wind=wind.field().vector(),
+            # Each quad's hover thrust (N): the command the drones hold before the first.
+            hover_thrust=np.asarray(hover_equilibrium(params, check_thrust_limits=False)
+                                    .thrusts, float))
+
+    def SetWorld(self, context, params, truth=None):
+        """Fly another world in ``context``: params (SystemParams: the bodies, cables and
+        onboard gains) and truth (TruthSettings: the motors' thrust map, the link's faults,
+        the wind; None: none). Raises ValueError naming what the block was built for when
+        the world needs another structure (quads, truth.command_latency_frames)."""
+        truth = truth if truth is not None else TruthSettings()
+        for name, value in self._world_vectors(params, truth, truth.wind).items():
+            context.get_mutable_numeric_parameter(self._param[name]).SetFromVector(value)
+
+    def _world(self, context, name):
+        return context.get_numeric_parameter(self._param[name]).get_value()
+
     # --- set-up -------------------------------------------------------------------------
 
     def HoverState(self, x0=(0.0, 0.0, 1.0)):
@@ -122,18 +169,25 @@ class CompiledVehicles(LeafSystem):
             raise ValueError("CompiledVehicles.SetState: slack cables need hybrid=True")
         x = self.layout.pack(state, taut=taut)
         t = context.get_time()
-        frames = self.frames.initial(t, x)
+        # A flight starts here: its noise and its count of lost commands start afresh.
+        self.frames.restart()
+        self.commands_lost = 0
+        # The wind is read frame by frame (_advance); the start's tensions are of still air.
+        self._env[kernel._WIND:kernel._WIND + 3] = 0.0
+        geometry = self._world(context, "mocap")
+        frames = self.frames.initial(t, x, geometry)
         if commands is None:
             hover = np.zeros((self.n, 4))
-            hover[:, 3] = self._plant.HoverInput().reshape(self.n, 4)[:, 0]
+            hover[:, 3] = self._world(context, "hover_thrust")
             commands = hover.ravel()
         stretch = np.empty(self.n)
         values = dict(true_state=x, pid_integrals=np.zeros(3 * self.n),
                       applied_commands=np.asarray(commands, float), frames=frames,
                       measured_state=self.frames.estimate_into(frames, np.empty(len(x)),
-                                                               stretch),
+                                                               geometry, stretch),
                       cable_stretch=stretch,
-                      cable_taut=taut, cable_tensions=self._tensions(x, commands, taut),
+                      cable_taut=taut, cable_tensions=self._tensions(context, x, commands,
+                                                                     taut),
                       cable_slack_s=np.zeros(self.n), cable_jerks=np.zeros(JERKS * self.n),
                       # what is on its way through a slow link: the same command for now
                       command_queue=np.tile(np.asarray(commands, float), self._latency))
@@ -148,7 +202,7 @@ class CompiledVehicles(LeafSystem):
         x = context.get_discrete_state(self._group["true_state"]).get_value()
         taut = context.get_discrete_state(self._group["cable_taut"]).get_value()
         context.SetDiscreteState(self._group["cable_tensions"],
-                                 self._tensions(x, commands, taut))
+                                 self._tensions(context, x, commands, taut))
 
     def GetState(self, context):
         """The true state at the last frame time as a PlantState."""
@@ -156,14 +210,16 @@ class CompiledVehicles(LeafSystem):
         return self.layout.unpack(get(self._group["true_state"]).CopyToVector(),
                                   taut=get(self._group["cable_taut"]).CopyToVector())
 
-    def _tensions(self, x, commands, taut):
-        """Cable tensions (N) at state x with the PIDs (integrals zero) flying ``commands``."""
+    def _tensions(self, context, x, commands, taut):
+        """Cable tensions (N) at state x with the PIDs (integrals zero) flying ``commands``,
+        in the context's world."""
         xs, integ = np.array(x, float), np.zeros(3 * self.n)
         tension, slack, jerks = np.empty(self.n), np.zeros(self.n), np.zeros(JERKS * self.n)
         cmd = np.asarray(commands, float)
         # A zero-length period runs no step and evaluates the tensions at the state only.
         self._step(xs, integ, cmd, cmd, 0.0, 0.0, self.step_s, self._motors,
-                   np.array(taut, float), self._env, self._prm, self._pp, self.n,
+                   np.array(taut, float), self._env, self._world(context, "bodies"),
+                   self._world(context, "pids"), self.n,
                    self._k_stab, self.hybrid, slack, jerks, 0.0, tension)
         return tension
 
@@ -185,23 +241,28 @@ class CompiledVehicles(LeafSystem):
             # The command read now arrives _latency frames later; the oldest arrives now.
             queue = np.concatenate([queue, new])
             new, queue = queue[:4 * self.n].copy(), queue[4 * self.n:]
-        if self.command_loss > 0 and \
-                np.random.default_rng([self._seed, frame]).random() < self.command_loss:
+        loss, jitter, seed = self._world(context, "link")
+        seed = int(seed)
+        if loss > 0 and np.random.default_rng([seed, frame]).random() < loss:
             new = np.array(old, float)
             self.commands_lost += 1
         arrive = self.compute_delay_s
-        if self._jitter > 0:
-            arrive += self._jitter * np.random.default_rng([self._seed, 2, frame]).random()
+        if jitter > 0:
+            arrive += jitter * np.random.default_rng([seed, 2, frame]).random()
         tension = np.empty(self.n)
-        if self._wind is not None:
-            self._env[kernel._WIND:kernel._WIND + 3] = self._wind.velocity(context.get_time())
+        wind = self._world(context, "wind")
+        # Written every frame (zeros in still air): the buffer outlives one flight.
+        self._env[kernel._WIND:kernel._WIND + 3] = 0.0 if wind[0] else \
+            WindField.from_vector(wind).velocity(context.get_time())
         self._step(x, integ, old, new, arrive, self.period, self.step_s,
-                   self._motors, taut, self._env, self._prm, self._pp, self.n, self._k_stab,
+                   self._motors, taut, self._env, self._world(context, "bodies"),
+                   self._world(context, "pids"), self.n, self._k_stab,
                    self.hybrid, slack, jerks, context.get_time(), tension)
-        row = self.frames.measure(context.get_time() + self.period, x)
+        geometry = self._world(context, "mocap")
+        row = self.frames.measure(context.get_time() + self.period, x, geometry)
         frames = self.frames.push(get(g["frames"]).get_value(), row)
         stretch = np.empty(self.n)
-        measured = self.frames.estimate_into(frames, np.empty(len(x)), stretch)
+        measured = self.frames.estimate_into(frames, np.empty(len(x)), geometry, stretch)
         for name, value in ((g["true_state"], x), (g["pid_integrals"], integ),
                             (g["applied_commands"], new), (g["frames"], frames),
                             (g["measured_state"], measured), (g["cable_tensions"], tension),

@@ -11,7 +11,7 @@ this: they read their own IMU (the true attitude and rate).
 from dataclasses import dataclass
 
 import numpy as np
-from pydrake.systems.framework import LeafSystem
+from pydrake.systems.framework import BasicVector, LeafSystem
 from scipy.spatial.transform import Rotation
 
 from ..model.state import StateLayout
@@ -77,6 +77,10 @@ class MocapFrames:
 
     Shared by the Drake-engine MocapEstimator and the compiled vehicles, so both see the
     same poses and noise. Each kept frame is [time (s), then a model.poses frame].
+
+    The bodies' geometry (attachment points and cable lengths, ``geometry(params)``) is
+    the owning system's numeric parameter, handed to measure and estimate_into; the noise
+    generator restarts from its seed at every flight's start (``restart``).
     """
 
     def __init__(self, params, settings):
@@ -86,9 +90,7 @@ class MocapFrames:
         if settings.latency_frames < 0:
             raise ValueError("mocap.latency_frames: must be >= 0")
         self.n = params.n
-        a = params.arrays()
-        self._rho = np.ascontiguousarray(a["rho"], float).ravel()
-        self._l = np.ascontiguousarray(a["l"], float)
+        self.default_geometry = self.geometry(params)
         self.period = 1.0 / settings.rate_hz
         self.kept = settings.latency_frames + 2
         self.row = 1 + poses.frame_size(self.n)
@@ -98,11 +100,25 @@ class MocapFrames:
         self._times = np.empty((2, self.n + 1))
         self._stretch = np.empty(self.n)
 
-    def measure(self, t, x):
-        """One kept-frame row: time t (s) and the poses of state x, noise added."""
+    @staticmethod
+    def geometry(params):
+        """[attachment points (3n, m, payload frame), cable lengths (n, m)] of ``params``
+        (SystemParams): what turns a state into poses and poses into a state."""
+        a = params.arrays()
+        return np.concatenate([np.asarray(a["rho"], float).ravel(),
+                               np.asarray(a["l"], float)])
+
+    def restart(self):
+        """Restart the noise from its seed: every flight draws the same noise."""
+        self._rng = np.random.default_rng(self.settings.seed)
+
+    def measure(self, t, x, geometry):
+        """One kept-frame row: time t (s) and the poses of state x, noise added; geometry:
+        as ``geometry(params)`` gives it."""
         row = np.empty(self.row)
         row[0] = t
-        self._measure(np.ascontiguousarray(x, float), self._rho, self._l, self.n, row[1:])
+        self._measure(np.ascontiguousarray(x, float), geometry[:3 * self.n],
+                      geometry[3 * self.n:], self.n, row[1:])
         s = self.settings
         if s.position_noise_m > 0 or s.orientation_noise_rad > 0:
             body = row[1:].reshape(self.n + 1, poses.FRAME_PER_BODY)
@@ -117,15 +133,15 @@ class MocapFrames:
                 body[:, 3:] = np.hstack([xyzw[:, 3:], xyzw[:, :3]])
         return row
 
-    def initial(self, t, x):
+    def initial(self, t, x, geometry):
         """Every kept row filled with one measurement of x at t (as at start-up)."""
-        return np.tile(self.measure(t, x), self.kept)
+        return np.tile(self.measure(t, x, geometry), self.kept)
 
     def push(self, frames, row):
         """The kept rows with the oldest dropped and ``row`` appended."""
         return np.concatenate([frames[self.row:], row])
 
-    def estimate_into(self, frames, x, stretch=None):
+    def estimate_into(self, frames, x, geometry, stretch=None):
         """Fill x (plant layout) from the oldest two kept rows (latency_frames behind the
         newest), and ``stretch`` (n, if given) with each cable's |attachment - quad| /
         length in the newer of them."""
@@ -133,7 +149,7 @@ class MocapFrames:
         self._times[0] = frames[0]
         self._times[1] = frames[r]
         self._estimate(self._times[0], self._times[1], frames[1:r], frames[r + 1:2 * r],
-                       self._rho, self._l, self.n, x,
+                       geometry[:3 * self.n], geometry[3 * self.n:], self.n, x,
                        self._stretch if stretch is None else stretch)
         return x
 
@@ -161,6 +177,9 @@ class MocapEstimator(LeafSystem):
         self.layout = StateLayout(self.n, quad_attitudes=True)
         self.period = self.frames.period
         self._in = self.DeclareVectorInputPort("true_state", self.layout.size)
+        # The bodies' geometry (MocapFrames.geometry: attachment points and cable lengths,
+        # m), a numeric parameter SetGeometry changes in a built Diagram's Context.
+        self._geometry = self.DeclareNumericParameter(BasicVector(self.frames.default_geometry))
         self.DeclareDiscreteState(self.frames.size)
         self.DeclarePeriodicDiscreteUpdateEvent(self.period, 0.0, self._update)
         self.DeclareInitializationDiscreteUpdateEvent(self._initialize)
@@ -172,16 +191,31 @@ class MocapEstimator(LeafSystem):
         self.DeclareVectorOutputPort("cable_stretch", self.n, self._calc_stretch,
                                      prerequisites_of_calc={self.xd_ticket()})
 
+    def SetGeometry(self, context, params):
+        """Measure and estimate the bodies of ``params`` (SystemParams) in ``context``."""
+        if params.n != self.n:
+            raise ValueError(f"MocapEstimator.SetGeometry: {self.n} quads, the world {params.n}")
+        context.get_mutable_numeric_parameter(self._geometry).SetFromVector(
+            self.frames.geometry(params))
+
+    def _geometry_of(self, context):
+        return context.get_numeric_parameter(self._geometry).get_value()
+
     def _measure(self, context):
-        return self.frames.measure(context.get_time(), self._in.Eval(context))
+        return self.frames.measure(context.get_time(), self._in.Eval(context),
+                                   self._geometry_of(context))
 
     def InitializeFrames(self, context):
-        """Fill every kept frame with a measurement of the current input (as at start-up)."""
-        context.SetDiscreteState(self.frames.initial(context.get_time(), self._in.Eval(context)))
+        """Start a flight: the noise from its seed, and every kept frame a measurement of the
+        current input (as at start-up)."""
+        self.frames.restart()
+        context.SetDiscreteState(self.frames.initial(context.get_time(), self._in.Eval(context),
+                                                     self._geometry_of(context)))
 
     def _initialize(self, context, discrete_state):
         discrete_state.get_mutable_vector().SetFromVector(
-            self.frames.initial(context.get_time(), self._in.Eval(context)))
+            self.frames.initial(context.get_time(), self._in.Eval(context),
+                                self._geometry_of(context)))
 
     def _update(self, context, discrete_state):
         frames = context.get_discrete_state_vector().get_value()
@@ -191,12 +225,13 @@ class MocapEstimator(LeafSystem):
     def _calc_state(self, context, output):
         x = np.empty(self.layout.size)
         output.SetFromVector(self.frames.estimate_into(
-            context.get_discrete_state_vector().get_value(), x))
+            context.get_discrete_state_vector().get_value(), x, self._geometry_of(context)))
 
     def _calc_stretch(self, context, output):
         stretch = np.empty(self.n)
         self.frames.estimate_into(context.get_discrete_state_vector().get_value(),
-                                  np.empty(self.layout.size), stretch)
+                                  np.empty(self.layout.size), self._geometry_of(context),
+                                  stretch)
         output.SetFromVector(stretch)
 
     def _calc_time(self, context, output):

@@ -9,6 +9,7 @@ A crash (below the floor, tilted past the limit, a cable slack too long, a
 non-finite state) ends the run cleanly; it is a result, not an exception.
 """
 
+import dataclasses
 import time
 from dataclasses import dataclass
 
@@ -48,6 +49,7 @@ class FlightDiagram:
     floor_z: float = 0.0      # the floor's height, m (touchdowns are judged against it)
     envelope: object = None   # the EnvelopeSettings the leader is protected by, or None
     envelope_system: object = None   # the Envelope block, or None
+    structure: str = None     # qpdrake.resolve.FlightSetup.structure of the set-up built
 
 
 def add_vehicles(builder, vehicles):
@@ -193,23 +195,30 @@ def assemble_flight(setup, vehicles, human=None, extras=None):
                          loggers=loggers, phases=phases, floor_z=sc.simulation.floor_z,
                          layout=vehicles.layout, hardware=hardware,
                          envelope=sc.envelope if envelope is not None else None,
-                         envelope_system=envelope)
+                         envelope_system=envelope, structure=setup.structure)
 
 
 def run_simulation(flight, scenario, progress=True, initial_state=None, realtime_rate=0.0,
-                   monitor_hook=None):
-    """Simulate a built FlightDiagram of simulated vehicles; returns (flight, logs, info).
+                   monitor_hook=None, world=None):
+    """Simulate a built FlightDiagram of simulated vehicles; returns (flight, logs, info),
+    the flight with ``params`` the world it flew.
 
+    ``world``: the SystemParams the vehicles are made of in this flight (default the one
+    they were built of, flight.params), set with the scenario's truth in a fresh Context:
+    a flight built once flies many worlds (FlightSetup.structure says which).
     ``realtime_rate`` 1 paces it to the wall clock (0: as fast as it goes);
     ``monitor_hook(root)`` runs at every step and may return an EventStatus to end the
     run (a person quitting)."""
     sim_settings = scenario.simulation
+    flight = dataclasses.replace(flight, params=world if world is not None else flight.params)
     simulator = Simulator(flight.diagram)
     ApplySimulatorConfig(sim_settings.simulator_config, simulator)
     # Witness functions (hybrid cables) isolate their instants to the context's accuracy.
     simulator.get_mutable_context().SetAccuracy(sim_settings.simulator_config.accuracy)
     simulator.set_target_realtime_rate(realtime_rate)
     context = simulator.get_mutable_context()
+    flight.vehicles.SetWorld(flight.vehicles.GetMyMutableContextFromRoot(context), flight.params,
+                             scenario.truth)
     plant = flight.physics
     where = scenario.target if not scenario.pilot.waypoints else \
         scenario.pilot.waypoints[0].position

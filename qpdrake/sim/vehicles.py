@@ -99,8 +99,31 @@ class SimulatedVehicles(Diagram):
             builder.ExportOutput(plant.GetOutputPort(name), name)
         builder.BuildInto(self)
         self.set_name("vehicles")
-        self.plant, self.mocap, self.layout = plant, estimator, plant.layout
+        self.plant, self.mocap, self.layout, self.pid = plant, estimator, plant.layout, pid
+        # Whether the air moves is fixed when built (a Wind source feeds the plant or not).
+        self.windy = wind is not None and not wind.is_still()
+        self._wind = self.GetSubsystemByName("wind") if self.windy else None
         # What holds and sets the simulated state (sim.simulate.FlightDiagram.physics).
         self.physics = plant
         self.contract = VehiclesContract(holds_commands=False, extra_outputs=extra)
 
+
+    def SetWorld(self, context, params, truth=None):
+        """Fly another world in ``context`` (this Diagram's): params (SystemParams: bodies,
+        cables, onboard gains) into the plant, the PIDs and the mocap, and truth's wind
+        (TruthSettings; None: still air) into the wind source. Raises ValueError naming the
+        field when the world needs another structure (a wind where none was built, or none
+        where one was; drag where there was none)."""
+        wind = truth.wind if truth is not None else None
+        windy = wind is not None and not wind.is_still()
+        if windy != self.windy:
+            raise ValueError("truth.wind: these vehicles were built " +
+                             ("with" if self.windy else "for still air, without") +
+                             " a wind source; build them for this world")
+        def own(system):
+            return self.GetMutableSubsystemContext(system, context)
+        self.plant.SetWorld(own(self.plant), params)
+        self.pid.SetGains(own(self.pid), params.quads)
+        self.mocap.SetGeometry(own(self.mocap), params)
+        if windy:
+            self._wind.SetWind(own(self._wind), wind)
