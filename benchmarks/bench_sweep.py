@@ -1,10 +1,12 @@
 """Sweep throughput: flights per minute on Dask with 1 and 2 local workers, against the same
 flights run one after another in this process (the baseline, measured in the same run).
 
-What is measured: a short rod_robustness sweep (diagrams/sweeps.yaml, ``--samples``
-flights of two_quad_rod_airborne) run three ways, each into a fresh output directory:
-serially in-process (sweep.run.run_sample, no Dask), on a LocalCluster of 1 worker and on
-one of 2 workers. Dask's wall time includes starting its cluster and preparing the
+What is measured: a short rod_robustness sweep (qpdrake/scenarios/sweeps.yaml,
+``--samples`` flights of two_quad_rod_airborne) run four ways, each into a fresh output
+directory: serially in-process (sweep.run.run_sample, no Dask) with every sample building
+its own Diagram (``rebuilt``, as sweeps ran before the world moved into the Context) and
+flying the one built Diagram of its structure (``serial``, what a sweep does), on a
+LocalCluster of 1 worker and on one of 2 workers. Dask's wall time includes starting its cluster and preparing the
 nominal scenario (gains remembered by then); the serial one is the flights alone.
 
 How (benchmarks/repeat.py): one untimed warm-up of each (the serial way flies one sample,
@@ -39,23 +41,26 @@ from repeat import (add_repeats, column, interleave, machine_line, ratio,  # ben
 from qpdrake.scenario import DEFAULT_SCENARIO_FILE
 from qpdrake.sweep.main import DEFAULT_SWEEP_FILE
 from qpdrake.sweep.report import write_report
-from qpdrake.sweep.run import prepare, rerun_command, run_sample, run_sweep
+from qpdrake.sweep.run import METRICS, prepare, rerun_command, run_sample, run_sweep
 from qpdrake.sweep.spec import load_sweep
 
 SCENARIO = "two_quad_rod_airborne"
-WAYS = ("serial", "dask1", "dask2")
+WAYS = ("rebuilt", "serial", "dask1", "dask2")
 
 
 def _spec(samples):
     return load_sweep(DEFAULT_SWEEP_FILE, "rod_robustness", f"{{samples: {samples}}}")
 
 
-def _serial(spec, out):
-    """The baseline: every sample in this process, one after another (no Dask)."""
+def _serial(spec, out, reuse=True):
+    """The baseline: every sample in this process, one after another (no Dask); reuse:
+    False builds a Diagram per sample."""
     prepare(out, DEFAULT_SCENARIO_FILE, SCENARIO, None, spec)
     nominal = os.path.join(out, "nominal.yaml")
+    from qpdrake.sweep import run
+    run._built.clear()                   # each round builds its structures afresh
     t0 = time.perf_counter()
-    rows = [run_sample(nominal, SCENARIO, spec, k) for k in range(spec.size)]
+    rows = [run_sample(nominal, SCENARIO, spec, k, reuse=reuse) for k in range(spec.size)]
     return dict(wall=time.perf_counter() - t0, rows=rows)
 
 
@@ -87,25 +92,35 @@ def throughput(samples, repeats):
     with tempfile.TemporaryDirectory() as tmp:
         def fresh():                # a new output directory for every sweep (no resuming)
             return tempfile.mkdtemp(dir=tmp)
-        measurements = {"serial": lambda: _serial(spec, fresh()),
+        measurements = {"rebuilt": lambda: _serial(spec, fresh(), reuse=False),
+                        "serial": lambda: _serial(spec, fresh()),
                         "dask1": lambda: _dask(spec, fresh(), 1),
                         "dask2": lambda: _dask(spec, fresh(), 2)}
-        warmups = {"serial": lambda: _serial_warmup(spec, fresh()),
+        warmups = {"rebuilt": lambda: None,
+                   "serial": lambda: _serial_warmup(spec, fresh()),
                    "dask1": lambda: _dask(small, fresh(), 1),
                    "dask2": lambda: _dask(small, fresh(), 2)}
         results = interleave(measurements, repeats, warmups)
+    same = [[{m: r[m] for m in METRICS} for r in a["rows"]] ==
+            [{m: r[m] for m in METRICS} for r in b["rows"]]
+            for a, b in zip(results["rebuilt"], results["serial"])]
+    print(f"  one Diagram per structure: every metric equal to the rebuilt flights' in "
+          f"{sum(same)} of {len(same)} rounds")
     for workers in (1, 2):
         same = [_same(d["rows"], s["rows"])
                 for d, s in zip(results[f"dask{workers}"], results["serial"])]
         print(f"  dask, {workers} worker(s): same rows as serial in {sum(same)} of "
               f"{len(same)} rounds")
     rate = {k: 60.0 * spec.size / column(results, k, "wall") for k in WAYS}
-    label = dict(serial="serial (no Dask)", dask1="Dask, 1 worker", dask2="Dask, 2 workers")
+    label = dict(rebuilt="serial, rebuilt", serial="serial (no Dask)", dask1="Dask, 1 worker",
+                 dask2="Dask, 2 workers")
     print(f"{'how':<20}{'wall (s)':>22}{'flights/min':>22}")
     for k in WAYS:
         print(f"{label[k]:<20}{summary(column(results, k, 'wall'), '.1f'):>22}"
               f"{summary(rate[k], '.1f'):>22}")
     print("per round (rates):")
+    print(f"  one Diagram per structure / one per sample (serial): "
+          f"{summary(ratio(rate['serial'], rate['rebuilt']))}")
     print(f"  Dask overhead, 1 worker / serial: {summary(ratio(rate['dask1'], rate['serial']))}")
     print(f"  scaling, 2 workers / 1 worker: {summary(ratio(rate['dask2'], rate['dask1']))}; "
           f"efficiency 2 workers / (2 x 1 worker): "

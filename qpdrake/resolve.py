@@ -52,7 +52,8 @@ class FlightSetup:
         the engine and the gains. A flight built once flies every set-up of its key, each
         world set in its Context (qpdrake.flight.fly with ``flight=``)."""
         return canonical_key(dict(scenario=dataclasses.replace(self.scenario, truth=None),
-                                  truth=self.scenario.truth.structure(), engine=self.engine,
+                                  truth=self.scenario.truth.structure(self.engine),
+                                  engine=self.engine,
                                   gains=self.gains))
 
 

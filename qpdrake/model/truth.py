@@ -174,11 +174,14 @@ class TruthSettings:
         st.x0 = st.x0 + self.initial_nudge_m * direction / np.linalg.norm(direction)
         return st
 
-    def structure(self):
-        """What of this truth a built flight is made of rather than given in its Context
-        (sim.compiled_vehicles, sim.vehicles): the link's latency in whole frames (the queue
-        of commands on their way is state), whether the air moves (the Drake engine's wind
-        source), whether there is drag at all. Every other field is a parameter."""
+    def structure(self, engine):
+        """What of this truth a flight on ``engine`` ("compiled", "drake") is built of
+        rather than given in its Context (sim.compiled_vehicles, sim.vehicles): the link's
+        latency in whole frames (the queue of commands on their way is state); on the Drake
+        engine also whether the air moves (a wind source or none) and whether there is drag
+        at all. Every other field is a parameter."""
+        if engine == "compiled":
+            return dict(command_latency_frames=int(self.command_latency_frames))
         return dict(command_latency_frames=int(self.command_latency_frames),
                     windy=not self.wind.is_still(), drag=self.drag_scale != 0)
 

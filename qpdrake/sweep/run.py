@@ -9,7 +9,9 @@
   sample redesigns anything (docs/sweeps.md).
 - Dask runs the samples: a ``LocalCluster`` of N worker processes by default, or the cluster
   behind ``--scheduler``. A task sends only the sample's number and the texts; each worker
-  builds its own Diagram (Drake systems do not pickle).
+  builds its own Diagram (Drake systems do not pickle), once per structure: samples that
+  differ only in the truth's parameters (FlightSetup.structure) fly one built Diagram, each
+  its own world set in a fresh Context (docs/sweeps.md).
 - Each finished sample is appended to ``D/runs.jsonl`` at once (flushed), and
   ``D/runs.parquet`` is rewritten from it every few seconds and at the end, one row per
   sample. A rerun with the same arguments skips the samples already there; Dask reruns the
@@ -32,6 +34,22 @@ METRICS = ("duration_s", "max_cable_error", "max_payload_error", "final_cable_er
            "max_lean_asked_deg", "max_leader_tilt_deg", "max_payload_rate_deg_s",
            "floor_clearance_lost_m", "geofence_excess_m")
 PARQUET_EVERY_S = 5.0
+# Built flights a worker keeps, by FlightSetup.structure (the newest; a sweep of mocap
+# latencies needs one per latency).
+KEEP_BUILT = 8
+_built = {}
+
+
+def built_flight(setup):
+    """The FlightDiagram this process built for ``setup.structure``, built now if none
+    (the oldest of KEEP_BUILT dropped)."""
+    from ..flight import build_diagram
+    key = setup.structure
+    if key not in _built:
+        if len(_built) >= KEEP_BUILT:
+            del _built[next(iter(_built))]
+        _built[key] = build_diagram(setup)
+    return _built[key]
 
 
 class SweepRunError(RuntimeError):
@@ -50,12 +68,14 @@ def sample_text(spec, k):
     return flow(spec.overrides(k))
 
 
-def run_sample(nominal_file, scenario_name, spec, k):
+def run_sample(nominal_file, scenario_name, spec, k, reuse=True):
     """Fly sample k of ``spec`` on the nominal scenario file; returns its row (a dict).
+    reuse: fly it on this process's built flight of its structure (built_flight); False
+    builds its own (the same flight, bit for bit; benchmarks/bench_sweep.py compares).
 
     Never raises: a sample whose scenario is invalid or whose flight raises is a row with
     ``error`` (the message's first line names the field), neither crashed nor a success."""
-    from ..flight import fly
+    from ..flight import build_diagram, fly
     from ..resolve import prepare
     from ..scenario import load_scenario
     from ..sim.metrics import flight_metrics
@@ -65,7 +85,9 @@ def run_sample(nominal_file, scenario_name, spec, k):
                crash_reason=None, error=None, **dict.fromkeys(METRICS), flight_wall_s=None)
     try:
         scenario = load_scenario(nominal_file, scenario_name, sample_text(spec, k))
-        flight, logs, info = fly(prepare(scenario), progress=False)
+        setup = prepare(scenario)
+        flight, logs, info = fly(setup, progress=False, flight=built_flight(setup) if reuse
+                                 else build_diagram(setup))
         m = flight_metrics(flight.layout, flight.params, logs, info, flight.floor_z,
                            flight.envelope)
         # flight_wall_s: the simulation alone (s), against wall_s, the whole sample's.
