@@ -35,7 +35,8 @@ from .control.leader import make_leader_pilot
 from .control.loop import build_closed_loop
 
 from .design.coordinates import MinimalLayout
-from .design.gains import FollowerGains, GainDesignSettings, LeaderModel, design_follower_gains
+from .control.gains import FollowerGains, LeaderModel
+from .design.gains import GainDesignSettings, design_follower_gains
 from .design.analysis import analyze_scenario
 from .sim.monitors import CrashMonitor, SlackCableMonitor
 from .sim.metrics import flight_metrics, performance

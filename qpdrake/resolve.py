@@ -18,7 +18,7 @@ import numpy as np
 
 from .common.keys import canonical_key
 from .design.analysis import gains_for
-from .design.gains import FollowerGains
+from .control.gains import FollowerGains
 from .link.settings import LinkConfigError, LinkRates
 from .model.hover import HoverEquilibrium, HoverInfeasibleError, hover_equilibrium
 from .model.params import ParameterError, SystemParams

@@ -20,7 +20,8 @@ from pydrake.common.yaml import yaml_dump_typed, yaml_load, yaml_load_typed
 from pydrake.systems.analysis import GetIntegrationSchemes, SimulatorConfig
 
 from .control.phases import PhaseSettings
-from .design.gains import FollowerGains, GainDesignSettings, LeaderModel
+from .control.gains import FollowerGains, LeaderModel
+from .design.gains import GainDesignSettings
 from .model.floor import FloorContact
 from .control.envelope import EnvelopeSettings
 from .model.truth import TruthSettings

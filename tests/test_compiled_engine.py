@@ -21,7 +21,7 @@ from pydrake.systems.primitives import ConstantVectorSource
 from helpers import asymmetric_system, random_state
 from qpdrake.control import ground_kernel
 from qpdrake.control.leader import LeaderPd
-from qpdrake.design.gains import LeaderModel
+from qpdrake.control.gains import LeaderModel
 from qpdrake.design.analysis import gains_for
 from qpdrake.flight import fly
 from qpdrake.model import dynamics, kernel, pid_kernel, stepper

@@ -9,7 +9,7 @@ from pydrake.systems.primitives import MatrixGain
 from helpers import random_state
 from qpdrake import PayloadQuadsPlant
 from qpdrake.control.follower import ErrorLayout, error_gain, make_follower_controller
-from qpdrake.design.gains import FollowerGains
+from qpdrake.control.gains import FollowerGains
 from qpdrake.flight import build_diagram
 from qpdrake.model.hover import hover_equilibrium
 from qpdrake.model.linalg import vee

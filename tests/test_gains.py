@@ -6,9 +6,10 @@ import pytest
 from helpers import hoverable_asymmetric_system
 from qpdrake import make_system, paper_rod_system, paper_triangle_system, regular_polygon_payload
 from qpdrake.design.controllability import controllable_subspace, kalman_decomposition
-from qpdrake.design.gains import (FollowerGains, LeaderModel, _cost_and_grad,
-                           baseline_follower_gains, design_closed_loop, design_follower_gains,
-                           follower_pattern, leader_gain, leader_step_response)
+from qpdrake.control.gains import FollowerGains, LeaderModel
+from qpdrake.design.gains import (_cost_and_grad, baseline_follower_gains, design_closed_loop,
+                                  design_follower_gains, follower_matrix, follower_pattern,
+                                  gains_from_matrix, leader_gain, leader_step_response)
 from qpdrake.design.linearize import analytic_design_model
 
 
@@ -54,7 +55,7 @@ def test_gradient_matches_finite_differences():
     K_L = leader_gain(sysp, LeaderModel())
     A = dm.A0 - dm.B0[:, :3] @ K_L
     ctx = (Vc, A, dm.B0[:, 3:], Q, np.identity(6) * 100, np.identity(dm.A0.shape[0]))
-    K = baseline_follower_gains(sysp).matrix(3)
+    K = follower_matrix(baseline_follower_gains(sysp), 3)
     J, grad = _cost_and_grad(K, ctx)
     rng = np.random.default_rng(0)
     for _ in range(5):
@@ -83,7 +84,7 @@ def test_design_model_is_hurwitz_on_the_stabilizable_subspace(name):
     sysp = DESIGNS[name]
     leader = LeaderModel()
     result = design_follower_gains(sysp, leader)
-    K = result.gains.matrix(sysp.n)
+    K = follower_matrix(result.gains, sysp.n)
     assert np.all(K[~follower_pattern(sysp.n)] == 0)      # the paper's PAC/CAC pattern
     A_cl, dec, dm = design_closed_loop(sysp, leader, result.gains)
     ev = np.linalg.eigvals(dec.restrict(A_cl))
@@ -120,7 +121,7 @@ def test_payload_position_leader_is_non_collocated():
     """PD on the payload position through the leader alone drives the leader's cable unstable."""
     sysp = paper_rod_system()
     leader = LeaderModel(feedback="payload_position")
-    zero = FollowerGains.from_matrix(np.zeros((3, 20)), 2)
+    zero = gains_from_matrix(np.zeros((3, 20)), 2)
     A_cl, dec, dm = design_closed_loop(sysp, leader, zero)
     ev, V = np.linalg.eig(dec.restrict(A_cl))
     j = np.argmax(ev.real)

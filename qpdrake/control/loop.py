@@ -30,7 +30,7 @@ class ClosedLoop:
     leader: object
     follower: object
     params: object
-    gains: object        # the FollowerGains the loop flies (design.gains)
+    gains: object        # the FollowerGains the loop flies (control.gains)
 
 
 def connect_followers(builder, params, gains, measured_state, mux, thrust_map="small_angle",

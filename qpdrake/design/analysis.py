@@ -21,7 +21,8 @@ from ..control.loop import build_closed_loop
 from .controllability import kalman_decomposition, uncontrollable_rotation_axis
 from .coordinates import MinimalLayout
 from .full_loop import describe_modes, full_loop_names, linearize_closed_loop, linearize_vehicles
-from .gains import FollowerGains, baseline_follower_gains, design_follower_gains
+from ..control.gains import FollowerGains
+from .gains import baseline_follower_gains, design_follower_gains, gains_from_matrix
 from .linearize import analytic_design_model
 from .loop_design import design_on_full_loop
 from .robust_design import robust_design
@@ -164,7 +165,7 @@ def _make_gains(scenario, params):
         return scenario.gains, None
     if params.n < 2 or not scenario.pac_cac:
         zero = np.zeros((3 * max(params.n - 1, 0), MinimalLayout(params.n).size))
-        return FollowerGains.from_matrix(zero, params.n), None
+        return gains_from_matrix(zero, params.n), None
     settings = scenario.gain_design.validate()
     if settings.method == "baseline":
         return baseline_follower_gains(params, settings), None

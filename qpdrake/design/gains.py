@@ -24,30 +24,9 @@ import scipy.linalg
 from scipy.linalg.lapack import dtrsyl as _trsyl
 
 from .controllability import kalman_decomposition
+from ..control.gains import FollowerGains, LeaderModel
 from .coordinates import MinimalLayout
 from .linearize import analytic_design_model, quad_position_jacobians
-
-
-@dataclass
-class LeaderModel:
-    """The person on the leader, modelled as PD steering the payload to a target.
-
-    A pilot flies the drone they hold: by default the PD acts on the leader's own
-    position error towards the point above the payload target (the hover geometry
-    x_1* = x0* + rho_1 + l_1 e3), which carries the payload there. Acting on the
-    payload's position through the leader alone ("payload_position") is
-    non-collocated: it drives the leader's own cable unstable (spectral abscissa
-    about +0.7 1/s for the paper's rod at 1 rad/s, whatever the followers do
-    unless designed for it), see docs/linearization.md.
-    """
-
-    # What the PD acts on: "leader_position" or "payload_position".
-    feedback: str = "leader_position"
-    # Closed-loop natural frequency of the payload position per axis (x, y, z), rad/s,
-    # as if the leader moved the whole mass; kp = m_total w^2.
-    natural_frequency: list[float] = field(default_factory=lambda: [1.0, 1.0, 1.5])
-    # Damping ratio per axis; kd = 2 zeta w m_total.
-    damping: list[float] = field(default_factory=lambda: [0.9, 0.9, 0.9])
 
 
 @dataclass
@@ -121,66 +100,32 @@ class GainDesignSettings:
         return self
 
 
-@dataclass
-class FollowerGains:
-    """PAC and CAC gains of each follower (followers are quads 1..n-1), SI units.
+def follower_matrix(gains, n):
+    """The follower rows (3(n-1) x MinimalLayout(n).size; N/rad, N s/rad) of ``gains``
+    (FollowerGains) acting on the minimal coordinates z."""
+    L = MinimalLayout(n)
+    K = np.zeros((3 * (n - 1), L.size))
+    for f in range(n - 1):
+        rows, i = slice(3 * f, 3 * f + 3), f + 1
+        K[rows, L.eta0] = gains.K_eta0[f]
+        K[rows, L.eta0_rate] = gains.K_eta0dot[f]
+        K[rows, L.cable(i)] = gains.K_xi[f]
+        K[rows, L.cable_rate(i)] = gains.K_xidot[f]
+    return K
 
-    K_eta0 [N/rad], K_eta0dot [N s/rad]: 3x3 each; K_xi [N/rad], K_xidot [N s/rad]: 3x2.
-    """
 
-    K_eta0: list[list[list[float]]] = field(default_factory=list)
-    K_eta0dot: list[list[list[float]]] = field(default_factory=list)
-    K_xi: list[list[list[float]]] = field(default_factory=list)
-    K_xidot: list[list[list[float]]] = field(default_factory=list)
-    # Unit payload-frame axis the cables cannot turn the payload about (the rod's long
-    # axis), whose spin the follower errors leave out; zeros: none. The design sets it
-    # from the controllability analysis (design.analysis.uncontrollable_spin_axis).
-    invariant_axis: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
-
-    @property
-    def num_followers(self):
-        """Number of followers the gains are for (n - 1)."""
-        return len(self.K_eta0)
-
-    def matrix(self, n):
-        """The follower rows (3(n-1) x MinimalLayout(n).size; N/rad, N s/rad) of the gain on z."""
-        L = MinimalLayout(n)
-        K = np.zeros((3 * (n - 1), L.size))
-        for f in range(n - 1):
-            rows, i = slice(3 * f, 3 * f + 3), f + 1
-            K[rows, L.eta0] = self.K_eta0[f]
-            K[rows, L.eta0_rate] = self.K_eta0dot[f]
-            K[rows, L.cable(i)] = self.K_xi[f]
-            K[rows, L.cable_rate(i)] = self.K_xidot[f]
-        return K
-
-    @staticmethod
-    def from_matrix(K, n):
-        """FollowerGains (N/rad, N s/rad) read off follower rows on z (the inverse of matrix)."""
-        L = MinimalLayout(n)
-        return FollowerGains.from_columns(K, n, L.eta0, L.eta0_rate,
-                                          lambda f: L.cable(f + 1), lambda f: L.cable_rate(f + 1))
-
-    @staticmethod
-    def from_columns(K, n, eta0, eta0dot, xi, xidot):
-        """FollowerGains from the follower rows of K (3 per follower): columns ``eta0`` and
-        ``eta0dot`` (slices) for PAC, ``xi(f)`` and ``xidot(f)`` (slices of follower f's
-        own cable) for CAC, in whatever coordinates K acts on."""
-        g = FollowerGains()
-        for f in range(n - 1):
-            rows = slice(3 * f, 3 * f + 3)
-            g.K_eta0.append(K[rows, eta0].tolist())
-            g.K_eta0dot.append(K[rows, eta0dot].tolist())
-            g.K_xi.append(K[rows, xi(f)].tolist())
-            g.K_xidot.append(K[rows, xidot(f)].tolist())
-        return g
+def gains_from_matrix(K, n):
+    """FollowerGains (N/rad, N s/rad) read off follower rows on z (follower_matrix's inverse)."""
+    L = MinimalLayout(n)
+    return FollowerGains.from_columns(K, n, L.eta0, L.eta0_rate,
+                                      lambda f: L.cable(f + 1), lambda f: L.cable_rate(f + 1))
 
 
 def follower_pattern(n):
     """Boolean mask of the entries PAC/CAC may use in the follower rows."""
     ones = FollowerGains(K_eta0=[np.ones((3, 3))] * (n - 1), K_eta0dot=[np.ones((3, 3))] * (n - 1),
                          K_xi=[np.ones((3, 2))] * (n - 1), K_xidot=[np.ones((3, 2))] * (n - 1))
-    return ones.matrix(n) != 0
+    return follower_matrix(ones, n) != 0
 
 
 def leader_gain(params, leader):
@@ -206,7 +151,7 @@ def leader_gain(params, leader):
 
 def full_gain(params, leader, gains):
     """K (3n x MinimalLayout(n).size; N/m, N/rad and per s) with du = -K z: leader, followers."""
-    return np.vstack([leader_gain(params, leader), gains.matrix(params.n)])
+    return np.vstack([leader_gain(params, leader), follower_matrix(gains, params.n)])
 
 
 def baseline_follower_gains(params, settings=None):
@@ -446,11 +391,11 @@ def design_follower_gains(params, leader=None, settings=None, margin=0.05):
         starts.append(("projected full LQR", np.linalg.solve(R_F, Bc_F.T @ P) @ Vc.T))
     except (np.linalg.LinAlgError, ValueError):
         pass
-    starts.append(("hand-tuned baseline", baseline_follower_gains(params, settings).matrix(n)))
+    starts.append(("hand-tuned baseline", follower_matrix(baseline_follower_gains(params, settings), n)))
     K, J, J0, how, iterations, abscissa, beta = structured_lqr(
         Ac_L, Bc_F, Vc, Qc_L, R_F, follower_pattern(n), starts, settings.decay_rate, margin,
         settings.max_iterations, "the design model")
-    return DesignResult(gains=FollowerGains.from_matrix(K, n), cost=J, initial_cost=J0,
+    return DesignResult(gains=gains_from_matrix(K, n), cost=J, initial_cost=J0,
                         initialisation=how, iterations=iterations, spectral_abscissa=abscissa,
                         decay_rate=beta)
 

@@ -38,7 +38,8 @@ from .coordinates import MinimalLayout
 from .full_loop import full_loop_names, linearize_vehicles
 from ..control.follower import ErrorLayout, FollowerErrors, error_gain
 from ..control.leader import make_leader_pilot
-from .gains import FollowerGains, _cost_and_grad, _lbfgs, structured_lqr
+from ..control.gains import FollowerGains
+from .gains import _cost_and_grad, _lbfgs, structured_lqr
 from ..model.hover import hover_equilibrium
 from ..model.plant import PayloadQuadsPlant
 from ..control.thrust_map import ThrustToAttitude
