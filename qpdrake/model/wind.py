@@ -44,6 +44,8 @@ class WindSettings:
                                  f"{getattr(self, name)!r}")
         if np.any(np.asarray(self.gust_std, float) < 0):
             raise ValueError(f"{where}.gust_std: must be >= 0 m/s, got {self.gust_std!r}")
+        if not isinstance(self.seed, int) or self.seed < 0:
+            raise ValueError(f"{where}.seed: must be a non-negative integer, got {self.seed!r}")
         if not (np.isfinite(self.gust_bandwidth_hz) and self.gust_bandwidth_hz > 0):
             raise ValueError(f"{where}.gust_bandwidth_hz: must be positive, got "
                              f"{self.gust_bandwidth_hz!r}")

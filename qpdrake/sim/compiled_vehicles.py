@@ -34,6 +34,7 @@ Ports (the Vehicles contract, plus what the flight logs):
 import numpy as np
 from pydrake.systems.framework import BasicVector, LeafSystem
 
+from ..common.seeded import compiled_uniform
 from ..model import kernel, pid_kernel, stepper
 from ..model.hover import hover_equilibrium
 from ..model.switches import JERK_FIELDS as JERKS
@@ -87,6 +88,9 @@ class CompiledVehicles(LeafSystem):
         self.commands_lost = 0
         self._env = floor.env(floor_z) if floor is not None else np.zeros(kernel.ENV_SIZE)
         self._step = stepper.compiled_step()     # compile or load now, never mid-flight
+        # np.random.default_rng([...]).random() bit for bit, 40x cheaper (common/seeded.py).
+        self._uniform = compiled_uniform()
+        self._wind_field = (None, None)          # (the wind parameter, its WindField)
         # The world, one numeric parameter each (module docstring); SetWorld sets them all.
         self._param = {name: self.DeclareNumericParameter(BasicVector(value)) for name, value
                        in self._world_vectors(params, faults, wind or WindSettings()).items()}
@@ -152,6 +156,19 @@ class CompiledVehicles(LeafSystem):
 
     def _world(self, context, name):
         return context.get_numeric_parameter(self._param[name]).get_value()
+
+    def _wind_at(self, context):
+        """The wind (m/s, world) at the context's time, from its wind parameter; the
+        WindField is made again only when the parameter changed (a flight in another
+        world)."""
+        wind = self._world(context, "wind")
+        if wind[0]:
+            return 0.0
+        vector, field = self._wind_field
+        if vector is None or not np.array_equal(vector, wind):
+            vector, field = wind.copy(), WindField.from_vector(wind.copy())
+            self._wind_field = vector, field
+        return field.velocity(context.get_time())
 
     # --- set-up -------------------------------------------------------------------------
 
@@ -243,17 +260,16 @@ class CompiledVehicles(LeafSystem):
             new, queue = queue[:4 * self.n].copy(), queue[4 * self.n:]
         loss, jitter, seed = self._world(context, "link")
         seed = int(seed)
-        if loss > 0 and np.random.default_rng([seed, frame]).random() < loss:
+        # The draws of default_rng([seed, frame]) and default_rng([seed, 2, frame]).
+        if loss > 0 and self._uniform(2, seed, frame, 0) < loss:
             new = np.array(old, float)
             self.commands_lost += 1
         arrive = self.compute_delay_s
         if jitter > 0:
-            arrive += jitter * np.random.default_rng([seed, 2, frame]).random()
+            arrive += jitter * self._uniform(3, seed, 2, frame)
         tension = np.empty(self.n)
-        wind = self._world(context, "wind")
         # Written every frame (zeros in still air): the buffer outlives one flight.
-        self._env[kernel._WIND:kernel._WIND + 3] = 0.0 if wind[0] else \
-            WindField.from_vector(wind).velocity(context.get_time())
+        self._env[kernel._WIND:kernel._WIND + 3] = self._wind_at(context)
         self._step(x, integ, old, new, arrive, self.period, self.step_s,
                    self._motors, taut, self._env, self._world(context, "bodies"),
                    self._world(context, "pids"), self.n, self._k_stab,
