@@ -46,7 +46,7 @@ def test_same_ports_as_the_simulated_vehicles(scenario):
 def test_estimate_from_the_wire_matches_the_simulated_path(scenario):
     flight = build_diagram(prepare(scenario))
     hv, params = flight.vehicles, flight.params
-    link = hv.link
+    link = hv.ground_link
     link.open()
     mocap = MavEndpoint(link.mocap, {}, system_id=250, key=load_key(scenario.hardware.key_file))
     try:
@@ -87,7 +87,7 @@ def test_a_senders_catch_up_burst_is_lost_only_at_a_small_socket(scenario, buffe
     of its own drops (``dropped_at_socket``) equals those losses exactly, so they are told
     apart; with the buffer the ground asks for by default (8 MB) nothing is dropped."""
     flight = build_diagram(prepare(scenario))
-    link = flight.vehicles.link
+    link = flight.vehicles.ground_link
     link.open() if buffer_bytes is None else link.open(receive_buffer_bytes=buffer_bytes)
     mocap = MavEndpoint(link.mocap, {}, system_id=250, key=load_key(scenario.hardware.key_file))
 
@@ -185,7 +185,7 @@ def test_armed_link_disarms_closes_and_restores_on_an_exception(scenario, monkey
     import signal
     from qpdrake.link import ground
     flight = build_diagram(prepare(scenario))
-    link = flight.vehicles.link
+    link = flight.vehicles.ground_link
     monkeypatch.setattr(ground, "wait_for_link", lambda *args: None)
     monkeypatch.setattr(ground, "arm", lambda *args: None)
     sent = []

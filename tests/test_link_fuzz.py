@@ -42,10 +42,10 @@ def link(tmp_path_factory):
     scenario = load_scenario(DEFAULT_SCENARIO_FILE, "two_quad_rod_airborne", text)
     params = scenario.system.build()
     hv = HardwareVehicles(params, scenario.hardware, scenario.link_rates())
-    hv.link.open()
+    hv.ground_link.open()
     sim = Hwsim(scenario)
     yield hv, sim, bytes.fromhex(key.read_text())
-    hv.link.close()
+    hv.ground_link.close()
     sim.close()
 
 
@@ -63,8 +63,8 @@ _signed.count = 0
 
 def _ground_view(hv):
     """What the ground believes: every body's newest pose and every drone's state."""
-    return ([(b.t, None if b.p is None else tuple(b.p)) for b in hv.link.bodies],
-            tuple(hv.link.reported_armed), tuple(hv.supervisor.modes))
+    return ([(b.t, None if b.p is None else tuple(b.p)) for b in hv.ground_link.bodies],
+            tuple(hv.ground_link.reported_armed), tuple(hv.supervisor.modes))
 
 
 # --- raw bytes ---------------------------------------------------------------------
@@ -74,15 +74,15 @@ def _ground_view(hv):
 @given(data=st.binary(max_size=320), source=st.sampled_from(["mocap", "drone", "foreign"]))
 def test_random_datagrams_never_raise_and_are_never_believed(link, data, source):
     hv, sim, _ = link
-    addr = {"mocap": hv.link.mocap, "drone": hv.link.links[0][0],
+    addr = {"mocap": hv.ground_link.mocap, "drone": hv.ground_link.links[0][0],
             "foreign": ("127.0.0.1", 9)}[source]
     before = _ground_view(hv)
-    got = hv.link.endpoint.accept(data, addr, 0.0)
-    hv.link.handle(got)
+    got = hv.ground_link.endpoint.accept(data, addr, 0.0)
+    hv.ground_link.handle(got)
     assert got == [] and _ground_view(hv) == before
     fw = sim.firmware[0]
     state = (fw.armed, fw.setpoint)
-    assert sim.deliver(0, data, hv.link.ground, 0.0) is False
+    assert sim.deliver(0, data, hv.ground_link.ground, 0.0) is False
     assert (fw.armed, fw.setpoint) == state
 
 
@@ -113,12 +113,12 @@ def test_edited_signed_frames_are_rejected(link, which, edits):
     if bytes(data) == frame:
         return
     before = _ground_view(hv)
-    source = hv.link.mocap if which == 0 else hv.link.links[0][0]
-    hv.link.handle(hv.link.endpoint.accept(bytes(data), source, 0.0))
+    source = hv.ground_link.mocap if which == 0 else hv.ground_link.links[0][0]
+    hv.ground_link.handle(hv.ground_link.endpoint.accept(bytes(data), source, 0.0))
     assert _ground_view(hv) == before
     fw = sim.firmware[0]
     state = (fw.armed, fw.setpoint)
-    assert sim.deliver(0, bytes(data), hv.link.ground, 0.0) is False
+    assert sim.deliver(0, bytes(data), hv.ground_link.ground, 0.0) is False
     assert (fw.armed, fw.setpoint) == state
 
 
@@ -132,8 +132,8 @@ def test_any_signed_pose_is_checked_before_use(link, time_usec, q, xyz, componen
     hv, _, key = link
     msg = mavlink.MAVLink_att_pos_mocap_message(time_usec, q, *xyz)
     data = _signed(key, hv.settings.mocap_system_id, component, msg, 250)
-    hv.link.handle(hv.link.endpoint.accept(data, hv.link.mocap, 0.0))
-    for b in hv.link.bodies:
+    hv.ground_link.handle(hv.ground_link.endpoint.accept(data, hv.ground_link.mocap, 0.0))
+    for b in hv.ground_link.bodies:
         if b.p is not None:
             assert np.all(np.isfinite(b.p)) and np.abs(b.p).max() <= 1000.0
             assert np.allclose(b.R.T @ b.R, np.eye(3), atol=1e-6)
@@ -154,7 +154,7 @@ def test_any_signed_command_leaves_the_firmware_sane(link, kind, target, mask, q
                                                           thrust)
     else:
         msg = mavlink.MAVLink_command_long_message(target, 1, command, 0, *params)
-    sim.deliver(0, _signed(key, 255, 190, msg, 0), hv.link.ground, 0.0)
+    sim.deliver(0, _signed(key, 255, 190, msg, 0), hv.ground_link.ground, 0.0)
     fw = sim.firmware[0]
     out = fw.output(0.0, 0.0)
     assert np.all(np.isfinite(out))
@@ -172,11 +172,11 @@ def test_heartbeats_with_any_flags_only_change_the_reported_arming(link):
     rng = np.random.default_rng(0)
     for _ in range(500):
         msg = mavlink.MAVLink_heartbeat_message(*rng.integers(0, 256, 5).tolist(), 3)
-        before = hv.link.reported_armed[0]
-        hv.link.handle(hv.link.endpoint.accept(_signed(key, 1, 1, msg, 1), hv.link.links[0][0],
+        before = hv.ground_link.reported_armed[0]
+        hv.ground_link.handle(hv.ground_link.endpoint.accept(_signed(key, 1, 1, msg, 1), hv.ground_link.links[0][0],
                                                0.0))
         if msg.type == mavlink.MAV_TYPE_GCS:          # a GCS heartbeat says nothing of arming
-            assert hv.link.reported_armed[0] == before
+            assert hv.ground_link.reported_armed[0] == before
         else:
-            assert hv.link.reported_armed[0] == bool(msg.base_mode
+            assert hv.ground_link.reported_armed[0] == bool(msg.base_mode
                                                      & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)

@@ -10,6 +10,7 @@ from qpdrake.flight import build_diagram, fly
 from qpdrake.model.plant import PayloadQuadsPlant
 from qpdrake.resolve import prepare
 from qpdrake.scenario import DEFAULT_SCENARIO_FILE, load_scenario
+from qpdrake.sim.metrics import flight_metrics
 from qpdrake.sweep import run as sweep_run
 from qpdrake.sweep.spec import load_sweep
 
@@ -61,6 +62,28 @@ def test_a_built_flight_flies_other_worlds_bit_for_bit_as_fresh_builds(engine):
         assert flight.diagram is built.diagram
         assert flight.params is setups[k].world        # judged on the world it flew
         assert _equal(_logs(logs), fresh[k]), f"world {k} on the reused {engine} Diagram"
+
+
+def test_from_the_floor_too_with_the_phases_and_metrics_of_each_flight():
+    """Take-off, slack cables and floor contact on a reused Diagram: the logs, the phase
+    events and every metric are those of the flight built for its world."""
+    text = "{simulation: {duration: 9.0}, truth: {%s}}"
+    worlds = ["payload_mass_scale: 1.1, cable_length_scale: 0.97, command_loss: 0.05",
+              "quad_mass_scale: 0.93, pid_gain_scale: 1.15, seed: 4"]
+    setups = [prepare(load_scenario(None, "two_quad_rod", text % w)) for w in worlds]
+    assert setups[0].structure == setups[1].structure
+    built = build_diagram(setups[0])
+    for k in (1, 0, 1):
+        fresh_flight, fresh_logs, fresh_info = fly(setups[k], progress=False)
+        flight, logs, info = fly(setups[k], progress=False, flight=built)
+        assert _equal(_logs(logs), _logs(fresh_logs)), k
+        assert info["phase_events"] == fresh_info["phase_events"] and info["phase_events"]
+        m, fresh_m = (flight_metrics(f.layout, f.params, g, i, f.floor_z, f.envelope)
+                      for f, g, i in ((flight, logs, info),
+                                      (fresh_flight, fresh_logs, fresh_info)))
+        for timing in ("wall_s", "realtime_factor"):       # the machine's, not the flight's
+            m.pop(timing), fresh_m.pop(timing)
+        assert m == fresh_m
 
 
 def test_plant_set_world_flies_what_a_plant_built_on_it_flies():

@@ -213,6 +213,8 @@ class FlightPhases(LeafSystem):
         self._flight = self.DeclareVectorInputPort("flight_commands", 4 * n)
         self._request = self.DeclareVectorInputPort("request", 1)
         self.DeclarePeriodicDiscreteUpdateEvent(self.period, 0.0, self._update)
+        # A flight starts: its events start afresh (one built Diagram flies many flights).
+        self.DeclareInitializationDiscreteUpdateEvent(self._restart)
         self.DeclareVectorOutputPort("commands", 4 * n, self._calc_commands)
         self.DeclareVectorOutputPort("phase", 1, self._calc_phase,
                                      prerequisites_of_calc={self.xd_ticket()})
@@ -316,6 +318,11 @@ class FlightPhases(LeafSystem):
         output.SetFromVector([0.0 if np.isnan(engaged) else context.get_time() - engaged])
 
     # --- the phase machine -------------------------------------------------------------
+
+    def _restart(self, context, discrete_state):
+        self.events = []
+        discrete_state.get_mutable_vector().SetFromVector(
+            context.get_discrete_state_vector().get_value())
 
     def _enter(self, v, t, phase, why):
         v[0], v[1] = phase, t

@@ -174,7 +174,7 @@ def armed_link(flight, commands_now, confirm=None, keyboard=None):
     -> bool: the answer at each arming step (default: hardware.arming's prompt, or yes);
     keyboard: the Keyboard the e-stop keys are read from (default: this terminal)."""
     hv = flight.vehicles
-    link, sup = hv.link, hv.supervisor
+    link, sup = hv.ground_link, hv.supervisor
     session = LinkSession(flight, keyboard or Keyboard())
     handlers = {}
     link.open()
@@ -246,7 +246,7 @@ def _hardware_info(hv, preflight_s, realtime_scheduling):
             latency_p50_s=float(np.percentile(lat, 50)) if lat.size else None,
             latency_p99_s=float(np.percentile(lat, 99)) if lat.size else None,
             latency_max_s=float(lat.max()) if lat.size else None,
-            **hv.link.report()))
+            **hv.ground_link.report()))
 
 
 def fly_hardware(flight, scenario, progress=True, confirm=None, keyboard=None, monitor_hook=None):
@@ -260,7 +260,7 @@ def fly_hardware(flight, scenario, progress=True, confirm=None, keyboard=None, m
     commands_context = flight.commands.GetMyContextFromRoot(context)
 
     def commands_now():
-        hv.link.pump()
+        hv.ground_link.pump()
         hv.InitializeFromLink(hv_context)
         return flight.commands.get_output_port(0).Eval(commands_context).reshape(hv.n, 4)
 
@@ -277,7 +277,7 @@ def fly_hardware(flight, scenario, progress=True, confirm=None, keyboard=None, m
         simulator.set_monitor(watched(_cutting_motors(crash, sup), monitor_hook, session.stops,
                                       _landed(flight)))
         session.take_off()
-        hv.link.mark_flight_start()
+        hv.ground_link.mark_flight_start()
         hv.InitializeFromLink(hv_context)
         preflight_s = time.perf_counter() - wall
         wall = time.perf_counter()

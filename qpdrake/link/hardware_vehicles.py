@@ -17,7 +17,7 @@ sends each drone the controllers' answer through the safety layer, as the
 simulated command link samples them. The system keeps its own deadline account:
 Drake's realtime pacing only sleeps when it is early and promises nothing when late.
 
-The socket and what arrives on it belong to the link client it owns, ``.link``
+The socket and what arrives on it belong to the link client it owns, ``.ground_link``
 (link/link_client.py ``GroundLink``): ``link.open()`` before simulating and
 ``link.close()`` after. This system is the per-frame step between that link and
 the Diagram's ports.
@@ -66,7 +66,7 @@ class HardwareVehicles(LeafSystem):
         self.supervisor = SafetySupervisor(
             hw, hover.thrusts, max_thrusts, [q.max_tilt_deg for q in params.quads], clock,
             weight=a["m"] * a["g"])
-        self.link = GroundLink(hw, n, rates.mocap_rate_hz, max_thrusts, self.supervisor, clock)
+        self.ground_link = GroundLink(hw, n, rates.mocap_rate_hz, max_thrusts, self.supervisor, clock)
         self._start_accounts()
         size = self.layout.size
         self._health_size = len(self.health_names())
@@ -103,7 +103,7 @@ class HardwareVehicles(LeafSystem):
 
     def health_names(self):
         """Names of the ``link_health`` entries, in order."""
-        names = [f"{b}.{f}" for b in self.link.body_names for f in _BODY_FIELDS]
+        names = [f"{b}.{f}" for b in self.ground_link.body_names for f in _BODY_FIELDS]
         names += [f"drone {i}.{f}" for i in range(self.n) for f in _DRONE_FIELDS]
         return names + list(_GLOBAL_FIELDS)
 
@@ -117,7 +117,7 @@ class HardwareVehicles(LeafSystem):
     def _estimate_vector(self, stretch=None):
         """The estimate as a state vector, stretch (n) filled (None until every body has a
         frame)."""
-        B = self.link.bodies
+        B = self.ground_link.bodies
         if any(b.t is None for b in B):
             return None
         return estimate_vector(self._p, np.array([b.t_prev for b in B]),
@@ -130,11 +130,11 @@ class HardwareVehicles(LeafSystem):
         stretch = np.empty(self.n)
         x = self._estimate_vector(stretch)
         if x is None:
-            raise LinkError("no pose yet from: " + ", ".join(self.link.missing()))
+            raise LinkError("no pose yet from: " + ", ".join(self.ground_link.missing()))
         context.SetDiscreteState(np.concatenate([x, stretch, self._health(self.clock())]))
 
     def _health(self, now):
-        link, sup = self.link, self.supervisor
+        link, sup = self.ground_link, self.supervisor
         vals = []
         for b in link.bodies:
             vals += [b.age(now), b.frames, b.lost, b.stale]
@@ -164,7 +164,7 @@ class HardwareVehicles(LeafSystem):
     def _tick(self, context, discrete_state):
         """Read the link, rebuild the estimate from new frames, run the watchdogs, and
         refresh the health figures."""
-        link, sup = self.link, self.supervisor
+        link, sup = self.ground_link, self.supervisor
         now = self.clock()
         self._deadline(context.get_time(), now)
         sup.flight_time = context.get_time()
@@ -191,7 +191,7 @@ class HardwareVehicles(LeafSystem):
 
     def _send(self, context):
         """Sample ``commands`` and send them (through the safety layer), with the heartbeat."""
-        link = self.link
+        link = self.ground_link
         if not link.is_open:
             return
         now = self.clock()
@@ -220,6 +220,6 @@ class HardwareVehicles(LeafSystem):
         st = self.layout.unpack(
             context.get_discrete_state_vector().CopyToVector()[:self.layout.size])
         a = self._p
-        force = self.link.sent_thrust[:, None] * st.R[:, :, 2] - (a["m"] * a["g"])[:, None] * \
+        force = self.ground_link.sent_thrust[:, None] * st.R[:, :, 2] - (a["m"] * a["g"])[:, None] * \
             np.array([0.0, 0.0, 1.0])
         output.SetFromVector(-np.sum(force * st.q, axis=1))

@@ -11,7 +11,7 @@ It owns the socket and everything that comes in or goes out on it:
   through the safety layer (a setpoint, or a disarm);
 - ``missing``, ``mark_flight_start``: what has not been heard yet; count the flight only.
 
-``HardwareVehicles`` (the Drake system, link/hardware_vehicles.py) owns one as ``.link``
+``HardwareVehicles`` (the Drake system, link/hardware_vehicles.py) owns one as ``.ground_link``
 and calls it from its per-frame step; the ground run (link/ground.py) uses it directly to
 wait for the drones, arm them, and disarm them on the way out. Its state lives here, not
 in a Drake Context: a hardware link has one present.
