@@ -51,12 +51,15 @@ from qpdrake.flight import fly  # noqa: E402
 from qpdrake.scenario import DEFAULT_SCENARIO_FILE, load_scenario  # noqa: E402
 from qpdrake.resolve import resolve  # noqa: E402
 
-# (label, scenario, extra YAML, target realtime factor); the 16-quad plate has a 0.3 m
-# circumradius and flies in a vacuum, as in bench_design.py, on the single-model design
-# (designed here, not timed: with air drag the design model's structured LQR stalls at
-# -0.044 1/s for this plate, and the robust design of 16 quads takes many minutes). Its
-# 50 g on 16 cables leaves ~0.03 N per cable, so the hexagon's 2 m legs in 6 s slacken a
-# cable (the taut-cable model's limit, not the engine's): it flies 1 m legs in 15 s instead.
+# (label, scenario, extra YAML, target realtime factor); the 16-quad plate has 0.2 m sides
+# (a 0.51 m circumradius) and flies in a vacuum. At the 0.117 m sides of bench_design.py the
+# neighbours' rotor discs reach 0.063 m into each other and the crash rules end the flight;
+# from 0.19 m they clear. On such a plate the design model's structured LQR stalls at
+# -0.0245 1/s (every side from 0.19 to 0.3 m), so the row flies the hand-tuned baseline
+# gains (gain_design.method: baseline): what is measured is the engine's cost per quad, not
+# the design. Its 50 g on 16 cables leaves ~0.03 N per cable, so the hexagon's 2 m legs in
+# 6 s slacken a cable (the taut-cable model's limit, not the engine's): it flies 1 m legs in
+# 15 s instead.
 GENTLE = ("pilot: {waypoints: [{time: 0, position: [0, 0, 1]}, {time: 2, position: [0, 0, 1]}, "
           "{time: 17, position: [1, 0, 1]}, {time: 32, position: [1, 1, 1]}]}")
 # The triangle twice: hover to hover with taut cables (the #9 target, like for like), and
@@ -67,8 +70,8 @@ CASES = [(HOVER, "three_quad_triangle_airborne", "", 100.0),
          (GROUND, "three_quad_triangle", "", 67.0),
          ("hexagon", "six_quad_hexagon", "", 50.0),
          ("16 quads", "six_quad_hexagon",
-          "system: {polygon_sides: 16, polygon_side: 0.117, air_drag: false}, "
-          "gain_design: {models: single}, " + GENTLE, 10.0)]
+          "system: {polygon_sides: 16, polygon_side: 0.2, air_drag: false}, "
+          "gain_design: {method: baseline}, " + GENTLE, 10.0)]
 HYBRID_TARGET = 1.5
 WARMUP_S = 1.0
 
