@@ -30,7 +30,8 @@ def test_uniform_is_numpys_default_rng_draw_bit_for_bit():
 
 
 def test_a_negative_seed_is_refused_by_name():
-    with pytest.raises(ParameterError, match=r"truth\.seed: must be a non-negative integer"):
-        TruthSettings(seed=-1).validate(2)
+    for seed in (-1, 2**53):
+        with pytest.raises(ParameterError, match=r"truth\.seed: must be a non-negative integer"):
+            TruthSettings(seed=seed).validate(2)
     with pytest.raises(ParameterError, match=r"truth\.wind\.seed: must be a non-negative"):
         TruthSettings(wind=TruthSettings().wind.__class__(seed=-3)).validate(2)

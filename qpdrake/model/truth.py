@@ -111,9 +111,10 @@ class TruthSettings:
         if not np.isfinite(self.command_jitter_s) or self.command_jitter_s < 0:
             raise ParameterError(f"{where}.command_jitter_s: must be >= 0 s, got "
                                  f"{self.command_jitter_s!r}")
-        if not isinstance(self.seed, int) or self.seed < 0:
-            raise ParameterError(f"{where}.seed: must be a non-negative integer, got "
-                                 f"{self.seed!r}")
+        # The vehicles keep it in a float parameter: exact below 2^53.
+        if not isinstance(self.seed, int) or not 0 <= self.seed < 2**53:
+            raise ParameterError(f"{where}.seed: must be a non-negative integer below 2^53, "
+                                 f"got {self.seed!r}")
         if not 0 <= self.command_loss < 1:
             raise ParameterError(f"{where}.command_loss: must be in [0, 1), got "
                                  f"{self.command_loss!r}")
