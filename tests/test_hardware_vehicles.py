@@ -148,6 +148,8 @@ def test_scenario_errors_name_the_field(tmp_path):
                         ("{hardware: {drones: [{address: '127.0.0.1:1', system_id: 1}]}}",
                          "hardware.drones: 1 entries for 2 quads"),
                         ("{hardware: {pose_timeout_s: 0}}", "hardware.pose_timeout_s"),
+                        ("{hardware: {formation_frequency_hz: 9}}",
+                         r"hardware.formation_frequency_hz: must be in \[0, 5\] Hz, got 9"),
                         ("{hardware: {arming: maybe}}", "hardware.arming"),
                         ("{hwsim: {loss: 1.5}}", "hwsim.loss"),
                         ("{vehicles: real}", "vehicles: expected 'sim' or 'hardware'")]:

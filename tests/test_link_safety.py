@@ -93,8 +93,8 @@ WEIGHT = np.array([0.48, 0.49])      # each drone's own weight, N (below its hov
 
 
 def test_descent_ends_with_each_drone_on_the_floor():
-    """Stage 1 on the payload's sink rate and the hover share; once the payload rests, stage
-    2 on each drone's own sink rate and weight; each disarmed at its own touchdown."""
+    """Stage 1 on each drone's own sink rate and the hover share; once the payload rests,
+    stage 2 on each drone's own sink rate and weight; each disarmed at its own touchdown."""
     clock = Clock()
     sup = SafetySupervisor(HardwareSettings(), HOVER, MAX, [20.0, 20.0], clock, weight=WEIGHT)
     assert sup.request_arm() and sup.confirm_arm()
@@ -102,8 +102,17 @@ def test_descent_ends_with_each_drone_on_the_floor():
     sup.drone_reports(1, True)
     sup.start_descent("test")
     cmd = [0.1, 0.1, 0.4, 0.7]
-    # stage 1: the payload on target (-0.3 m/s) gives hover share whatever the drone does
+    # stage 1: the payload on target (-0.3 m/s) gives hover share whatever the drone's own
+    # rate; its height above the payload is held where the first fresh poses found it:
+    # higher than that, less thrust; climbing away from it, less again
     assert sup.shape(0, cmd, -0.3, True, own_rate=0.0)[3] == pytest.approx(HOVER[0] / MAX[0])
+    assert sup.shape(0, cmd, -0.3, True, 0.0, 0.5, 0.0)[3] == pytest.approx(HOVER[0] / MAX[0])
+    higher = sup.shape(0, cmd, -0.3, True, 0.0, 0.52, 0.0)[3]
+    climbing = sup.shape(0, cmd, -0.3, True, 0.0, 0.52, 0.1)[3]
+    assert climbing < higher < HOVER[0] / MAX[0]
+    w = 2 * math.pi * HardwareSettings().formation_frequency_hz
+    assert higher == pytest.approx(HOVER[0] * (1 - w * w * 0.02 / 9.81) / MAX[0])
+    assert sup.shape(1, cmd, -0.3, True, 0.0, 0.5, 0.0)[3] == pytest.approx(HOVER[1] / MAX[1])
     sup.check_descent(0.2, True, [0.7, 0.7])
     assert not sup.payload_down and sup.modes == [Mode.DESCENDING] * 2
     sup.check_descent(0.04, True, [0.55, 0.56])          # the payload rests
@@ -188,3 +197,59 @@ def test_non_finite_commands_are_never_sent(bad):
         assert out is not None and all(math.isfinite(v) for v in out)
     assert sup.modes == [Mode.DESCENDING] * 2
     assert "non-finite command" in sup.events[-1].reason
+
+
+def _descend(formation, weak=0.95, seconds=3.0):
+    """The rod's largest tilt (deg) in a controlled descent from 1.2 m, flown by the
+    supervisor's stage 1 on the plant and onboard PIDs, drone 0's motors giving ``weak``
+    of the thrust commanded; each drone's height above the payload held or not."""
+    from pydrake.systems.analysis import Simulator
+    from pydrake.systems.framework import DiagramBuilder
+    from qpdrake import paper_rod_system
+    from qpdrake.model import dynamics
+    from qpdrake.model.airframe import add_plant_and_pids
+    from qpdrake.model.hover import hover_equilibrium
+    params = paper_rod_system()
+    builder = DiagramBuilder()
+    plant, pid = add_plant_and_pids(builder, params)
+    builder.ExportInput(pid.GetInputPort("commands"), "commands")
+    diagram = builder.Build()
+    context = diagram.CreateDefaultContext()
+    plant_context = plant.GetMyMutableContextFromRoot(context)
+    plant.SetState(plant_context, plant.HoverState(x0=[0.0, 0.0, 1.2]))
+    hover = hover_equilibrium(params).thrusts
+    most = np.array([q.max_thrust for q in params.quads])
+    clock = Clock()
+    sup = SafetySupervisor(HardwareSettings(), hover, most, [30.0, 30.0], clock)
+    assert sup.request_arm() and sup.confirm_arm()
+    for i in range(2):
+        sup.drone_reports(i, True)
+    sup.start_descent("test")
+    simulator = Simulator(diagram, context)
+    a, worst = params.arrays(), 0.0
+    for k in range(int(seconds / 0.01)):
+        st = plant.GetState(plant_context)
+        quads = dynamics.quad_velocities(a, st)[:, 2]
+        cmd = []
+        for i in range(2):
+            heights = dynamics.quad_positions(a, st)[:, 2]
+            held = (heights[i] - st.x0[2], quads[i] - st.v0[2]) if formation else \
+                (math.nan, math.nan)
+            roll, pitch, yaw, share = sup.shape(i, [0, 0, 0, hover[i]], st.v0[2], True,
+                                                math.nan, *held)
+            cmd += [roll, pitch, yaw, share * most[i] * (weak if i == 0 else 1.0)]
+        diagram.get_input_port(0).FixValue(context, cmd)
+        clock.t += 0.01
+        simulator.AdvanceTo((k + 1) * 0.01)
+        worst = max(worst, math.degrees(math.asin(min(1.0, abs(st.R0[2, 0])))))
+    return worst
+
+
+def test_the_descent_holds_the_payload_level_against_a_weak_motor():
+    """Each drone holding its height above the payload, a motor 5 % weak tips the rod a few
+    degrees; one factor from the payload's rate for both let it turn on end (the lossy-link
+    flight that put the rod into a rotor). The spring's static deflection, g 0.05 / w^2 at
+    0.6 Hz, is 3.5 cm: 6.6 deg on the rod's 0.3 m half-length."""
+    level, tipped = _descend(formation=True), _descend(formation=False)
+    assert level < 8.0, level
+    assert tipped > 60.0, tipped

@@ -246,9 +246,12 @@ class GroundLink:
         safety layer: a setpoint, or a disarm. ``sink_rate``: the payload's vertical speed,
         m/s; ``poses_fresh``: every body's pose within ``hardware.pose_timeout_s``."""
         sup = self.supervisor
+        payload = self.bodies[0]
         for i, (addr, sid) in enumerate(self.links):
-            shaped = sup.shape(i, commands[i], sink_rate, poses_fresh,
-                               self.bodies[1 + i].vertical_speed())
+            drone = self.bodies[1 + i]
+            shaped = sup.shape(i, commands[i], sink_rate, poses_fresh, drone.vertical_speed(),
+                               drone.height() - payload.height(),
+                               drone.vertical_speed() - payload.vertical_speed())
             if shaped is None:
                 self.sent_thrust[i] = 0.0
                 if self.reported_armed[i] or sup.modes[i] == Mode.STOPPED:

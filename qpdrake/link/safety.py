@@ -10,8 +10,12 @@ Pluto holds throttle 1300 after 0.5 s without commands) are a last resort.
   controlled descent of *every* drone (they share one payload), then disarms.
 - Controlled descent, in two stages, to the floor:
   1. the payload comes down: level attitude, yaw held; thrust from each drone's hover
-     share, corrected on the payload's sink rate while poses are fresh, a fixed
-     fraction below hover when they are not;
+     share, corrected while poses are fresh on the payload's sink rate and on the drone's
+     height above the payload against what it was when the descent began (its formation,
+     ``formation_frequency_hz``), a fixed fraction below hover when they are not. The
+     formation term is why the payload stays as it was: with one factor for every drone
+     their difference in height was left to drift, any imbalance of thrust (a weak motor,
+     a lost command) grew into it, and on a lossy link the rod turned on end into a rotor;
   2. once the payload rests (below ``touchdown_height_m``), each drone comes down on its
      own weight, corrected on its own sink rate, its cable slackening, and is disarmed
      when it is down (below ``drone_touchdown_height_m``).
@@ -90,6 +94,7 @@ class SafetySupervisor:
         self.estop = False
         self._arm_requested = None
         self._descent_since = None
+        self._formation = [math.nan] * self.n   # each drone's height above the payload, m
         self._last_yaw = np.zeros(self.n)
         self._reasons = set()
         self.flight_time = math.nan
@@ -161,6 +166,7 @@ class SafetySupervisor:
                 changed = True
         if changed:
             self._descent_since = self.clock()
+            self._formation = [math.nan] * self.n     # taken at the first fresh poses
             self.payload_down = False
             self.record(-1, "controlled descent", reason)
 
@@ -233,12 +239,15 @@ class SafetySupervisor:
 
     # --- the command to send ----------------------------------------------------------
 
-    def shape(self, i, command, sink_rate, poses_fresh, own_rate=math.nan):
+    def shape(self, i, command, sink_rate, poses_fresh, own_rate=math.nan, above=math.nan,
+              above_rate=math.nan):
         """(roll, pitch, yaw, thrust fraction) to send to drone i, or None (send a disarm).
 
         ``command`` is the controllers' [roll, pitch, yaw (rad), thrust (N)];
         ``sink_rate`` the measured vertical speed of the payload (m/s, up positive);
-        ``own_rate`` drone i's own (stage 2 of a descent)."""
+        ``own_rate`` drone i's own (stage 2 of a descent); ``above`` its height above the
+        payload's centre (m) and ``above_rate`` that height's rate (m/s), what stage 1 holds
+        (nan: unknown, the payload's sink rate alone)."""
         mode = self.modes[i]
         if not self.armed(i):
             return None
@@ -251,7 +260,15 @@ class SafetySupervisor:
             own = self.payload_down and math.isfinite(own_rate)
             rate, base = (own_rate, self.weight[i]) if own else (sink_rate, self.hover[i])
             if poses_fresh and math.isfinite(rate):
-                factor = 1.0 + self.s.descent_gain * (-self.s.descent_speed_mps - rate) / 9.81
+                accel = self.s.descent_gain * (-self.s.descent_speed_mps - rate)
+                if not own and math.isfinite(above) and math.isfinite(above_rate):
+                    if not math.isfinite(self._formation[i]):
+                        self._formation[i] = above
+                    # Stage 1: a spring and damper on the drone's height above the payload,
+                    # critically damped at formation_frequency_hz.
+                    w = 2.0 * math.pi * self.s.formation_frequency_hz
+                    accel += -w * w * (above - self._formation[i]) - 2.0 * w * above_rate
+                factor = 1.0 + accel / 9.81
                 factor = min(max(factor, 0.85), 1.1)
             else:
                 factor = 1.0 - self.s.blind_thrust_drop

@@ -82,6 +82,9 @@ class HardwareSettings:
     # Controlled descent: target sink rate while poses are fresh, m/s, and its gain, 1/s.
     descent_speed_mps: float = 0.3
     descent_gain: float = 3.0
+    # ... and how fast each drone holds its height above the payload while the payload
+    # comes down (link/safety.py: the payload stays level), Hz (0: not held).
+    formation_frequency_hz: float = 0.6
     # Controlled descent without fresh poses: thrust this fraction below hover.
     blind_thrust_drop: float = 0.03
     # The payload is down when this low (poses fresh): its centre-of-mass height above the
@@ -141,6 +144,9 @@ class HardwareSettings:
         if not 0 < self.max_thrust_fraction <= 1:
             raise LinkConfigError("hardware.max_thrust_fraction: must be in (0, 1], got "
                                   f"{self.max_thrust_fraction}")
+        if not 0 <= self.formation_frequency_hz <= 5:
+            raise LinkConfigError("hardware.formation_frequency_hz: must be in [0, 5] Hz, got "
+                                  f"{self.formation_frequency_hz}")
         if not 0 <= self.blind_thrust_drop < 0.5:
             raise LinkConfigError("hardware.blind_thrust_drop: must be in [0, 0.5), got "
                                   f"{self.blind_thrust_drop}")
