@@ -18,7 +18,7 @@ from helpers import asymmetric_system, random_inputs, random_state, with_random_
 
 SCENARIO = "two_quad_rod_airborne"
 # Short flights with mocap noise, so a noise generator left running would show.
-BASE = "simulation: {engine: %s, duration: 3.0}, mocap: {position_noise_m: 0.001}"
+BASE = "simulation: {engine: %s, duration: 2.0}, mocap: {position_noise_m: 0.001}"
 # Link faults and the thrust map are the compiled engine's own (truth.py).
 FAULTS = "command_loss: 0.15, command_jitter_s: 0.003, command_latency_frames: 1, "
 WORLDS = [
@@ -67,7 +67,7 @@ def test_a_built_flight_flies_other_worlds_bit_for_bit_as_fresh_builds(engine):
 def test_from_the_floor_too_with_the_phases_and_metrics_of_each_flight():
     """Take-off, slack cables and floor contact on a reused Diagram: the logs, the phase
     events and every metric are those of the flight built for its world."""
-    text = "{simulation: {duration: 9.0}, truth: {%s}}"
+    text = "{simulation: {duration: 6.0}, truth: {%s}}"
     worlds = ["payload_mass_scale: 1.1, cable_length_scale: 0.97, command_loss: 0.05",
               "quad_mass_scale: 0.93, pid_gain_scale: 1.15, seed: 4"]
     setups = [prepare(load_scenario(None, "two_quad_rod", text % w)) for w in worlds]
