@@ -12,6 +12,7 @@ Gains are designed only when the caller asks, with ``design_gains`` (docs/archit
 """
 
 import dataclasses
+import functools
 import typing
 
 import numpy as np
@@ -45,7 +46,7 @@ class FlightSetup:
         """Number of quads."""
         return self.nominal.n
 
-    @property
+    @functools.cached_property
     def structure(self):
         """The key of what a flight built from this set-up is made of (canonical JSON): the
         scenario but for the truth's parameters (TruthSettings.structure keeps the rest),

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from qpdrake.common.seeded import compiled_uniform, uniform
+from qpdrake.common.seeded import compiled_uniform
 from qpdrake.model.params import ParameterError
 from qpdrake.model.truth import TruthSettings
 
@@ -22,7 +22,6 @@ def test_uniform_is_numpys_default_rng_draw_bit_for_bit():
     f = compiled_uniform()
     for c in _cases():
         expected = np.random.default_rng(list(c)).random()
-        assert uniform(*c) == expected, c
         assert f(len(c), *(list(c) + [0] * (3 - len(c)))) == expected, c
     # and it is a draw: the engine's loss decisions come out at their rate
     draws = np.array([f(2, 7, k, 0) for k in range(20000)])

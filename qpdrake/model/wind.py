@@ -63,45 +63,40 @@ class WindSettings:
 class WindField:
     """velocity(t): the air's velocity (m/s, world, 3) at time t (s)."""
 
-    def __init__(self, settings=None):
-        if settings is None:
-            return              # from_vector fills it
-        self.mean = np.asarray(settings.velocity, float).copy()
+    def __init__(self, settings):
+        mean = np.asarray(settings.velocity, float)
         std = np.asarray(settings.gust_std, float)
         rng = np.random.default_rng([int(settings.seed), 7])
         fc = float(settings.gust_bandwidth_hz)
         # Frequencies up to 4 corners, weighted by the spectrum 1 / (1 + (f/fc)^2).
-        self.freq = 2 * np.pi * rng.uniform(0.02 * fc, 4.0 * fc, size=(3, _TONES))
-        self.phase = rng.uniform(0, 2 * np.pi, size=(3, _TONES))
-        weight = 1.0 / (1.0 + (self.freq / (2 * np.pi * fc)) ** 2)
+        freq = 2 * np.pi * rng.uniform(0.02 * fc, 4.0 * fc, size=(3, _TONES))
+        phase = rng.uniform(0, 2 * np.pi, size=(3, _TONES))
+        weight = 1.0 / (1.0 + (freq / (2 * np.pi * fc)) ** 2)
         # A sinusoid of amplitude a has variance a^2 / 2.
         amp = np.sqrt(weight)
         amp *= (std / np.sqrt(0.5 * np.sum(amp**2, axis=1)))[:, None]
-        self.amp = amp
-        self.still = not (np.any(self.mean) or np.any(std))
+        still = not (np.any(mean) or np.any(std))
+        self._vector = np.concatenate([[1.0 if still else 0.0], mean, freq.ravel(),
+                                       phase.ravel(), amp.ravel()])
 
     def vector(self):
         """The field as one vector (VECTOR_SIZE): what a system keeps as a numeric
         parameter, so a built flight flies another wind by setting its Context."""
-        return np.concatenate([[1.0 if self.still else 0.0], self.mean, self.freq.ravel(),
-                               self.phase.ravel(), self.amp.ravel()])
-
-    @classmethod
-    def from_vector(cls, v):
-        """The WindField whose vector() is ``v`` (the same velocity at every t, bit for bit)."""
-        w = cls()
-        k = 3 * _TONES
-        w.still = bool(v[0])
-        w.mean = v[1:4]
-        w.freq, w.phase, w.amp = (v[4 + j * k:4 + (j + 1) * k].reshape(3, _TONES)
-                                  for j in range(3))
-        return w
+        return self._vector.copy()
 
     def velocity(self, t):
         """The wind (m/s, world, shape (3,)) at time t (s)."""
-        if self.still:
-            return np.zeros(3)
-        return self.mean + np.sum(self.amp * np.sin(self.freq * float(t) + self.phase), axis=1)
+        return velocity_at(self._vector, t)
+
+
+def velocity_at(vector, t):
+    """The wind (m/s, world, shape (3,)) at time t (s) of the field whose vector() is
+    ``vector``: the one formula, read off views of it (a system's numeric parameter)."""
+    if vector[0]:
+        return np.zeros(3)
+    k = 3 * _TONES
+    freq, phase, amp = (vector[4 + j * k:4 + (j + 1) * k].reshape(3, _TONES) for j in range(3))
+    return vector[1:4] + np.sum(amp * np.sin(freq * float(t) + phase), axis=1)
 
 
 def Wind(settings):
@@ -130,7 +125,7 @@ def Wind(settings):
                 wind_settings.field().vector())
 
         def _calc(self, context, out):
-            field = WindField.from_vector(context.get_numeric_parameter(self._field).get_value())
-            out.SetFromVector(field.velocity(context.get_time()))
+            out.SetFromVector(velocity_at(context.get_numeric_parameter(self._field).get_value(),
+                                          context.get_time()))
 
     return _Wind()

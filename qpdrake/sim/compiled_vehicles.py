@@ -40,7 +40,7 @@ from ..model.hover import hover_equilibrium
 from ..model.switches import JERK_FIELDS as JERKS
 from ..model.plant import PayloadQuadsPlant
 from ..model.truth import TruthSettings
-from ..model.wind import WindField, WindSettings
+from ..model.wind import WindSettings, velocity_at
 from .mocap import MocapFrames, MocapSettings
 from .vehicles import VehiclesContract
 
@@ -90,7 +90,6 @@ class CompiledVehicles(LeafSystem):
         self._step = stepper.compiled_step()     # compile or load now, never mid-flight
         # np.random.default_rng([...]).random() bit for bit, 40x cheaper (common/seeded.py).
         self._uniform = compiled_uniform()
-        self._wind_field = (None, None)          # (the wind parameter, its WindField)
         # The world, one numeric parameter each (module docstring); SetWorld sets them all.
         self._param = {name: self.DeclareNumericParameter(BasicVector(value)) for name, value
                        in self._world_vectors(params, faults, wind or WindSettings()).items()}
@@ -156,19 +155,6 @@ class CompiledVehicles(LeafSystem):
 
     def _world(self, context, name):
         return context.get_numeric_parameter(self._param[name]).get_value()
-
-    def _wind_at(self, context):
-        """The wind (m/s, world) at the context's time, from its wind parameter; the
-        WindField is made again only when the parameter changed (a flight in another
-        world)."""
-        wind = self._world(context, "wind")
-        if wind[0]:
-            return 0.0
-        vector, field = self._wind_field
-        if vector is None or not np.array_equal(vector, wind):
-            vector, field = wind.copy(), WindField.from_vector(wind.copy())
-            self._wind_field = vector, field
-        return field.velocity(context.get_time())
 
     # --- set-up -------------------------------------------------------------------------
 
@@ -269,7 +255,8 @@ class CompiledVehicles(LeafSystem):
             arrive += jitter * self._uniform(3, seed, 2, frame)
         tension = np.empty(self.n)
         # Written every frame (zeros in still air): the buffer outlives one flight.
-        self._env[kernel._WIND:kernel._WIND + 3] = self._wind_at(context)
+        self._env[kernel._WIND:kernel._WIND + 3] = velocity_at(self._world(context, "wind"),
+                                                               context.get_time())
         self._step(x, integ, old, new, arrive, self.period, self.step_s,
                    self._motors, taut, self._env, self._world(context, "bodies"),
                    self._world(context, "pids"), self.n, self._k_stab,
