@@ -31,8 +31,10 @@ from .pilot.random_sticks import RandomSticks
 from .link.settings import HardwareSettings, HwsimSettings, LinkConfigError, LinkRates
 from .sim.mocap import MocapSettings
 from .model.params import ParameterError, SystemParams
-from .model.presets import (make_system, paper_rod_system, paper_triangle_system, plutox_quad,
-                      regular_polygon_payload)
+from .model.crazyflie import BUILT_IN as CRAZYFLIE_PROFILES
+from .model.crazyflie import CrazyflieProfileError, load_crazyflie_profile
+from .model.presets import (make_system, mdf_strip_payload, plutox_quad, regular_polygon_payload,
+                            triangle_plate_payload)
 
 # The paper's scenarios, shipped inside the package (importlib.resources finds them in an
 # installed wheel as in the repository, where diagrams/paper.yaml links to the same file).
@@ -62,6 +64,19 @@ class SystemSpec:
     custom: typing.Optional[SystemParams] = None
     # False: every body in a vacuum (the presets' air drag set to zero, as the paper models).
     air_drag: bool = True
+    # The quad of every preset: "plutox" (the paper's), or a Crazyflie profile, built in
+    # ("crazyflie21", "crazyflie21_upgrade", "crazyflie21_brushless") or a YAML path
+    # relative to the scenario file's folder (model/crazyflie.py).
+    quad: str = "plutox"
+
+    def quad_params(self):
+        """The QuadParams of ``quad``; errors name the field."""
+        if self.quad == "plutox":
+            return plutox_quad()
+        try:
+            return load_crazyflie_profile(self.quad).quad_params()
+        except CrazyflieProfileError as e:
+            raise ScenarioError(f"system.quad: {e}") from None
 
     def build(self):
         """The validated SystemParams this spec names."""
@@ -70,14 +85,14 @@ class SystemSpec:
                 raise ScenarioError("system.custom: preset 'custom' needs the full parameters")
             return (self.custom if self.air_drag else self.custom.in_vacuum()).validate()
         if self.preset == "paper_rod":
-            sysp = paper_rod_system()
+            sysp = make_system(mdf_strip_payload(), self.quad_params())
         elif self.preset == "paper_triangle":
-            sysp = paper_triangle_system()
+            sysp = make_system(triangle_plate_payload(), self.quad_params())
         elif self.preset == "regular_polygon":
             if self.polygon_sides < 3:
                 raise ScenarioError(f"system.polygon_sides: must be >= 3, got {self.polygon_sides}")
             sysp = make_system(regular_polygon_payload(self.polygon_sides, self.polygon_mass,
-                                                       self.polygon_side), plutox_quad())
+                                                       self.polygon_side), self.quad_params())
         else:
             raise ScenarioError("system.preset: expected paper_rod, paper_triangle, "
                                 f"regular_polygon or custom, got {self.preset!r}")
@@ -384,8 +399,10 @@ def load_scenario(scenario_file=None, scenario_name=None, scenario_text=None):
     key = scenario.hardware.key_file
     if key:
         scenario.hardware.key_file = os.path.join(folder, os.path.expanduser(key))
+    if scenario.system.quad not in ("plutox",) + CRAZYFLIE_PROFILES:
+        scenario.system.quad = os.path.join(folder, os.path.expanduser(scenario.system.quad))
     for drone in scenario.hardware.drones:
-        if drone.profile:
+        if drone.profile and drone.profile not in CRAZYFLIE_PROFILES:
             drone.profile = os.path.join(folder, os.path.expanduser(drone.profile))
     try:
         return scenario.validate()

@@ -37,7 +37,7 @@ def test_scenarios_lists_every_scenario_with_its_description():
     listed = {line.split()[0]: line for line in lines[1:]}
     assert list(listed) == ["two_quad_rod", "two_quad_rod_uncontrolled", "two_quad_rod_airborne",
                             "three_quad_triangle", "three_quad_triangle_airborne",
-                            "six_quad_hexagon"]
+                            "six_quad_hexagon", "three_crazyflie_triangle"]
     assert "The paper's experiment" in listed["two_quad_rod"]
     assert all(len(line.split(None, 1)) == 2 for line in lines[1:])
 

@@ -74,3 +74,28 @@ def hover_equilibrium(params, check_thrust_limits=True):
                     f"{q.max_thrust:.4g} N")
     return HoverEquilibrium(tensions=T, thrusts=f,
                             thrust_vectors=np.outer(f, [0.0, 0.0, 1.0]))
+
+
+# The thrust ratio over hover the design needs under the ground's clamp
+# (hardware.max_thrust_fraction): the paper's square within the envelope (climb at 1.5 m/s^2,
+# leaning 8 deg) asks (g + 1.5) / g / cos(8 deg) = 1.165 x hover at its peak; 1.25 keeps 7 %
+# more for gusts and a heavier-than-designed payload. ``qpdrake linearize`` refuses less.
+HOVER_HEADROOM = 1.25
+
+
+def hover_headroom_check(params, max_thrust_fraction, headroom=HOVER_HEADROOM):
+    """The quads whose hover would leave less than ``headroom`` (a thrust ratio) under the
+    ground's thrust clamp: [(index, name, hover N, usable N)] for each, where usable =
+    max_thrust_fraction x max_thrust / headroom."""
+    hover = hover_equilibrium(params, check_thrust_limits=False)
+    out = []
+    for i, (q, f) in enumerate(zip(params.quads, hover.thrusts)):
+        usable = max_thrust_fraction * q.max_thrust / headroom
+        if f > usable:
+            out.append((i, q.name, float(f), float(usable)))
+    return out
+
+
+def payload_capacity_kg(quad, max_thrust_fraction, headroom=HOVER_HEADROOM, gravity=9.81):
+    """The share of a payload (kg) one quad can hover with ``headroom`` under the clamp."""
+    return max(max_thrust_fraction * quad.max_thrust / headroom / gravity - quad.mass, 0.0)

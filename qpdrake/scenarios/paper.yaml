@@ -150,3 +150,33 @@ six_quad_hexagon:
       - {time: 26.0, position: [0.0, 0.0, 1.0]}
   simulation: {duration: 32.0}
 
+
+three_crazyflie_triangle:
+  description: >-
+    The paper's simulation flown by three Crazyflie 2.1 with the thrust upgrade kit: the
+    23 g, 60 cm triangle off the floor at O, around the 2 m square and back down. Each
+    drone carries 7.7 g of its 15.9 g capacity (1.25 x hover headroom under the 90 %
+    clamp); stock Crazyflies (3.3 g each) cannot carry it.
+  system: {preset: paper_triangle, cable_length: 0.5, quad: crazyflie21_upgrade}
+  leader: {feedback: leader_position, natural_frequency: [1.0, 1.0, 1.5], damping: [0.9, 0.9, 0.9]}
+  target: [0.0, 0.0, 1.0]
+  gain_design: {method: structured_lqr, cable_angle: 0.02, payload_attitude: 0.05, thrust: 0.05}
+  pac_cac: true
+  thrust_map: small_angle
+  pilot:
+    kind: pilot_model
+    waypoints:
+      - {time: 0.0, position: [0.0, 0.0, 0.0]}
+      - {time: 5.0, position: [0.0, 0.0, 1.2]}
+      - {time: 11.0, position: [2.0, 0.0, 1.2]}
+      - {time: 17.0, position: [2.0, 2.0, 1.2]}
+      - {time: 23.0, position: [0.0, 2.0, 1.2]}
+      - {time: 29.0, position: [0.0, 0.0, 1.2]}
+  phases: {enabled: true, land_after_s: 4.0}
+  simulation: {duration: 52.0, cables: hybrid, floor_contact: {enabled: true}}
+  envelope: {max_lean_deg: 8.0, max_lean_rate_deg_s: 300.0, max_accel_mps2: 1.5, max_speed_mps: 1.2, max_climb_mps: 0.6, max_sink_mps: 0.6}
+  # Against hwsim and real drones: each Crazyflie behind `qpdrake crazyflie-bridge` at its
+  # hardware.drones[i].crazyflie_uri (default udp://127.0.0.1:19850 + i, where hwsim
+  # answers CRTP), given its own mocap pose for its estimator.
+  hardware: {forward_poses: true}
+  hwsim: {firmware: crazyflie}

@@ -1,0 +1,1 @@
+../../qpdrake/model/profiles/crazyflie21_brushless.yaml

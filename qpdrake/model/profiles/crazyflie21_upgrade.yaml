@@ -1,0 +1,33 @@
+# Crazyflie 2.1 with the thrust upgrade kit (17 mm motors, 55 mm propellers), as qpdrake flies it (qpdrake/model/crazyflie.py).
+#
+# One file per airframe; a lab copies it next to its scenario, replaces the numbers it has
+# measured (hardware/calibration.md) and names the copy in hardware.drones[i].profile.
+# "firmware" = bitcraze/crazyflie-firmware master, src/platform/interface/platform_defaults_cf2.h
+# unless another file is named. ESTIMATE = no published measurement; calibrate.
+name: crazyflie21_upgrade
+mass_kg: 0.0325                 # firmware CF_MASS with CONFIG_CRAZYFLIE_THRUST_UPGRADE_KIT, kg; add your markers and hook
+inertia_kg_m2: [18.57e-6, 18.67e-6, 32.79e-6]   # ESTIMATE: the stock inertia x 32.5/29 (mass ratio), kg m^2
+arm_length_m: 0.046             # firmware ARM_LENGTH, m
+propeller_radius_m: 0.0275      # ESTIMATE: 55 mm propellers, m
+motor_thrust_max_n: 0.18        # firmware THRUST_MAX (CONFIG_CRAZYFLIE_THRUST_UPGRADE_KIT), N per motor at 65535 units
+thrust_curve: [0.0, 0.72, 0.0]  # collective N = c0 + c1 u + c2 u^2, u = units/65535: the firmware's
+                                #   battery-compensated map, linear, c1 = 4 x THRUST_MAX
+thrust_to_torque_m: 0.0051648627905205285   # firmware THRUST2TORQUE (thrust upgrade kit), m
+attitude_pid:                   # firmware PID_ROLL_*, PID_PITCH_*, PID_YAW_* (deg -> deg/s)
+  kp: [6.0, 6.0, 6.0]
+  ki: [3.0, 3.0, 1.0]
+  kd: [0.0, 0.0, 0.35]
+  integration_limit: [20.0, 20.0, 360.0]
+rate_pid:                       # firmware PID_ROLL_RATE_*, PID_PITCH_RATE_*, PID_YAW_RATE_* (deg/s -> units)
+  kp: [250.0, 250.0, 120.0]
+  ki: [500.0, 500.0, 16.7]
+  kd: [2.5, 2.5, 0.0]
+  integration_limit: [33.3, 33.3, 166.7]
+drag_linear: [0.0069, 0.0069, 0.0077]   # ESTIMATE: the stock rotor drag (Foerster 2015) x 32.5/29 (hover thrust), N s/m
+max_tilt_deg: 30.0              # the rpyt commander has no limit; the ground clamps to hardware.max_tilt_deg, deg
+send_rate_hz: 100.0             # setpoints per second from the bridge, Hz (cfclient: 100)
+ground_link_timeout_s: 0.3      # bridge: no setpoint from the ground this long -> its own descent, s
+descent_thrust_fraction: 0.9    # bridge's descent: this fraction of the last hover thrust
+land_disarm_s: 12.0             # bridge's descent: motors stopped after this long, s
+vbat_warn_v: 3.4                # 1S LiPo under load: warn below, V
+vbat_land_v: 3.2                # 1S LiPo under load: descend below, V (firmware's low-battery level ~3.2 V)
