@@ -56,6 +56,7 @@ class _Body:
         self.p = self.p_prev = None
         self.R = self.R_prev = None
         self.arrival = -math.inf
+        self.forwarded_t = None      # capture time of the last pose sent on to the drone, s
         self.frames = self.gaps = self.stale = 0
         # What came before the flight (mark_flight_start): frames the ground did not read
         # while it waited for a person to arm are not lost in flight.
@@ -138,6 +139,7 @@ class GroundLink:
         self.battery_v = np.full(self.n, math.nan)     # SYS_STATUS from a bridge, V
         self.sent_thrust = np.zeros(self.n)      # the last command's thrust per drone, N
         self.setpoints_sent = 0
+        self.poses_forwarded = 0        # ATT_POS_MOCAP sent on to the drones (forward_poses)
         self.dropped_before_flight = 0  # datagrams the ground's socket dropped before it
         self._last_heartbeat = -math.inf
 
@@ -262,13 +264,26 @@ class GroundLink:
                                              int(self.clock() * 1e3)), addr)
             self.sent_thrust[i] = thrust * self.max_thrusts[i]
             self.setpoints_sent += 1
+        if self.settings.forward_poses:
+            self.forward_poses()
+
+    def forward_poses(self):
+        """Send each drone its own newest pose (ATT_POS_MOCAP, its capture time) on its
+        link, once per frame: a Crazyflie's onboard estimator needs it (its bridge passes it
+        on as extpose), as PX4's vision input does."""
+        for i, (addr, _) in enumerate(self.links):
+            drone = self.bodies[1 + i]
+            if drone.t is not None and drone.t != drone.forwarded_t:
+                drone.forwarded_t = drone.t
+                self.endpoint.send(msgs.pose(round(drone.t * 1e6), drone.p, drone.R), addr)
+                self.poses_forwarded += 1
 
     def report(self):
         """The link's numbers for metrics.json ``link`` (docs/hardware.md): setpoints sent,
         frames per body in the flight and before it, datagrams, drops and rejections."""
         B, c = self.bodies, self.counters
         return dict(
-            setpoints_sent=self.setpoints_sent,
+            setpoints_sent=self.setpoints_sent, poses_forwarded=self.poses_forwarded,
             frames=[b.frames for b in B], frames_lost=[b.lost for b in B],
             frames_stale=[b.stale for b in B],
             frames_before_flight=[b.frames_before_flight for b in B],

@@ -53,6 +53,16 @@ class DroneLink:
     # "IPv4:port" (empty = the profile's ``address``). hwsim's Pluto mode listens there.
     profile: str = ""
     pluto_address: str = ""
+    # Crazyflie drones only (``qpdrake crazyflie-bridge``): the drone's cflib URI, e.g.
+    # "radio://0/80/2M/E7E7E7E7E1" (Crazyradio) or "udp://127.0.0.1:19850" (hwsim, which
+    # listens there); empty = udp://127.0.0.1:(19850 + i). ``profile`` then names a
+    # Crazyflie profile (model/crazyflie.py: a built-in name or a YAML path; empty = the
+    # scenario's system.quad).
+    crazyflie_uri: str = ""
+
+    def uri(self, i):
+        """This drone's cflib URI, the default filled in."""
+        return self.crazyflie_uri or f"udp://127.0.0.1:{19850 + i}"
 
 
 @dataclass
@@ -75,6 +85,9 @@ class HardwareSettings:
     replay_window_s: float = 0.2
     # Allow listening on non-loopback addresses (a real lab network).
     allow_network: bool = False
+    # Send each drone its own mocap pose (ATT_POS_MOCAP) once per frame on its link: a
+    # Crazyflie's estimator needs it (the bridge passes it on as extpose).
+    forward_poses: bool = False
     # Watchdog: pose frames older than this -> controlled descent, s.
     pose_timeout_s: float = 0.1
     # Watchdog: no frame at all from a drone for this long -> controlled descent, s.
@@ -191,7 +204,9 @@ class HwsimSettings:
     meshcat: bool = False
     # What the simulated drones speak: "mavlink" (hwsim is the drones on the MAVLink wire)
     # or "pluto" (hwsim is a PlutoX per drone, MSP over TCP at hardware.drones[i].
-    # pluto_address, and ``qpdrake pluto-bridge`` stands between it and the ground).
+    # pluto_address, and ``qpdrake pluto-bridge`` stands between it and the ground), or
+    # "crazyflie" (hwsim is a Crazyflie per drone, CRTP over UDP at the drone's udp://
+    # crazyflie_uri, and ``qpdrake crazyflie-bridge`` stands between).
     firmware: str = "mavlink"
     # Where poses go: "mavlink" (ATT_POS_MOCAP to the ground) or "feed" (each frame as the
     # `motioncapture` mock backend's body text, one UDP datagram to mocap_feed_address, for
@@ -216,9 +231,9 @@ class HwsimSettings:
                                       f"{getattr(self, name)}")
         if not 0 <= self.failsafe_thrust_fraction <= 1:
             raise LinkConfigError("hwsim.failsafe_thrust_fraction: must be in [0, 1]")
-        if self.firmware not in ("mavlink", "pluto"):
-            raise LinkConfigError(f"hwsim.firmware: expected 'mavlink' or 'pluto', got "
-                                  f"{self.firmware!r}")
+        if self.firmware not in ("mavlink", "pluto", "crazyflie"):
+            raise LinkConfigError(f"hwsim.firmware: expected 'mavlink', 'pluto' or 'crazyflie', "
+                                  f"got {self.firmware!r}")
         if self.mocap_output not in ("mavlink", "feed"):
             raise LinkConfigError(f"hwsim.mocap_output: expected 'mavlink' or 'feed', got "
                                   f"{self.mocap_output!r}")
