@@ -3,7 +3,7 @@
 - ``FaultyPipe``: loss, latency and jitter (``hwsim`` fields) on every datagram, one pipe
   each way;
 - ``LinkCut`` / ``LinkCuts``: scheduled cuts (``--cut_link``) of a drone's or the mocap's
-  datagrams, or of a PlutoX's TCP connection;
+  datagrams (MAVLink, or a Crazyflie's CRTP over UDP), or of a PlutoX's TCP connection;
 - ``Attacker``: hostile mocap datagrams to the ground (``--attacks_hz``), for the security
   tests: every one must be rejected under its own name.
 """
@@ -26,8 +26,9 @@ class FaultyPipe:
         self._heap, self._seq = [], 0
         self.dropped = 0
 
-    def push(self, now, item):
-        if self.s.loss > 0 and self.rng.random() < self.s.loss:
+    def push(self, now, item, lossless=False):
+        """Queue ``item`` at ``now``; ``lossless``: delayed as any, never dropped."""
+        if not lossless and self.s.loss > 0 and self.rng.random() < self.s.loss:
             self.dropped += 1
             return
         delay = self.s.latency_s + (self.rng.uniform(0, self.s.jitter_s) if self.s.jitter_s else 0)
@@ -44,8 +45,9 @@ class FaultyPipe:
 @dataclass
 class LinkCut:
     """From flight time ``at_s`` on, drop drone ``drone``'s datagrams ("both" ways, or only
-    "telemetry" to the ground); drone -1 means the mocap stream. "tcp" (Pluto mode) closes
-    the drone's TCP connection once at ``at_s`` instead: its bridge must reconnect."""
+    "telemetry" from it: MAVLink to the ground, or in Crazyflie mode CRTP to its bridge);
+    drone -1 means the mocap stream. "tcp" (Pluto mode) closes the drone's TCP connection
+    once at ``at_s`` instead: its bridge must reconnect."""
 
     drone: int
     at_s: float
@@ -68,9 +70,12 @@ def parse_cut(text):
 
 
 class LinkCuts:
-    """The scheduled link cuts of one run of ``n`` drones, checked against its firmware kind."""
+    """The scheduled link cuts of one run of ``n`` drones, checked against its firmware kind
+    (hwsim.firmware: "mavlink", "pluto" or "crazyflie"; a PlutoX's link is cut as ":tcp",
+    a MAVLink or Crazyflie drone's datagrams as "both" or ":telemetry")."""
 
-    def __init__(self, cuts, n, pluto):
+    def __init__(self, cuts, n, firmware="mavlink"):
+        pluto = firmware == "pluto"
         for c in cuts:
             where = f"--cut_link {c.drone}@{c.at_s:g}:{c.direction}"
             if c.drone >= n:

@@ -3,16 +3,21 @@
 ``Firmware`` is a MAVLink drone as far as the ground station can see it: arming state,
 tilt and thrust limits, setpoint timeout -> failsafe (level, fixed thrust), disarm after
 ``failsafe_disarm_s``. In Pluto mode (``hwsim.firmware: pluto``) each drone is a
-``pluto_firmware.PlutoFirmware`` instead; ``make_firmware`` picks one or the other.
+``pluto_firmware.PlutoFirmware`` instead, in Crazyflie mode (``crazyflie``) a
+``crazyflie_firmware.CrazyflieFirmware``; ``make_firmware`` picks one.
 """
 
 import math
 import time
 from functools import partial
+from urllib.parse import urlparse
 
 import numpy as np
 
 from ..bridges.pluto_profile import drone_profiles
+from ..link.settings import DroneLink, LinkConfigError, parse_address
+from ..model.crazyflie import CrazyflieProfileError, load_crazyflie_profile
+from .crazyflie_firmware import CrazyflieFirmware
 from .pluto_firmware import PlutoFirmware
 
 
@@ -81,12 +86,65 @@ class Firmware:
                          min(max(frac, 0.0), 1.0) * self.quad.max_thrust])
 
 
-def make_firmware(hardware, settings, params, sense):
-    """One firmware per drone: ``Firmware``, or a listening ``PlutoFirmware`` in Pluto mode.
-    ``sense(i)`` gives drone i's (roll, pitch, yaw, vertical speed) to a PlutoX's sensors."""
+def make_firmware(hardware, settings, params, sense, quad_name=None):
+    """One firmware per drone: ``Firmware``, a listening ``PlutoFirmware`` in Pluto mode, or a
+    listening ``CrazyflieFirmware`` in Crazyflie mode. ``sense(i)`` gives drone i's (roll,
+    pitch, yaw, vertical speed) to a PlutoX's or Crazyflie's sensors; ``quad_name`` is the
+    scenario's ``system.quad``, a Crazyflie's profile unless its drone entry names one."""
+    if settings.firmware == "crazyflie":
+        return _crazyflies(hardware, settings, params, sense, quad_name)
     if settings.firmware != "pluto":
         return [Firmware(i, q, settings) for i, q in enumerate(params.quads)]
     return [PlutoFirmware(i, q, prof, addr, partial(sense, i), settings.pluto_battery_v,
                           settings.pluto_battery_drain_v_per_s, hardware.allow_network)
             for i, (q, (prof, addr)) in
             enumerate(zip(params.quads, drone_profiles(hardware, params.n)))]
+
+
+def crazyflie_address(uri, where):
+    """(host, port) hwsim listens on for a drone's cflib ``uri``: udp://IPv4:port only (a
+    radio:// URI is a real Crazyflie's); LinkConfigError naming ``where`` otherwise."""
+    try:
+        u = urlparse(uri)
+        scheme, host, port = u.scheme, u.hostname, u.port
+    except ValueError:
+        scheme = host = port = None
+    if scheme != "udp" or not host or not port:
+        raise LinkConfigError(f"{where}: expected 'udp://IPv4:port' like 'udp://127.0.0.1:"
+                              f"19850' (hwsim's Crazyflie; radio:// is a real one), got {uri!r}")
+    return parse_address(f"{host}:{port}", where)
+
+
+def crazyflie_profile(drone, i, quad_name):
+    """The CrazyflieProfile of drone ``i``: its entry's ``profile``, else ``quad_name`` (the
+    scenario's system.quad) if that is not the PlutoX; errors name the field."""
+    where, name = f"hardware.drones[{i}].profile", drone.profile
+    if not name:
+        where, name = "system.quad", quad_name
+    if not name or name == "plutox":
+        raise LinkConfigError(f"hardware.drones[{i}].profile: hwsim.firmware crazyflie needs "
+                              f"a Crazyflie profile here or in system.quad (got {quad_name!r})")
+    try:
+        return load_crazyflie_profile(name)
+    except CrazyflieProfileError as e:
+        raise LinkConfigError(f"{where}: {e}") from None
+
+
+def _crazyflies(hardware, settings, params, sense, quad_name):
+    if hardware.drones and len(hardware.drones) != params.n:
+        raise LinkConfigError(f"hardware.drones: {len(hardware.drones)} entries for "
+                              f"{params.n} quads")
+    out = []
+    try:
+        for i, q in enumerate(params.quads):
+            d = hardware.drones[i] if hardware.drones else DroneLink()
+            address = crazyflie_address(d.uri(i), f"hardware.drones[{i}].crazyflie_uri")
+            out.append(CrazyflieFirmware(
+                i, q, crazyflie_profile(d, i, quad_name), address, partial(sense, i),
+                settings.pluto_battery_v, settings.pluto_battery_drain_v_per_s,
+                hardware.allow_network))
+    except Exception:
+        for fw in out:          # the sockets already open: free their ports for a retry
+            fw.close()
+        raise
+    return out

@@ -4,7 +4,9 @@ It answers exactly as the drones and the mocap would (same addresses, same signe
 MAVLink), so the ground station cannot tell it from hardware:
 
 - one socket per drone at ``hardware.drones[i].address``: takes setpoints and
-  arm/disarm commands, sends HEARTBEAT (2 Hz) and ATTITUDE telemetry;
+  arm/disarm commands, sends HEARTBEAT (2 Hz) and ATTITUDE telemetry; in Pluto and
+  Crazyflie mode (``hwsim.firmware``) a bridge owns that address, and hwsim is each
+  drone's PlutoX (MSP/TCP) or Crazyflie (CRTP/UDP) behind it instead;
 - one mocap socket at ``hardware.mocap_address``: ATT_POS_MOCAP of every body at
   ``hwsim.mocap_rate_hz``;
 - firmware per drone: arming state, tilt and thrust limits, setpoint timeout ->
@@ -33,6 +35,7 @@ import signal
 import socket
 import sys
 import time
+from functools import partial
 
 import numpy as np
 from pydrake.math import RollPitchYaw, RotationMatrix
@@ -69,13 +72,15 @@ class Hwsim:
         self.key = load_key(hw.key_file, "hardware.key_file") if hw.signing else None
         ground_peer = {self.ground: {255}}
         self.pluto = self.s.firmware == "pluto"
+        self.crazyflie = self.s.firmware == "crazyflie"
         self.feed = self.s.mocap_output == "feed"
         if attacks_hz and self.feed:
             raise LinkConfigError("--attacks_hz: needs hwsim.mocap_output: mavlink (the "
                                   "attacks imitate the mocap on the MAVLink wire)")
-        self.cuts = LinkCuts(cuts, n, self.pluto)
-        # Pluto mode: the bridges own the drones' MAVLink addresses; hwsim is the PlutoX.
-        self.drone_eps = [] if self.pluto else [
+        self.cuts = LinkCuts(cuts, n, self.s.firmware)
+        # Pluto and Crazyflie mode: the bridges own the drones' MAVLink addresses; hwsim is
+        # the PlutoX or the Crazyflie behind each.
+        self.drone_eps = [] if self.pluto or self.crazyflie else [
             MavEndpoint(addr, ground_peer, system_id=sid, component_id=1,
                         key=self.key, signing=hw.signing, link_id=sid,
                         allow_network=hw.allow_network, where=f"hardware.drones[{i}].address",
@@ -90,9 +95,19 @@ class Hwsim:
         self.feed_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM) if self.feed else None
         # Sockets before physics, so a taken address fails fast; a PlutoX's sensors look the
         # physics up only when they read it.
-        self.firmware = make_firmware(hw, self.s, params, lambda i: self.physics.sense(i))
+        self.firmware = []
+        try:
+            self.firmware = make_firmware(hw, self.s, params, lambda i: self.physics.sense(i),
+                                          quad_name=scenario.system.quad)
+        except Exception:
+            self.close()            # free the addresses taken so far: a retry may need them
+            raise
         rng = np.random.default_rng(self.s.seed)
         self.inbound, self.outbound = FaultyPipe(self.s, rng), FaultyPipe(self.s, rng)
+        self._crtp_flown = set()       # Crazyflies armed once: loss applies to them
+        if self.crazyflie:      # a Crazyflie's answers go through the faults, as MAVLink does
+            for i, fw in enumerate(self.firmware):
+                fw.transmit = partial(self._queue_crtp, i)
         self.attacks_hz = attacks_hz
         self.attacker = Attacker(hw, self.key, self.mocap_ep, self.ground)
         self.physics = HwsimPhysics(scenario, params)
@@ -132,6 +147,16 @@ class Hwsim:
             for fw in self.firmware:
                 took |= fw.poll(now, self.flight_t)
             return took
+        if self.crazyflie:
+            for i, fw in enumerate(self.firmware):
+                for data, addr in fw.receive():
+                    if not self._cut(i, telemetry=False):
+                        self.inbound.push(now, (i, data, addr), lossless=self._crtp_lossless(i))
+            for i, data, addr in self.inbound.due(now):
+                took |= self.firmware[i].handle(data, addr, now, self.flight_t)
+            for fw in self.firmware:
+                fw.stream(now, self.flight_t)
+            return took
         for i, ep in enumerate(self.drone_eps):
             for data, addr, _ in ep.recv_raw():
                 if self._cut(i, telemetry=False):
@@ -167,10 +192,28 @@ class Hwsim:
         ep = self.mocap_ep if source < 0 else self.drone_eps[source]
         self.outbound.push(now, (source, ep.pack(msg)))
 
+    def _queue_crtp(self, i, data, addr, now):
+        """Send Crazyflie i's CRTP datagram to ``addr`` (its bridge) through the faults."""
+        if not self._cut(i, telemetry=True):
+            self.outbound.push(now, (("crtp", i), (data, addr)), lossless=self._crtp_lossless(i))
+
+    def _crtp_lossless(self, i):
+        """Whether Crazyflie i's datagrams escape ``hwsim.loss`` (not latency): until it is
+        first armed. A Crazyradio acknowledges and resends every packet, so the TOC and
+        parameter exchange of a connect arrives whole on a lossy radio; cflib's UDP driver
+        resends nothing and would wait for a lost answer forever. In flight a lost
+        setpoint or log packet is what loss means."""
+        if self.firmware[i].armed:
+            self._crtp_flown.add(i)
+        return i not in self._crtp_flown
+
     def _send_due(self, now):
         for source, data in self.outbound.due(now):
             if source == "feed":
                 self.feed_sock.sendto(data, self.feed_address)
+                continue
+            if isinstance(source, tuple):
+                self.firmware[source[1]].send_now(*data)
                 continue
             ep = self.mocap_ep if source < 0 else self.drone_eps[source]
             ep.send_bytes(data, self.ground)
@@ -201,8 +244,8 @@ class Hwsim:
             self._view.draw(st)
 
     def _telemetry(self, now, heartbeat):
-        if self.pluto:
-            return           # a PlutoX answers MSP requests instead (pluto_firmware.py)
+        if self.pluto or self.crazyflie:
+            return           # a PlutoX answers MSP requests, a Crazyflie streams its log blocks
         st = self.state()
         for i, fw in enumerate(self.firmware):
             if heartbeat:
@@ -337,7 +380,7 @@ class Hwsim:
         for ep in self.drone_eps + [self.mocap_ep]:
             if ep is not None:
                 ep.close()
-        if self.pluto:
+        if self.pluto or self.crazyflie:
             for fw in self.firmware:
                 fw.close()
         if self.feed_sock is not None:
@@ -364,9 +407,9 @@ def serve(scenario, duration_s, output_dir=None, cuts=(), attacks_hz=0.0,
     try:
         if meshcat or scenario.hwsim.meshcat:
             sim.start_meshcat()
-        if sim.pluto:
-            drones = "PlutoX (MSP/TCP) at " + ", ".join(f"{f.address[0]}:{f.address[1]}"
-                                                        for f in sim.firmware)
+        if sim.pluto or sim.crazyflie:
+            drones = ("PlutoX (MSP/TCP)" if sim.pluto else "Crazyflie (CRTP/UDP)") + " at " + \
+                ", ".join(f"{f.address[0]}:{f.address[1]}" for f in sim.firmware)
         else:
             drones = "drones at " + ", ".join(f"{a[0]}:{a[1]}" for a, _ in sim.links)
         mocap = (f"mocap feed to {sim.feed_address[0]}:{sim.feed_address[1]}" if sim.feed else

@@ -213,7 +213,8 @@ class HwsimSettings:
     # ``qpdrake mocap-bridge`` with backend mock; bridges/mocap_bridge.py says why).
     mocap_output: str = "mavlink"
     mocap_feed_address: str = "127.0.0.1:14580"
-    # Pluto mode: battery voltage at release, V, and its drop per second of flight, V/s.
+    # Pluto and Crazyflie mode: battery voltage at release, V, and its drop per second of
+    # flight, V/s (a PlutoX's MSP_ANALOG, a Crazyflie's pm.vbat).
     pluto_battery_v: float = 4.1
     pluto_battery_drain_v_per_s: float = 0.002
 
