@@ -135,6 +135,17 @@ def _parser():
                     help="stop after this many seconds (default: until Ctrl-C)")
     pb.add_argument("--output_dir", default=None, help="write pluto_bridge.json here at the end")
 
+    cb = sub.add_parser("crazyflie-bridge", help="drive Crazyflies over cflib (radio or UDP) from "
+                        "the ground's signed MAVLink (one bridge per drone, all in this process)")
+    _scenario_arguments(cb)
+    cb.add_argument("--drone", type=int, action="append", default=None, metavar="I",
+                    help="bridge only quad I (repeatable; default: every quad)")
+    cb.add_argument("--duration", type=_positive_float, default=None,
+                    help="stop after this many seconds, landing first (default: until Ctrl-C)")
+    cb.add_argument("--output_dir", default=None, help="write crazyflie_bridge.json here")
+    cb.add_argument("--cache_dir", default="~/.cache/qpdrake/cflib",
+                    help="cflib's TOC cache, created if missing (default %(default)s)")
+
     mb = sub.add_parser("mocap-bridge", help="poses from the motion capture (motioncapture "
                         "package) to the ground as signed ATT_POS_MOCAP")
     _scenario_arguments(mb)
@@ -235,6 +246,8 @@ def main(argv=None):
         return _fly(args)
     if args.command == "pluto-bridge":
         return _pluto_bridge(args)
+    if args.command == "crazyflie-bridge":
+        return _crazyflie_bridge(args)
     if args.command == "mocap-bridge":
         return _mocap_bridge(args)
     if args.command == "diagram":
@@ -383,6 +396,14 @@ def _pluto_bridge(args):
               f"{d['rc_rate_hz'] or 0:.1f} Hz, {d['tcp_drops']} TCP drops, "
               f"{d['tcp_connects']} connects", file=sys.stderr)
     return 0
+
+
+def _crazyflie_bridge(args):
+    """``qpdrake crazyflie-bridge`` (bridges/crazyflie_bridge.py ``serve``)."""
+    from .bridges.crazyflie_bridge import serve
+    setup, status = _load_or_report(args)
+    return status if setup is None else serve(setup.scenario, args.drone, args.duration,
+                                              args.output_dir, args.cache_dir)
 
 
 def _mocap_bridge(args):
