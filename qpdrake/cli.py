@@ -444,28 +444,6 @@ def _diagram(args):
     return 0
 
 
-def _hover_headroom(setup, headroom):
-    """Why the design's drones cannot hover with the headroom the design needs, or None."""
-    from .model.hover import HOVER_HEADROOM, hover_headroom_check, payload_capacity_kg
-    headroom = HOVER_HEADROOM if headroom is None else headroom
-    clamp = setup.scenario.hardware.max_thrust_fraction
-    params = setup.nominal
-    short = hover_headroom_check(params, clamp, headroom)
-    if not short:
-        return None
-    groups = {}          # identical drones say it once
-    for i, name, f, usable in short:
-        groups.setdefault((name, round(f, 4), round(usable, 4)), []).append(f"quads[{i}]")
-    capacity = {q.name: payload_capacity_kg(q, clamp, headroom, params.gravity)
-                for q in params.quads}
-    return "; ".join(
-        f"{', '.join(who)} ({name}): hover needs {f:.4g} N, but with {headroom:g} x headroom "
-        f"under the {100 * clamp:g} % thrust clamp (hardware.max_thrust_fraction) it may use "
-        f"{usable:.4g} N; a {name} carries at most {1000 * capacity[name]:.1f} g of payload "
-        f"with that margin (lighten the payload, add quads, or pick a stronger system.quad)"
-        for (name, f, usable), who in groups.items())
-
-
 def _linearize(args):
     from .design.analysis import analyze_scenario
     from .resolve import design_gains
@@ -474,7 +452,9 @@ def _linearize(args):
     if setup is None:
         return status
     scenario = setup.scenario
-    refused = _hover_headroom(setup, args.hover_headroom)
+    from .model.hover import HOVER_HEADROOM, hover_headroom_refusal
+    refused = hover_headroom_refusal(setup.nominal, setup.scenario.hardware.max_thrust_fraction,
+                                     args.hover_headroom or HOVER_HEADROOM)
     if refused:
         print(f"qpdrake linearize: {refused}", file=sys.stderr)
         return 1

@@ -99,3 +99,22 @@ def hover_headroom_check(params, max_thrust_fraction, headroom=HOVER_HEADROOM):
 def payload_capacity_kg(quad, max_thrust_fraction, headroom=HOVER_HEADROOM, gravity=9.81):
     """The share of a payload (kg) one quad can hover with ``headroom`` under the clamp."""
     return max(max_thrust_fraction * quad.max_thrust / headroom / gravity - quad.mass, 0.0)
+
+
+def hover_headroom_refusal(params, clamp, headroom=HOVER_HEADROOM):
+    """Why the drones of ``params`` cannot hover with ``headroom`` under the ground's thrust
+    clamp (a fraction of max thrust), naming each and what it can carry; None if they can."""
+    short = hover_headroom_check(params, clamp, headroom)
+    if not short:
+        return None
+    groups = {}          # identical drones say it once
+    for i, name, f, usable in short:
+        groups.setdefault((name, round(f, 4), round(usable, 4)), []).append(f"quads[{i}]")
+    capacity = {q.name: payload_capacity_kg(q, clamp, headroom, params.gravity)
+                for q in params.quads}
+    return "; ".join(
+        f"{', '.join(who)} ({name}): hover needs {f:.4g} N, but with {headroom:g} x headroom "
+        f"under the {100 * clamp:g} % thrust clamp (hardware.max_thrust_fraction) it may use "
+        f"{usable:.4g} N; a {name} carries at most {1000 * capacity[name]:.1f} g of payload "
+        f"with that margin (lighten the payload, add quads, or pick a stronger system.quad)"
+        for (name, f, usable), who in groups.items())
