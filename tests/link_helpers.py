@@ -35,23 +35,31 @@ def free_tcp_ports(k):
     return _free_ports(k, socket.SOCK_STREAM)
 
 
-def link_text(folder, duration, n=2, extra="", hwsim="", top="", pluto=False, arming="auto"):
+def link_text(folder, duration, n=2, extra="", hwsim="", top="", pluto=False, arming="auto",
+              crazyflie=False):
     """--scenario_text for vehicles: hardware on fresh ports with a fresh key (mode 600),
     flying ``duration`` s; ``extra`` adds hardware fields, ``hwsim`` hwsim fields, ``top``
     other top-level fields (each "name: value, ..."); ``arming`` the hardware.arming mode
     ("prompt": the ground asks on its stdin). With ``pluto`` the drones are
     PlutoX behind ``qpdrake pluto-bridge`` and the poses go through ``qpdrake
     mocap-bridge``: hwsim serves MSP/TCP and the mock feed, and ``folder/mocap.yaml`` is
-    the mocap bridge's config."""
+    the mocap bridge's config. With ``crazyflie`` the drones are Crazyflies behind
+    ``qpdrake crazyflie-bridge``: hwsim answers CRTP over UDP at each drone's
+    crazyflie_uri, and the ground forwards each drone its pose (hardware.forward_poses)."""
     key = os.path.join(folder, "key")
     with open(key, "w") as f:
         f.write(os.urandom(32).hex())
     os.chmod(key, 0o600)
     ports = free_udp_ports(n + 3)
     tcp = free_tcp_ports(n) if pluto else []
+    crtp = free_udp_ports(n) if crazyflie else []
     drones = ", ".join(f"{{address: '127.0.0.1:{p}', system_id: {i + 1}"
-                       + (f", pluto_address: '127.0.0.1:{tcp[i]}'" if pluto else "") + "}"
-                       for i, p in enumerate(ports[3:]))
+                       + (f", pluto_address: '127.0.0.1:{tcp[i]}'" if pluto else "")
+                       + (f", crazyflie_uri: 'udp://127.0.0.1:{crtp[i]}'" if crazyflie else "")
+                       + "}" for i, p in enumerate(ports[3:]))
+    if crazyflie:
+        extra = f"forward_poses: true, {extra}"
+        hwsim = f"firmware: crazyflie, {hwsim}"
     if pluto:
         feed = f"127.0.0.1:{ports[2]}"
         hwsim = f"firmware: pluto, mocap_output: feed, mocap_feed_address: '{feed}', {hwsim}"
@@ -70,14 +78,18 @@ class Flight:
 
     def __init__(self, folder):
         self.folder = folder
-        with open(os.path.join(folder, "ground", "metrics.json")) as f:
-            self.metrics = json.load(f)
+        # A ground killed mid-flight (a watchdog test) writes nothing: metrics and log None.
+        self.metrics = self.ground_log = None
+        if os.path.exists(os.path.join(folder, "ground", "metrics.json")):
+            with open(os.path.join(folder, "ground", "metrics.json")) as f:
+                self.metrics = json.load(f)
+            self.ground_log = np.load(os.path.join(folder, "ground", "trajectory.npz"))
         with open(os.path.join(folder, "sim", "hwsim.json")) as f:
             self.hwsim = json.load(f)
-        self.ground_log = np.load(os.path.join(folder, "ground", "trajectory.npz"))
         self.sim_log = np.load(os.path.join(folder, "sim", "hwsim_trajectory.npz"))
         self.bridge = self.mocap = None         # the bridges' summaries, when they ran
-        for name, attr in (("pluto_bridge", "bridge"), ("mocap_bridge", "mocap")):
+        for name, attr in (("pluto_bridge", "bridge"), ("crazyflie_bridge", "bridge"),
+                           ("mocap_bridge", "mocap")):
             path = os.path.join(folder, name, f"{name}.json")
             if os.path.exists(path):
                 with open(path) as f:
@@ -126,9 +138,11 @@ MACHINE_STALL_S = 0.05
 
 def _loops(flight):
     """Each realtime loop's deadline account (sim/realtime.py DeadlineAccount), by name."""
-    loops = dict(ground=flight.metrics["link"], hwsim=flight.hwsim)
+    loops = dict(hwsim=flight.hwsim)
+    if flight.metrics is not None:
+        loops["ground"] = flight.metrics["link"]
     if flight.bridge is not None:
-        loops["pluto-bridge"] = flight.bridge
+        loops["bridge"] = flight.bridge
     return loops
 
 
@@ -160,10 +174,12 @@ def _report(entry):
 def assert_flew(flight, crash_ok=False):
     """What every two-process flight must show, stalled or not: nothing compiled in a
     frame (common/jit.py), and, unless ``crash_ok``, no crash on either side."""
-    assert flight.metrics["kernels_compiled_in_flight"] == 0, flight.metrics
+    assert flight.metrics is None or flight.metrics["kernels_compiled_in_flight"] == 0, \
+        flight.metrics
     assert flight.hwsim["kernels_compiled_in_flight"] == 0, flight.hwsim
     if not crash_ok:
-        assert not flight.metrics["crashed"], flight.metrics["crash_reason"]
+        assert flight.metrics is None or not flight.metrics["crashed"], \
+            flight.metrics["crash_reason"]
         assert not flight.hwsim["crashed"], flight.hwsim["crash_reason"]
 
 
@@ -172,7 +188,9 @@ def fly(folder, scenario_name, text, hwsim_args=(), during=None, stdin=None, tim
     """hwsim in one process, `qpdrake simulate` (the ground) in another; returns a Flight.
 
     With ``bridges`` (a ``link_text(..., pluto=True)`` scenario) `qpdrake pluto-bridge`
-    and `qpdrake mocap-bridge` run between them, each in its own process.
+    and `qpdrake mocap-bridge` run between them, each in its own process; with
+    ``bridges="crazyflie"`` (``link_text(..., crazyflie=True)``) `qpdrake crazyflie-bridge`
+    does, its cflib TOC cache in ``folder/cflib_cache``.
     ``during(ground_process)`` runs while the ground flies (to send it a signal, say).
 
     Every flight must end with the ground's exit status 0 (no controller error) and pass
@@ -191,7 +209,7 @@ def fly(folder, scenario_name, text, hwsim_args=(), during=None, stdin=None, tim
     aside = os.path.join(folder, "stalled")
     os.makedirs(aside)
     for name in os.listdir(folder):
-        if name not in ("stalled", "key", "mocap.yaml"):
+        if name not in ("stalled", "key", "mocap.yaml", "cflib_cache"):
             os.rename(os.path.join(folder, name), os.path.join(aside, name))
     print(f"link_helpers.fly: machine stall ({stall}); the first flight passed its outcome "
           f"checks and is in {aside}; flying again", file=sys.stderr)
@@ -203,26 +221,40 @@ def fly(folder, scenario_name, text, hwsim_args=(), during=None, stdin=None, tim
     return f
 
 
+# The processes of the flight under way, by name ("ground", "crazyflie_bridge", ...): what a
+# ``during`` may signal besides the ground it is given.
+PROCESSES = {}
+
+
 def _fly_once(folder, scenario_name, text, hwsim_args, during, stdin, timeout, bridges):
+    PROCESSES.clear()
     scenario = ["--scenario_name", scenario_name, "--scenario_text", text]
     sim, sim_out = _start(folder, "hwsim", ["hwsim", *scenario, "--duration", "120",
                                             "--output_dir", os.path.join(folder, "sim"),
                                             *hwsim_args])
     ground, helpers, logs = None, [], [sim_out]
     try:
-        if bridges:
-            for name, extra in (("pluto_bridge", []),
-                                ("mocap_bridge", ["--config", os.path.join(folder, "mocap.yaml")])):
+        if bridges == "crazyflie":
+            started = [("crazyflie_bridge", ["--cache_dir", os.path.join(folder, "cflib_cache")])]
+        elif bridges:
+            started = [("pluto_bridge", []),
+                       ("mocap_bridge", ["--config", os.path.join(folder, "mocap.yaml")])]
+        else:
+            started = []
+        if started:
+            for name, extra in started:
                 p, log = _start(folder, name, [name.replace("_", "-"), *scenario, *extra,
                                                "--output_dir", os.path.join(folder, name)])
                 helpers.append(p)
                 logs.append(log)
+                PROCESSES[name] = p
         ground_out = open(os.path.join(folder, "ground.log"), "w")
         ground = subprocess.Popen(
             [sys.executable, "-u", "-m", "qpdrake.cli", "simulate", *scenario, "--output_dir",
              os.path.join(folder, "ground"), "--quiet", "--no_replay"],
             stdout=ground_out, stderr=subprocess.STDOUT, env=ENV,
             stdin=stdin if stdin is not None else subprocess.DEVNULL)
+        PROCESSES["ground"] = ground
         if during:
             during(ground)
         ground.wait(timeout=timeout)
@@ -240,7 +272,10 @@ def _fly_once(folder, scenario_name, text, hwsim_args, during, stdin, timeout, b
                     p.kill()
         for log in logs:
             log.close()
-    assert ground.returncode == 0, open(os.path.join(folder, "ground.log")).read()[-3000:]
+    # A ``during`` that kills the ground on purpose says so (``during.kills_ground``).
+    killed = getattr(during, "kills_ground", False) and ground.returncode == -signal.SIGKILL
+    assert ground.returncode == 0 or killed, \
+        open(os.path.join(folder, "ground.log")).read()[-3000:]
     return Flight(folder)
 
 
