@@ -122,9 +122,11 @@ class FakeCrazyflie:
         return [c for c in self.calls if c[1] == name]
 
 
-def telemetry(roll=0.0, pitch=0.0, yaw=0.0, vbat=3.9, info=0):
+def telemetry(roll=0.0, pitch=0.0, yaw=0.0, vbat=3.9, info=0, z=0.5, vz=0.0):
+    """One log block's data as cflib hands it over (angles deg, V, bits, z m, vz m/s)."""
     return {"stabilizer.roll": roll, "stabilizer.pitch": pitch, "stabilizer.yaw": yaw,
-            "pm.vbat": vbat, "supervisor.info": info}
+            "pm.vbat": vbat, "supervisor.info": info, "stateEstimate.z": z,
+            "stateEstimate.vz": vz}
 
 
 class Rig:
@@ -259,7 +261,9 @@ def test_arming_request_then_one_zero_setpoint_then_the_setpoints(rig):
                                                    ("arming_request", (False,))]
 
 
-def test_ground_link_cut_descends_level_at_nine_tenths_thrust(rig):
+def test_ground_link_cut_without_telemetry_descends_level_at_nine_tenths_thrust(rig):
+    """No log block ever (no vertical speed): the old fixed fraction, said once, and the
+    land_disarm_s backstop."""
     rig.step(command="arm", setpoint=SETPOINT)
     rig.fly(1.0, SETPOINT)
     last = rig.clock.t
@@ -279,6 +283,8 @@ def test_ground_link_cut_descends_level_at_nine_tenths_thrust(rig):
     assert yaw == pytest.approx(math.degrees(SETPOINT[2]))
     assert any(t.startswith("descending: no setpoint from the ground for 0.30 s")
                for t in rig.texts()), rig.texts()
+    assert sum(t.startswith("descent: no vertical speed for 0.2 s: flying 0.9 of the last")
+               for t in rig.texts()) == 1, rig.texts()
     assert rig.heartbeats()[-1][1]              # the ground sees failsafe
     # Latched: the ground's setpoints coming back do not lift it again ...
     rig.fly(0.3, (0.0, 0.0, 0.0, 0.8))
@@ -353,7 +359,7 @@ def test_extpose_forwarded_once_per_frame_with_the_right_quaternion(rig):
 
 def test_telemetry_decoders_survive_1e5_random_inputs():
     rng = np.random.default_rng(20240607)
-    names = [n for n, _ in cfl.LOG_VARIABLES]
+    names = [n for n, *_ in cfl.LOG_VARIABLES]
     pool = [math.nan, math.inf, -math.inf, 1e300, -1e300, "3.7", None, True, [], {}, b"\x01",
             np.float32(1.5), np.nan, 2**70, -1, 65536, 70000]
     accepted = 0
@@ -362,10 +368,11 @@ def test_telemetry_decoders_survive_1e5_random_inputs():
         for n in names:
             if rng.random() < 0.97:
                 r = rng.random()
+                wide = {"pm.vbat": 6, "stateEstimate.z": 130, "stateEstimate.vz": 26}
                 data[n] = (pool[rng.integers(len(pool))] if r < 0.1 else
                            int(rng.integers(-10, 70000)) if n == "supervisor.info" and r < 0.9
-                           else float(rng.uniform(-200, 200)) if n != "pm.vbat"
-                           else float(rng.uniform(-1, 6)))
+                           else float(rng.uniform(-1 if n == "pm.vbat" else -wide.get(n, 200),
+                                                  wide.get(n, 200))))
         if rng.random() < 0.05:
             data[str(rng.integers(1000))] = pool[rng.integers(len(pool))]
         if rng.random() < 0.01:
@@ -375,12 +382,15 @@ def test_telemetry_decoders_survive_1e5_random_inputs():
             accepted += 1
             assert all(math.isfinite(a) and abs(a) <= 180 for a in t[:3]), data
             assert 0 <= t.vbat_v <= 5 and isinstance(t.info, int) and 0 <= t.info <= 0xFFFF
+            assert abs(t.z_m) <= 100 and abs(t.vz_mps) <= 20 and math.isfinite(t.z_m + t.vz_mps)
         assert cfl.decode_arm_response(data if k % 2 else bytes(rng.integers(0, 256, 3))) \
             in (None, True, False)
     assert 5_000 < accepted < 60_000, accepted      # both sides of every check were met
     assert cfl.decode_telemetry(telemetry(roll=180.0, vbat=5.0, info=0xFFFF)) is not None
+    assert cfl.decode_telemetry(telemetry(z=-100.0, vz=20.0))[5:] == (-100.0, 20.0)
     for bad in (dict(roll=180.01), dict(vbat=-0.01), dict(info=True), dict(yaw="1"),
-                dict(info=1.0), dict(pitch=math.inf)):
+                dict(info=1.0), dict(pitch=math.inf), dict(z=100.01), dict(vz=-20.01),
+                dict(z=math.nan), dict(vz=math.inf), dict(vz="0"), dict(z=None)):
         assert cfl.decode_telemetry(telemetry(**bad)) is None, bad
 
 
@@ -404,7 +414,7 @@ def test_link_drop_descends_reconnects_with_back_off_and_never_blocks(rig):
     rig.fly(0.6, SETPOINT)
     assert rig.bridge.link.connected and rig.bridge.armed     # back within 2 s: descending on
     assert any(t.startswith("reconnected to the Crazyflie after") for t in rig.texts())
-    assert rig.cf.named("setpoint")[-1][2][3] == rig.bridge.descent_units
+    assert rig.cf.named("setpoint")[-1][2][3] == rig.bridge.descent_law.units
     # Down longer than the firmware's 2 s motor cut: the bridge disarms it.
     rig.cf.reachable = False
     rig.cf.lose_link()
@@ -538,3 +548,193 @@ def test_commands_wait_for_the_link_and_close_never_hangs_without_one(rig):
     t0 = time.perf_counter()
     r.close()
     assert time.perf_counter() - t0 < 1.0 and not thread.is_alive()
+
+
+# --- the bridge's own descent on the drone's vertical speed (crazyflie_descent.py) -------
+
+
+def descend(rig, fraction=0.6, vz=0.0, z=1.0):
+    """Arm, fly 0.5 s at ``fraction`` of max thrust with a log block (``vz`` m/s, ``z`` m)
+    every tick, then fall silent until the bridge descends: the descent's base thrust, N."""
+    rig.step(command="arm", setpoint=(0.0, 0.0, 0.3, fraction))
+    for _ in range(50):
+        rig.cf.feed(**telemetry(info=ARMED_INFO, vz=vz, z=z))
+        rig.step(setpoint=(0.0, 0.0, 0.3, fraction))
+    while rig.bridge.descent is None:
+        rig.cf.feed(**telemetry(info=ARMED_INFO, vz=vz, z=z))
+        rig.step()
+    base_n = rig.bridge.descent_law.base_n
+    assert base_n == pytest.approx(fraction * MAX_THRUST, rel=1e-6)   # its last thrust
+    return base_n
+
+
+def hold(rig, vz, seconds, z=1.0, feed=True):
+    """Tick ``seconds`` with a log block of ``vz`` (m/s) and ``z`` (m) each tick (none if not
+    ``feed``): the thrust units the fake commander received, one per tick."""
+    out = []
+    for _ in range(round(seconds / 0.01)):
+        if feed:
+            rig.cf.feed(**telemetry(info=ARMED_INFO, vz=vz, z=z))
+        rig.step()
+        out.append(rig.cf.named("setpoint")[-1][2][3])
+    return out
+
+
+def test_descent_thrust_rises_sinking_too_fast_and_falls_sinking_too_slow(rig):
+    base_n = descend(rig)
+    p, v = PROFILE, PROFILE.descent_speed_mps
+    # Sinking at the asked speed: the error is zero, so is the integral: the last thrust.
+    assert set(hold(rig, -v, 0.5)) == {p.thrust_units(base_n)}
+    # 0.2 m/s too fast: kp lifts it at once, the integral further every tick ...
+    fast = hold(rig, -v - 0.2, 0.5)
+    integral = 0.01 * 0.2 * np.arange(1, len(fast) + 1)
+    want = [p.thrust_units(base_n * (1 + p.descent_kp * 0.2 + p.descent_ki * i))
+            for i in integral]
+    assert np.abs(np.array(fast) - want).max() <= 1, (fast[:3], want[:3])
+    assert fast[0] > 1.09 * p.thrust_units(base_n) and min(np.diff(fast)) > 0
+    # ... 0.2 m/s too slow: it drops at once and keeps dropping, below the last thrust.
+    slow = hold(rig, -v + 0.2, 1.0)
+    assert slow[0] < fast[-1] - 0.19 * p.thrust_units(base_n) and max(np.diff(slow)) < 0
+    assert slow[-1] < p.thrust_units(base_n)
+    # Far too fast for 3 s: the upper clamp; the integral did not wind up meanwhile, so back
+    # at the asked speed the thrust leaves the clamp at once.
+    top = p.thrust_units(p.descent_factor_max * base_n)
+    assert hold(rig, -v - 0.7, 3.0)[-1] == top and hold(rig, -v, 0.01)[0] < 0.95 * top
+    assert not any(t.startswith("descent: no vertical speed") for t in rig.texts())
+
+
+def test_descent_sheds_the_payload_share_when_the_payload_lands(rig):
+    """A 1-D flight under the bridge: m dv/dt = thrust - m g, the thrust from the units the
+    fake commander received (the profile's thrust_newtons), a log block every 20 ms with the
+    vz of the tick before. It hovers at 40.2 g (its own 32.5 g and its payload share); 2.5 s
+    into the descent the payload lands and the mass steps to 32.5 g: its last thrust now
+    lifts it. Within 2 s it sinks at 0.3 +- 0.1 m/s again, and it never climbs 0.5 s."""
+    g, loaded, own = 9.81, 0.0402, PROFILE.mass_kg
+    assert own == 0.0325
+    base_n = descend(rig, loaded * g / MAX_THRUST)
+    v, z, step_t, dt, vs, seen = 0.0, 3.0, 2.5, 0.01, [], 0.0
+    for k in range(800):
+        t = k * dt
+        if k % 2 == 0:                              # LOG_PERIOD_MS, a tick late
+            rig.cf.feed(**telemetry(info=ARMED_INFO, vz=seen, z=z))
+        seen = v
+        rig.step()
+        assert rig.bridge.armed, (t, v, rig.texts()[-1])
+        thrust = PROFILE.thrust_newtons(rig.cf.named("setpoint")[-1][2][3])
+        m = loaded if t < step_t else own
+        for _ in range(10):
+            v += dt / 10 * (thrust / m - g)
+            z += dt / 10 * v
+        vs.append(v)
+    vs = np.array(vs)
+    t = dt * np.arange(len(vs))
+    assert thrust < 0.85 * base_n                   # the integral took the share off
+    settled = vs[(t >= step_t + 2.0)]
+    assert np.abs(settled + 0.3).max() <= 0.1, settled.min()
+    assert np.abs(vs[(t > 1.6) & (t < step_t)] + 0.3).max() <= 0.1     # loaded too
+    climbing = vs[t >= step_t] > 0
+    runs = np.diff(np.flatnonzero(np.diff(np.r_[0, climbing.astype(int), 0])))[::2]
+    longest = dt * (runs.max() if len(runs) else 0)
+    print(f"payload lands: peak vz {vs[t >= step_t].max():+.3f} m/s, climbing {longest:.2f} s; "
+          f"2 s on {settled.min():.3f}..{settled.max():.3f} m/s, thrust {thrust / base_n:.3f}")
+    assert longest <= 0.5
+
+
+def test_touchdown_under_the_touchdown_height_stops_the_motors_within_0_4_s(rig):
+    """The ground alive (setpoints and the drone's mocap pose) and the battery low: the
+    bridge descends; the estimate's z under touchdown_height_m stops the motors within
+    0.4 s, but only while the bridge forwards the pose (else z is no height)."""
+    R, frame = np.eye(3), [1_000_000]
+
+    def tick(z, vz, vbat=3.9, pose=True, setpoint=True):
+        rig.cf.feed(**telemetry(info=ARMED_INFO, vz=vz, z=z, vbat=vbat))
+        frame[0] += 10_000
+        rig.step(setpoint=(0.0, 0.0, 0.3, 0.6) if setpoint else None,
+                 pose=(frame[0], np.array([0.0, 0.0, z]), R) if pose else None)
+
+    rig.step(command="arm", setpoint=(0.0, 0.0, 0.3, 0.6))
+    for _ in range(30):
+        tick(0.4, 0.0)
+    tick(0.4, 0.0, vbat=3.1)
+    assert rig.bridge.descent.startswith("battery 3.10 V")
+    z, below = 0.4, None
+    while rig.bridge.armed:
+        z = max(z - 0.003, 0.0)                      # 0.3 m/s down to the floor
+        tick(z, -0.3 if z > 0 else 0.0, vbat=3.1)
+        if below is None and z < PROFILE.touchdown_height_m:
+            below = rig.clock.t
+        assert rig.clock.t < 1002.5
+    took = rig.clock.t - below
+    assert PROFILE.touchdown_hold_s - 0.011 <= took <= 0.4, took
+    assert [c[1:] for c in rig.cf.calls[-2:]] == [("setpoint", (0.0, 0.0, 0.0, 0)),
+                                                   ("arming_request", (False,))]
+    assert rig.texts()[-1].startswith("landed: height 0.0") and "under 0.05 m" in rig.texts()[-1]
+    assert rig.bridge.descents[-1]["end"] == rig.texts()[-1]
+    # No pose forwarded for a while: the same z under the height does not stop them ...
+    rig.fly(0.5, None)
+    rig.step(command="arm", setpoint=(0.0, 0.0, 0.3, 0.6))
+    for _ in range(30):
+        tick(0.0, -0.3, pose=False)
+    while rig.bridge.descent is None:
+        tick(0.0, -0.3, pose=False, setpoint=False)
+    for _ in range(100):
+        tick(0.0, -0.3, pose=False, setpoint=False)
+    assert rig.bridge.armed
+    # ... the pose back, they do.
+    for _ in range(40):
+        tick(0.0, -0.3, setpoint=False)
+    assert not rig.bridge.armed and rig.texts()[-1].startswith("landed: height")
+
+
+def test_not_sinking_at_the_least_thrust_stops_the_motors(rig):
+    """No pose (the ground dead: the estimate's z is its last extpose): a drone sinking as
+    asked flies on; on the floor (vz ~ 0) the factor winds down to its lower clamp and
+    touchdown_still_s later the motors stop, long before land_disarm_s."""
+    base_n = descend(rig, vz=-0.3)
+    hold(rig, -0.3, 3.0)
+    hold(rig, 0.04, 0.5)                             # slowing down is not yet the floor
+    assert rig.bridge.armed
+    began = rig.clock.t - 0.5
+    sent = hold(rig, 0.01, 3.0)
+    assert not rig.bridge.armed
+    took = rig.cf.named("arming_request")[-1][0] - began
+    assert PROFILE.touchdown_still_s <= took <= 2.5, took
+    flown = [u for u in sent if u > 0]
+    assert flown[-1] == PROFILE.thrust_units(PROFILE.descent_factor_min * base_n)
+    assert rig.texts()[-1].startswith("landed: not sinking at the least thrust")
+
+
+def test_descent_falls_back_to_the_fixed_fraction_without_vz_and_back(rig):
+    base_n = descend(rig)
+    p = PROFILE
+    fixed = p.thrust_units(p.descent_thrust_fraction * base_n)
+    law = hold(rig, -0.4, 0.5)
+    # The last block is still fresh for descent_telemetry_timeout_s: the law on it ...
+    stale = hold(rig, None, 0.19, feed=False)
+    assert fixed not in stale and min(np.diff(law + stale)) > 0
+    # ... then the fixed fraction, said once.
+    gone = hold(rig, None, 0.5, feed=False)
+    assert gone[1:] == [fixed] * (len(gone) - 1), gone[:3]
+    said = [t for t in rig.texts() if t.startswith("descent: no vertical speed for 0.2 s")]
+    assert len(said) == 1
+    # The speed back: the law again (integral kept: above the fixed fraction), then gone
+    # again: the fixed fraction, without a second word.
+    back = hold(rig, -0.3, 0.3)
+    assert min(back) > fixed and "descent: vertical speed back: sinking at 0.3 m/s" in rig.texts()
+    assert hold(rig, None, 0.5, feed=False)[-1] == fixed
+    assert len([t for t in rig.texts() if t.startswith("descent: no vertical")]) == 1
+
+
+def test_descent_fields_are_checked():
+    import dataclasses
+
+    from qpdrake.model.crazyflie import CrazyflieProfileError
+    for field, value in (("descent_speed_mps", 0.0), ("descent_speed_mps", 1.5),
+                         ("descent_ki", 0.0), ("descent_kp", -0.1), ("descent_factor_min", 1.0),
+                         ("descent_factor_max", 0.9), ("touchdown_height_m", 0.5),
+                         ("touchdown_still_s", math.nan), ("descent_telemetry_timeout_s", 0)):
+        with pytest.raises(CrazyflieProfileError, match=field):
+            dataclasses.replace(PROFILE, **{field: value}).validate()
+    for name in ("crazyflie21", "crazyflie21_upgrade", "crazyflie21_brushless"):
+        prof = load_crazyflie_profile(name)
+        assert (prof.descent_speed_mps, prof.descent_kp, prof.descent_ki) == (0.3, 0.5, 0.8)

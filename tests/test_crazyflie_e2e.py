@@ -88,8 +88,10 @@ def test_flies_the_triangle_from_the_floor_through_the_bridge(tmp_path, pure):
     assert f.hwsim["max_touchdown_speed_mps"] < 0.8, f.hwsim["touchdowns"]
     for d in f.hwsim["drones"]:
         assert not d["armed"] and d["lock_reason"] is None, d
-        # The ground's poses reached each estimator, and nothing malformed came in.
-        assert d["extpose"] > 100 * 20 and d["extpose_max_gap_s"] < 0.1, d
+        # The ground's poses reached each estimator, and nothing malformed came in. Gaps:
+        # 0.03-0.11 s measured (the bridge's sender threads share two cores with three
+        # realtime loops); the estimator is given 1 s before hwsim calls its pose stale.
+        assert d["extpose"] > 100 * 20 and d["extpose_max_gap_s"] < 0.25, d
         assert d["setpoints_invalid"] == 0 and d["malformed"] == 0, d
     print("bridge:", [(d["drone"], d["send_rate_hz"], d["send_cost_p50_s"], d["send_cost_p99_s"],
                        d["command_latency_p50_s"], d["command_latency_p99_s"], d["connects"])
@@ -122,12 +124,14 @@ def _when_flying(act):
 
 def test_ground_killed_the_bridge_descends_each_drone_within_its_timeout(tmp_path):
     """SIGKILL on the ground mid-flight (it cannot land anything itself): within the
-    profile's 0.3 s without a setpoint the bridge descends every drone on its own, level, at
-    0.9 of its last thrust, before the firmware's 0.5 s level-out; the drones come down."""
+    profile's 0.3 s without a setpoint the bridge descends every drone on its own, before the
+    firmware's 0.5 s level-out, level, at 0.3 m/s on the drone's own vertical speed: the
+    triangle lands once (no drone climbs when it loses its share of the payload), then each
+    drone, and the bridge stops its motors when it can sink no further."""
     during = _when_flying(lambda: PROCESSES["ground"].send_signal(signal.SIGKILL))
     during.folder, during.kills_ground = str(tmp_path), True
     f = fly(str(tmp_path), SCENARIO, link_text(str(tmp_path), 45.0, n=3, top=TOP, crazyflie=True),
-            bridges="crazyflie", during=during, crash_ok=True)
+            bridges="crazyflie", during=during)
     assert f.metrics is None            # the ground wrote nothing: it was killed
     for d in f.bridge["drones"]:
         started = [e for e in d["events"] if e[2].startswith("descending: no setpoint")]
@@ -137,13 +141,19 @@ def test_ground_killed_the_bridge_descends_each_drone_within_its_timeout(tmp_pat
         # The last setpoint left the ground up to one 10 ms command period before the kill.
         assert 0.28 <= after <= 0.34, (after, d["events"])
         assert len(d["descents"]) == 1
+        descent = d["descents"][0]
+        # Ended by a touchdown rule, well before the 12 s backstop.
+        assert descent["end"].startswith("landed:") and "after 12 s" not in descent["end"], descent
+        assert descent["end_t"] - descent["t"] < 8.0, descent
     for fw in f.hwsim["drones"]:
         said = [e[2] for e in fw["events"]]
         # The bridge kept the setpoints coming: the firmware's own watchdog never fired.
         assert not any("level out" in s or "no setpoint" in s for s in said), said
-    down = {d["body"] for d in f.hwsim["touchdowns"]}
-    assert {"payload", "quad 0", "quad 1", "quad 2"} <= down, f.hwsim["touchdowns"]
+    down = [d["body"] for d in f.hwsim["touchdowns"]]
     print("touchdowns:", [(d["body"], round(d["speed_mps"], 2)) for d in f.hwsim["touchdowns"]])
+    assert sorted(down) == ["payload", "quad 0", "quad 1", "quad 2"], f.hwsim["touchdowns"]
+    assert f.hwsim["max_touchdown_speed_mps"] < 0.6, f.hwsim["touchdowns"]
+    assert not f.hwsim["crashed"], f.hwsim["crash_reason"]
 
 
 def test_bridge_killed_the_crazyflies_level_out_at_half_a_second_and_stop_at_two(tmp_path):

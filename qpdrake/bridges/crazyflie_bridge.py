@@ -12,9 +12,9 @@ Safety, on the bridge's side (every number from the drone profile):
 
 - the firmware levels out 0.5 s after its last setpoint and stops the motors at 2 s, so
   the bridge acts first: no setpoint from the ground for ``ground_link_timeout_s``, the
-  battery under ``vbat_land_v``, or the radio link lost: it descends the drone itself
-  (level, yaw held, ``descent_thrust_fraction`` of the last thrust), latched until the
-  ground disarms, and stops the motors after ``land_disarm_s``;
+  battery under ``vbat_land_v``, or the radio link lost: it descends the drone itself,
+  latched until the ground disarms: level, yaw held, at ``descent_speed_mps`` on the
+  drone's own vz, and stops the motors at touchdown (``crazyflie_descent.py``);
 - arming: the supervisor's request, one zero-thrust setpoint (the firmware's thrust lock),
   then the ground's setpoints; the ground's forced disarm (its e-stop) is the supervisor's
   emergency stop, latched until the Crazyflie is rebooted: no arming after it;
@@ -37,6 +37,7 @@ from ..link.mavwire import MavEndpoint, load_key, mavlink, parse_address
 from ..link.settings import DroneLink
 from ..model.crazyflie import BUILT_IN, load_crazyflie_profile
 from ..sim.realtime import DeadlineAccount, RealtimePriority
+from .crazyflie_descent import Descent
 from .crazyflie_link import (BIT_IS_ARMED, BIT_IS_CRASHED, BIT_IS_LOCKED, CONNECT_TIMEOUT_S,
                              FIRMWARE_CUT_S, CrazyflieError, CrazyflieLink,
                              attitude_from_telemetry, check_uri, info_bit, real_crazyflie,
@@ -93,20 +94,20 @@ class CrazyflieBridge:
                                     component_id=1, key=key, signing=signing, link_id=system_id,
                                     allow_network=allow_network, replay_window_s=replay_window_s,
                                     where=f"{where}.address")
-        self.link = CrazyflieLink(crazyflie, uri, f"drone {index}", clock=clock,
-                                  cache_dir=cache_dir, threaded=threaded,
-                                  connect_timeout_s=connect_timeout_s)
+        self.link = CrazyflieLink(crazyflie, uri, f"drone {index}", clock=clock, cache_dir=cache_dir,
+                                  threaded=threaded, connect_timeout_s=connect_timeout_s)
         # The ground wants it armed, since (bridge s); the emergency stop sent (latched).
         self.armed, self.armed_at, self.estop = False, None, False
         # The newest accepted setpoint, when (bridge s), its datagram's arrival (monotonic s).
         self.setpoint, self.setpoint_at, self.setpoint_arrival = None, -math.inf, None
         self.had_setpoint, self._stamp = False, None    # one since arming; its time_boot_ms
         self.last_thrust_n, self.last_yaw = 0.0, 0.0   # the ground's last command (N, rad)
-        # Why the bridge is descending (or None), since (bridge s), its thrust units; all.
-        self.descent, self.descent_since, self.descent_units, self.descents = None, None, 0, []
+        # Why the bridge descends (or None), its law (Descent); every descent: start, why, end.
+        self.descent, self.descent_law, self.descents = None, None, []
         self.poses_received = self.poses_invalid = 0
         self.vbat, self.events = None, []         # the newest battery voltage read, V; log
         self._pose_t = self._refused = self._telemetry_used = None
+        self._pose_at = -math.inf                 # a mocap pose last forwarded (bridge s)
         self._drops_seen, self._up, self._warned_battery = 0, False, False
         self._due = dict.fromkeys(("attitude", "heartbeat", "battery"), -math.inf)
         self._text_id = 0                         # STATUSTEXT id of the last chunked text
@@ -128,14 +129,15 @@ class CrazyflieBridge:
         if self.descent is not None or not self.armed or self.estop:
             return
         now = self.clock() if now is None else now
-        self.descent, self.descent_since = why, now
-        self.descent_units = self.profile.thrust_units(
-            self.profile.descent_thrust_fraction * self.last_thrust_n)
+        self.descent = why
+        self.descent_law = Descent(self.profile, self.last_thrust_n, now, self._tell_ground)
         self.descents.append(dict(t=round(now, 4), why=why))
         self._tell_ground(f"descending: {why}")
 
     def _disarm(self, why):
         """Stop the motors (zero thrust, then the supervisor's disarm) and say why."""
+        if self.descent is not None:            # how the descent ended, for the summary
+            self.descents[-1].update(end_t=round(self.clock(), 4), end=why)
         self.armed, self.descent = False, None
         self.link.request("disarm")
         self._tell_ground(why)
@@ -166,7 +168,7 @@ class CrazyflieBridge:
             if cmd is not None:
                 self._command(r.msg.command, *cmd, now)
             elif r.msg.get_type() == "ATT_POS_MOCAP":
-                self._pose(r.msg)
+                self._pose(r.msg, now)
             elif r.msg.get_type() not in ("HEARTBEAT", "COMMAND_LONG", "SET_ATTITUDE_TARGET"):
                 self.endpoint.reject_invalid()
 
@@ -199,7 +201,7 @@ class CrazyflieBridge:
             self.link.request("disarm")    # the ground repeats it until the drone agrees
         self.endpoint.send(msgs.command_ack(command, ok), self.ground)
 
-    def _pose(self, msg):
+    def _pose(self, msg, now):
         """The drone's own mocap pose -> extpose (z-up world), once per newer frame."""
         pose = msgs.decode_pose(msg)
         self.poses_received += 1
@@ -214,7 +216,7 @@ class CrazyflieBridge:
         except (RuntimeError, ValueError):
             self.poses_invalid += 1
             return
-        self._pose_t = t
+        self._pose_t, self._pose_at = t, now
         self.link.post_pose((float(p[0]), float(p[1]), float(p[2]),
                              q.x(), q.y(), q.z(), q.w()))
 
@@ -276,10 +278,11 @@ class CrazyflieBridge:
                     return None
                 self.start_descent(f"no setpoint from the ground for {now - since:.2f} s", now)
         if self.descent is not None:
-            if now - self.descent_since >= p.land_disarm_s:
-                self._disarm(f"landed: motors stopped after {p.land_disarm_s:g} s of descent")
+            units, end = self.descent_law.step(now, self.link.telemetry, self._pose_at)
+            if end:
+                self._disarm(end)
                 return None
-            return setpoint_args(0.0, 0.0, self.last_yaw, self.descent_units), None
+            return setpoint_args(0.0, 0.0, self.last_yaw, units), None
         if not self.had_setpoint:
             return None
         roll, pitch, yaw, fraction = self.setpoint

@@ -32,12 +32,19 @@ FIRMWARE_LEVEL_S, FIRMWARE_CUT_S = 0.5, 2.0
 CONNECT_TIMEOUT_S = 10.0
 # Reconnect back-off: first delay and the longest, s (on the worker: no other drone waits).
 BACKOFF_FIRST_S, BACKOFF_MAX_S = 0.1, 2.0
-# Telemetry: one log block every LOG_PERIOD_MS (ms): 3 x float deg, float V, uint16 =
-# 18 bytes, inside cflib's 26-byte log payload (LogConfig.MAX_LEN).
+# Telemetry: one log block every LOG_PERIOD_MS (ms): 3 x float deg, float V, uint16, the
+# estimate's float z (m, the mocap frame: extpose feeds it) and vz (m/s, z up) = 26 bytes,
+# cflib's log payload exactly (LogConfig.MAX_LEN; 30 with the block id and time stamp).
+# Each with the range a believable value lies in (Telemetry's order and units): angles
+# +-180 deg, a 1S LiPo (4.2 V full) 0..5 V, a uint16, and |z| 100 m, |vz| 20 m/s (past
+# those the firmware's Kalman resets itself anyway).
 LOG_PERIOD_MS = 20
-LOG_VARIABLES = (("stabilizer.roll", "float"), ("stabilizer.pitch", "float"),
-                 ("stabilizer.yaw", "float"), ("pm.vbat", "float"),
-                 ("supervisor.info", "uint16_t"))
+LOG_VARIABLES = (("stabilizer.roll", "float", -180.0, 180.0),
+                 ("stabilizer.pitch", "float", -180.0, 180.0),
+                 ("stabilizer.yaw", "float", -180.0, 180.0), ("pm.vbat", "float", 0.0, 5.0),
+                 ("supervisor.info", "uint16_t", 0, 0xFFFF),
+                 ("stateEstimate.z", "float", -100.0, 100.0),
+                 ("stateEstimate.vz", "float", -20.0, 20.0))
 # The yaw mode parameter: 1 = absolute angle (the ground's yaw is a heading), 0 = rate.
 YAW_MODE_PARAM, YAW_MODE_ABSOLUTE = "flightmode.stabModeYaw", 1
 # supervisor.info bits (cflib supervisor.py BIT_*).
@@ -45,17 +52,17 @@ BIT_IS_ARMED, BIT_IS_TUMBLED, BIT_IS_LOCKED, BIT_IS_CRASHED = 1, 5, 6, 7
 # Supervisor answer to CMD_ARM_SYSTEM (0x01 with the response bit 0x80).
 _ARM_RESPONSE = 0x81
 _SUPERVISOR_PORT = 0x09          # cflib CRTPPort.SUPERVISOR
-# Largest believable battery voltage, V (1S LiPo: 4.2 V full) and attitude, deg.
-MAX_VBAT_V, MAX_ANGLE_DEG = 5.0, 180.0
 
 
 class CrazyflieError(RuntimeError):
     """A Crazyflie could not be reached or set up; the message names the drone and URI."""
 
 
-Telemetry = collections.namedtuple("Telemetry", "roll_deg pitch_deg yaw_deg vbat_v info")
+Telemetry = collections.namedtuple("Telemetry", "roll_deg pitch_deg yaw_deg vbat_v info z_m "
+                                   "vz_mps")
 Telemetry.__doc__ = ("One checked log block: stabilizer roll, pitch, yaw (deg, the firmware's "
-                     "frame), battery (V), supervisor.info bit field.")
+                     "frame), battery (V), supervisor.info bit field, the estimate's z (m) and "
+                     "vz (m/s, z up).")
 
 
 # --- pure functions: the mapping both ways and the checks ---------------------------
@@ -92,24 +99,20 @@ def _real(v):
 def decode_telemetry(data):
     """A Telemetry from one cflib log block (its ``data`` dict), or None when it is not a
     dict, lacks a variable, or carries a non-number, a non-finite value, an angle beyond
-    +-180 deg, a voltage outside 0..5 V or an info field outside uint16."""
+    +-180 deg, a voltage outside 0..5 V, an info field outside uint16, |z| over 100 m or
+    |vz| over 20 m/s."""
     if not isinstance(data, dict):
         return None
-    try:
-        raw = [data[name] for name, _ in LOG_VARIABLES]
-    except (KeyError, TypeError):
-        return None
-    angles = [_real(v) for v in raw[:3]]
-    if any(a is None or abs(a) > MAX_ANGLE_DEG for a in angles):
-        return None
-    vbat = _real(raw[3])
-    if vbat is None or not 0.0 <= vbat <= MAX_VBAT_V:
-        return None
-    info = raw[4]
-    if isinstance(info, bool) or not isinstance(info, numbers.Integral) or \
-            not 0 <= info <= 0xFFFF:
-        return None
-    return Telemetry(*angles, vbat, int(info))
+    values = []
+    for name, kind, lo, hi in LOG_VARIABLES:
+        v = data.get(name)
+        if kind != "float":        # an integer field: an int (never a bool), else refused
+            v = int(v) if isinstance(v, numbers.Integral) and not isinstance(v, bool) else None
+        v = _real(v)
+        if v is None or not lo <= v <= hi:
+            return None
+        values.append(v if kind == "float" else int(v))
+    return Telemetry(*values)
 
 
 def decode_arm_response(data):
@@ -292,7 +295,7 @@ class CrazyflieLink:
             self._events["yaw"].clear()
         from cflib.crazyflie.log import LogConfig
         conf = LogConfig("qpdrake", LOG_PERIOD_MS)
-        for name, kind in LOG_VARIABLES:
+        for name, kind, _, _ in LOG_VARIABLES:
             conf.add_variable(name, kind)
         conf.data_received_cb.add_callback(self._on_log)
         conf.error_cb.add_callback(self._on_log_error)

@@ -91,9 +91,26 @@ class CrazyflieProfile:
     send_rate_hz: float = 100.0
     # No setpoint from the ground for this long: the bridge descends the drone itself, s.
     ground_link_timeout_s: float = 0.3
-    # The bridge's own descent: thrust as a fraction of the last hover thrust, and how
-    # long before it stops the motors (the drone on the floor by then), s.
+    # The bridge's own descent (bridges/crazyflie_descent.py): the sink speed it holds on
+    # the drone's stateEstimate.vz, m/s, and its PI gains on the speed error: thrust =
+    # base x (1 + kp e + ki integral(e)), base the last hover thrust; kp per m/s, ki per m.
+    descent_speed_mps: float = 0.3
+    descent_kp: float = 0.5
+    descent_ki: float = 0.8
+    # The thrust factor's clamps (of the base), no unit: the integral stops at them.
+    descent_factor_min: float = 0.5
+    descent_factor_max: float = 1.2
+    # No vz in the telemetry for descent_telemetry_timeout_s (s): descent_thrust_fraction
+    # (no unit) of the last thrust instead, the old fixed law.
+    descent_telemetry_timeout_s: float = 0.2
     descent_thrust_fraction: float = 0.9
+    # Touchdown stops the motors: the estimate's z under this (m) for touchdown_hold_s (s),
+    # or |vz| under touchdown_still_mps (m/s) for touchdown_still_s (s) at the lowest
+    # thrust; land_disarm_s (s) after the start of the descent whatever happens.
+    touchdown_height_m: float = 0.05
+    touchdown_hold_s: float = 0.3
+    touchdown_still_mps: float = 0.05
+    touchdown_still_s: float = 1.0
     land_disarm_s: float = 12.0
     # 1S LiPo under load: warn below, descend below, V.
     vbat_warn_v: float = 3.4
@@ -105,7 +122,10 @@ class CrazyflieProfile:
             raise CrazyflieProfileError(f"{where}.{name}: {why}")
         for name in ("mass_kg", "arm_length_m", "propeller_radius_m", "motor_thrust_max_n",
                      "thrust_to_torque_m", "max_tilt_deg", "send_rate_hz",
-                     "ground_link_timeout_s", "land_disarm_s", "descent_thrust_fraction"):
+                     "ground_link_timeout_s", "land_disarm_s", "descent_thrust_fraction",
+                     "descent_speed_mps", "descent_ki", "descent_factor_min",
+                     "descent_factor_max", "descent_telemetry_timeout_s", "touchdown_height_m",
+                     "touchdown_hold_s", "touchdown_still_mps", "touchdown_still_s"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 bad(name, f"must be a positive number, got {v!r}")
@@ -124,6 +144,16 @@ class CrazyflieProfile:
             bad("ground_link_timeout_s", "must be below the firmware's 0.5 s level-out")
         if not self.descent_thrust_fraction < 1:
             bad("descent_thrust_fraction", "must be below 1 (a descent)")
+        if not (isinstance(self.descent_kp, (int, float)) and 0 <= self.descent_kp < 10):
+            bad("descent_kp", f"must be a number in [0, 10) per m/s, got {self.descent_kp!r}")
+        if not self.descent_speed_mps <= 1.0:
+            bad("descent_speed_mps", "must be at most 1 m/s (it is the touchdown speed)")
+        if not self.descent_factor_min < 1:
+            bad("descent_factor_min", "must be below 1 (the last hover thrust)")
+        if not self.descent_factor_max > 1:
+            bad("descent_factor_max", "must be above 1 (the last hover thrust)")
+        if not self.touchdown_height_m <= 0.2:
+            bad("touchdown_height_m", "must be at most 0.2 m (under it the motors stop)")
         c0, c1, c2 = self.thrust_curve
         # Monotonic on [0, 1] (one thrust per setting, so the inverse exists), and zero
         # units give no lift.

@@ -28,7 +28,17 @@ drag_linear: [0.0062, 0.0062, 0.0069]   # rotor drag, Foerster 2015 (CF 2.0: 9.1
 max_tilt_deg: 30.0              # the rpyt commander has no limit; the ground clamps to hardware.max_tilt_deg, deg
 send_rate_hz: 100.0             # setpoints per second from the bridge, Hz (cfclient: 100)
 ground_link_timeout_s: 0.3      # bridge: no setpoint from the ground this long -> its own descent, s
-descent_thrust_fraction: 0.9    # bridge's descent: this fraction of the last hover thrust
-land_disarm_s: 12.0             # bridge's descent: motors stopped after this long, s
+descent_speed_mps: 0.3          # bridge's descent: sink speed held on stateEstimate.vz, m/s (the touchdown speed)
+descent_kp: 0.5                 # bridge's descent: thrust factor per m/s of sink-speed error (PI: crazyflie_descent.py)
+descent_ki: 0.8                 # bridge's descent: thrust factor per m of integrated error (sheds a lost payload share in ~1.6 s)
+descent_factor_min: 0.5         # bridge's descent: lowest thrust, of the last hover thrust (the integral stops here)
+descent_factor_max: 1.2         # bridge's descent: highest thrust, of the last hover thrust (the integral stops here)
+descent_telemetry_timeout_s: 0.2   # bridge's descent: no vz this long -> the fixed fraction below, s (log block: 20 ms)
+descent_thrust_fraction: 0.9    # bridge's descent without vz telemetry: this fraction of the last hover thrust
+touchdown_height_m: 0.05        # bridge: estimate's z under this -> on the floor, m (centre of mass at rest ~0.02 m; hwsim 0)
+touchdown_hold_s: 0.3           # bridge: ... for this long -> motors stopped, s
+touchdown_still_mps: 0.05       # bridge: or |vz| under this at the lowest descent thrust (cannot sink: on something), m/s
+touchdown_still_s: 1.0          # bridge: ... for this long -> motors stopped, s
+land_disarm_s: 12.0             # bridge's descent: motors stopped after this long whatever touchdown says, s
 vbat_warn_v: 3.4                # 1S LiPo under load: warn below, V
 vbat_land_v: 3.2                # 1S LiPo under load: descend below, V (firmware's low-battery level ~3.2 V)
