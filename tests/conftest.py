@@ -84,7 +84,8 @@ def pytest_terminal_summary(terminalreporter, exitstatus, config):
 # one worker, one after another and first (they are the longest group): a realtime process
 # flies beside the other worker's computing, never beside another flight. Every other module
 # stays whole on one worker, so its module-scoped fixtures are built once.
-REALTIME_MODULES = ("test_hardware_e2e", "test_pluto_e2e", "test_fly", "test_mocap_bridge")
+REALTIME_MODULES = ("test_hardware_e2e", "test_pluto_e2e", "test_crazyflie_e2e", "test_fly",
+                    "test_mocap_bridge")
 
 
 def pytest_collection_modifyitems(config, items):
