@@ -157,8 +157,12 @@ def _square_then_spinning_hover(errors, drag_scale, hover_s, spin_deg_s=0.6):
     after the square because the square's gyroscopic coupling (the strip's J_yy - J_zz is as
     large as its J_xx) changes any spin it starts with, differently for different gains.
     The hover restarts the controllers' own state (PID integrals) from zero.
-    Returns (flight, logs, info) of the hover, and the rod's axis-direction error Psi_R at
-    the square's end (how level the hover starts)."""
+    Returns (flight, logs, info) of the hover, the params, and the spin the hover starts
+    with, rad/s: spin_deg_s on top of what the square left. That residue is the neutral
+    spin mode's: it keeps whatever the square's last seconds gave it, 5e-6 rad/s on one
+    machine and 2.7e-4 rad/s on another from the same code and packages (the rounding of
+    another CPU, integrated over the square), so the checks judge the rate given, not
+    spin_deg_s alone."""
     text = f", truth: {{drag_scale: {drag_scale}}}"
     scenario, params, gains = _rod(errors, text=text)
     flight, logs, info = fly(resolve(scenario, gains=gains), progress=False)
@@ -168,7 +172,8 @@ def _square_then_spinning_hover(errors, drag_scale, hover_s, spin_deg_s=0.6):
     hover, params, gains = _rod(errors, text=text + f", pilot: {{waypoints: []}}, "
                                 f"simulation: {{duration: {hover_s}}}")
     np.testing.assert_allclose(hover.target, scenario.pilot.waypoints[-1].position)
-    return fly(resolve(hover, gains=gains), initial_state=st, progress=False), params
+    return fly(resolve(hover, gains=gains), initial_state=st, progress=False), params, \
+        float(st.Omega0[0])
 
 
 @pytest.mark.parametrize("drag_scale", [0.0, 1.0])
@@ -178,17 +183,18 @@ def test_rod_hovers_ten_minutes_after_its_square_spinning(drag_scale):
     the 60 deg that used to lose it; in air it decays as the closed form says,
     W(t) = W(0) e^(-t/tau), tau = J_xx / c_rot (the quadratic term is negligible at these
     rates), judged from 10 s into the hover (the restart's transient)."""
-    (flight, logs, info), params = _square_then_spinning_hover("spin_invariant", drag_scale,
-                                                               568.0)
+    (flight, logs, info), params, spin = _square_then_spinning_hover("spin_invariant",
+                                                                     drag_scale, 568.0)
     assert not info["crashed"], info["crash_reason"]
     assert info["duration_s"] == pytest.approx(568.0)
     t, rate = _roll_rate(logs, flight.layout)
     start, end = np.searchsorted(t, 10.0), len(t) - 1
     w10 = rate[start]
     turned = np.trapezoid(rate, t)
-    print(f"drag x{drag_scale}: spin {np.degrees(w10):.4f} deg/s at 10 s, "
-          f"{np.degrees(rate[end]):.4f} deg/s at {t[end]:.0f} s, turned {np.degrees(turned):.2f} deg")
-    spin = np.radians(0.6)
+    print(f"drag x{drag_scale}: spin given {np.degrees(spin):.4f} deg/s, "
+          f"{np.degrees(w10):.4f} deg/s at 10 s, {np.degrees(rate[end]):.4f} deg/s at "
+          f"{t[end]:.0f} s, turned {np.degrees(turned):.2f} deg")
+    assert abs(spin - np.radians(0.6)) < 0.05 * np.radians(0.6)
     if drag_scale == 0.0:
         # Nothing acts on the spin: it keeps the rate it was given (measured 0.6003 deg/s at
         # 10 s, the same to 5e-10 at the end) and turns the rod by rate x time (340.97 deg
@@ -211,6 +217,6 @@ def test_plain_errors_lose_the_spinning_rod():
     turned the rod far enough, it reaches the follower and the loop diverges: the issue's
     crash was 'cable slack'; the crash rules (model/crash.py) now end it a moment before,
     when the diverging follower comes down onto its own cable's attachment."""
-    (flight, logs, info), _ = _square_then_spinning_hover("plain", 0.0, 568.0)
+    (flight, logs, info), _, _ = _square_then_spinning_hover("plain", 0.0, 568.0)
     reason = info["crash_reason"] or ""
     assert info["crashed"] and ("slack" in reason or "its cable is in its rotors" in reason), info
