@@ -423,10 +423,10 @@ def serve(scenario, drones=None, duration_s=None, output_dir=None, cache_dir=DEF
     try:
         run(bridges, duration_s or math.inf, output_dir,
             priority=scenario.hardware.realtime_priority)
-    finally:
-        for b in bridges:
-            b.close()
-            print(f"crazyflie-bridge: {b.readout()}", file=sys.stderr)
+    finally:       # all at once: each close waits for its sender, maybe mid-reconnect
+        with ThreadPoolExecutor(max(1, len(bridges))) as pool:
+            list(pool.map(lambda b: b.close(), bridges))
+        print("\n".join(f"crazyflie-bridge: {b.readout()}" for b in bridges), file=sys.stderr)
     return 0
 
 

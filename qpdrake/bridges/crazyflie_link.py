@@ -279,7 +279,7 @@ class CrazyflieLink:
         while not self._events["full"].is_set():
             if self._events["failed"].is_set():
                 raise CrazyflieError(f"{where}: connection failed ({self._fail_text})")
-            if time.monotonic() > end:
+            if time.monotonic() > end or self._closing:     # closing: stop waiting now
                 raise CrazyflieError(f"{where}: no answer within {self.connect_timeout_s:g} s")
             self._events["full"].wait(0.01)
         # The parameter download reported the old value already: only the write's echo counts.
@@ -287,7 +287,7 @@ class CrazyflieLink:
         self._yaw_read = None
         self.cf.param.set_value(YAW_MODE_PARAM, YAW_MODE_ABSOLUTE)
         while str(self._yaw_read).strip() not in ("1", "1.0"):
-            if time.monotonic() > end:
+            if time.monotonic() > end or self._closing:
                 raise CrazyflieError(f"{where}: {YAW_MODE_PARAM} read back "
                                      f"{self._yaw_read!r} within {self.connect_timeout_s:g} s, "
                                      f"expected {YAW_MODE_ABSOLUTE} (absolute yaw)")
