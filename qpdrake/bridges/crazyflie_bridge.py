@@ -34,8 +34,6 @@ from pydrake.math import RotationMatrix
 
 from ..link import messages as msgs
 from ..link.mavwire import MavEndpoint, load_key, mavlink, parse_address
-from ..link.settings import DroneLink
-from ..model.crazyflie import BUILT_IN, load_crazyflie_profile
 from ..sim.realtime import DeadlineAccount, RealtimePriority
 from .crazyflie_descent import Descent
 from .crazyflie_link import (BIT_IS_ARMED, BIT_IS_CRASHED, BIT_IS_LOCKED, CONNECT_TIMEOUT_S,
@@ -349,20 +347,6 @@ class CrazyflieBridge:
         self.endpoint.close()
 
 
-def drone_profile(scenario, i):
-    """The CrazyflieProfile of drone i: hardware.drones[i].profile, else system.quad."""
-    d = scenario.hardware.drones[i] if scenario.hardware.drones else DroneLink()
-    field_name, name = (f"hardware.drones[{i}].profile", d.profile) if d.profile else \
-        ("system.quad", scenario.system.quad)
-    if name == "plutox":
-        raise ValueError(f"{field_name}: 'plutox' is no Crazyflie; name a Crazyflie profile "
-                         f"({', '.join(BUILT_IN)} or a YAML file)")
-    try:
-        return load_crazyflie_profile(name)
-    except ValueError as e:
-        raise ValueError(f"{field_name}: {e}") from None
-
-
 def make_bridges(scenario, drones=None, cache_dir=DEFAULT_CACHE_DIR, crazyflie_factory=None,
                  clock=time.monotonic, threaded=True, connect_timeout_s=CONNECT_TIMEOUT_S):
     """A connected CrazyflieBridge for each drone index in ``drones`` (all if None).
@@ -389,12 +373,12 @@ def make_bridges(scenario, drones=None, cache_dir=DEFAULT_CACHE_DIR, crazyflie_f
         for i in chosen:
             if not 0 <= i < n:
                 raise ValueError(f"--drone {i}: the scenario has quads 0..{n - 1}")
-            uri = (hw.drones[i] if hw.drones else DroneLink()).uri(i)
+            uri = hw.drone(i).uri(i)
             if uri in uris.values():
                 raise ValueError(f"hardware.drones[{i}].crazyflie_uri: {uri} is drone "
                                  f"{[j for j, u in uris.items() if u == uri][0]}'s too")
             uris[i] = uri
-            profile = drone_profile(scenario, i)
+            profile = hw.crazyflie_profile(i, scenario.system.quad)
             (addr, sid) = links[i]
             bridges.append(CrazyflieBridge(
                 i, profile, system.quads[i].max_thrust, addr, sid, ground, key, uri,

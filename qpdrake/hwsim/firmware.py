@@ -15,8 +15,7 @@ from urllib.parse import urlparse
 import numpy as np
 
 from ..bridges.pluto_profile import drone_profiles
-from ..link.settings import DroneLink, LinkConfigError, parse_address
-from ..model.crazyflie import CrazyflieProfileError, load_crazyflie_profile
+from ..link.settings import LinkConfigError, parse_address
 from .crazyflie_firmware import CrazyflieFirmware
 from .pluto_firmware import PlutoFirmware
 
@@ -115,21 +114,6 @@ def crazyflie_address(uri, where):
     return parse_address(f"{host}:{port}", where)
 
 
-def crazyflie_profile(drone, i, quad_name):
-    """The CrazyflieProfile of drone ``i``: its entry's ``profile``, else ``quad_name`` (the
-    scenario's system.quad) if that is not the PlutoX; errors name the field."""
-    where, name = f"hardware.drones[{i}].profile", drone.profile
-    if not name:
-        where, name = "system.quad", quad_name
-    if not name or name == "plutox":
-        raise LinkConfigError(f"hardware.drones[{i}].profile: hwsim.firmware crazyflie needs "
-                              f"a Crazyflie profile here or in system.quad (got {quad_name!r})")
-    try:
-        return load_crazyflie_profile(name)
-    except CrazyflieProfileError as e:
-        raise LinkConfigError(f"{where}: {e}") from None
-
-
 def _crazyflies(hardware, settings, params, sense, quad_name):
     if hardware.drones and len(hardware.drones) != params.n:
         raise LinkConfigError(f"hardware.drones: {len(hardware.drones)} entries for "
@@ -137,10 +121,10 @@ def _crazyflies(hardware, settings, params, sense, quad_name):
     out = []
     try:
         for i, q in enumerate(params.quads):
-            d = hardware.drones[i] if hardware.drones else DroneLink()
-            address = crazyflie_address(d.uri(i), f"hardware.drones[{i}].crazyflie_uri")
+            address = crazyflie_address(hardware.drone(i).uri(i),
+                                        f"hardware.drones[{i}].crazyflie_uri")
             out.append(CrazyflieFirmware(
-                i, q, crazyflie_profile(d, i, quad_name), address, partial(sense, i),
+                i, q, hardware.crazyflie_profile(i, quad_name), address, partial(sense, i),
                 settings.pluto_battery_v, settings.pluto_battery_drain_v_per_s,
                 hardware.allow_network))
     except Exception:

@@ -125,13 +125,34 @@ class HardwareSettings:
     # says once before running at ordinary priority (sim/realtime.py says why).
     realtime_priority: int = 10
 
+    def drone(self, i):
+        """Drone i's entry; with ``drones`` empty, the default one (127.0.0.1:14561 + i,
+        system id 1 + i, its Crazyflie URI udp://127.0.0.1:19850 + i)."""
+        return self.drones[i] if self.drones else DroneLink(f"127.0.0.1:{14561 + i}", 1 + i)
+
+    def crazyflie_profile(self, i, quad_name):
+        """Drone i's CrazyflieProfile: its entry's ``profile``, else ``quad_name`` (the
+        scenario's system.quad); LinkConfigError naming the field if neither is one."""
+        from ..model.crazyflie import BUILT_IN, CrazyflieProfileError, load_crazyflie_profile
+        where, name = f"hardware.drones[{i}].profile", self.drone(i).profile
+        if not name:
+            where, name = "system.quad", quad_name
+        if not name or name == "plutox":
+            raise LinkConfigError(f"hardware.drones[{i}].profile: a Crazyflie drone needs a "
+                                  f"Crazyflie profile here or in system.quad ({', '.join(BUILT_IN)} "
+                                  f"or a YAML file), got system.quad {quad_name!r}")
+        try:
+            return load_crazyflie_profile(name)
+        except CrazyflieProfileError as e:
+            raise LinkConfigError(f"{where}: {e}") from None
+
     def drone_links(self, n):
         """The n (address, system id) pairs, defaults filled in; errors name the field."""
         if self.drones and len(self.drones) != n:
             raise LinkConfigError(f"hardware.drones: {len(self.drones)} entries for {n} quads")
         out = []
         for i in range(n):
-            d = self.drones[i] if self.drones else DroneLink(f"127.0.0.1:{14561 + i}", 1 + i)
+            d = self.drone(i)
             addr = parse_address(d.address, f"hardware.drones[{i}].address")
             if not 1 <= d.system_id <= 254:
                 raise LinkConfigError(f"hardware.drones[{i}].system_id: must be in 1..254, "
