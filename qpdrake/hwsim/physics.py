@@ -75,7 +75,11 @@ class HwsimPhysics:
         # The scenario's wind (truth.wind), held over each physics span at its start value.
         wind = scenario.truth.wind
         self._wind = None if wind.is_still() else wind.field()
-        self._args = (kernel.pack_params(self.p), pid_kernel.pack_pid_params(params.quads),
+        # The firmware here turns a setpoint into newtons by the map (the ground divided by
+        # its own calibrated thrust_scale already); the motors give the true world's
+        # thrust_scale of that.
+        self._args = (kernel.pack_params(self.p),
+                      pid_kernel.pack_pid_params(params.quads, np.ones(params.n)),
                       self.n,
                       plant.stabilization_rate)
         self._step_s = scenario.simulation.step_s

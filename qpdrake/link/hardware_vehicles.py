@@ -62,7 +62,8 @@ class HardwareVehicles(LeafSystem):
         self.layout = StateLayout(n, quad_attitudes=True)
         self.period = 1.0 / rates.command_rate_hz
         hover = hover_equilibrium(params, check_thrust_limits=False)
-        max_thrusts = [q.max_thrust for q in params.quads]
+        # What a setpoint's thrust fraction is of: the map's maximum, as calibrated.
+        max_thrusts = [q.max_thrust * q.thrust_scale for q in params.quads]
         self.supervisor = SafetySupervisor(
             hw, hover.thrusts, max_thrusts, [q.max_tilt_deg for q in params.quads], clock,
             weight=a["m"] * a["g"])

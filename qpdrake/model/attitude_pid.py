@@ -133,13 +133,14 @@ def AttitudePid_(T):
         def _construct_copy(self, other, converter=None):
             Impl._construct(self, other.quads, converter=converter)
 
-        def SetGains(self, context, quads, thrust_scale=1.0):
+        def SetGains(self, context, quads, ground_scales=None):
             """Fly the onboard gains and limits of ``quads`` (QuadParams, one per quad) in
-            ``context``; thrust_scale: the motors' true thrust per newton commanded."""
+            ``context``; ground_scales: the thrust_scale the ground believes each has
+            (pid_kernel.pack_pid_params; None: theirs)."""
             if len(quads) != self.n:
                 raise ValueError(f"AttitudePid.SetGains: {self.n} quads, got {len(quads)}")
             context.get_mutable_numeric_parameter(self._gains).SetFromVector(
-                pid_kernel.pack_pid_params(quads, thrust_scale))
+                pid_kernel.pack_pid_params(quads, ground_scales))
 
         def _law(self, context):
             """(thrust_moment (4n), integral rates (3n)) from pid_kernel.pid at this context."""

@@ -68,10 +68,11 @@ def hover_equilibrium(params, check_thrust_limits=True):
     f = a["m"] * a["g"] + T
     if check_thrust_limits:
         for i, q in enumerate(params.quads):
-            if f[i] > q.max_thrust:
+            # A calibrated thrust_scale below 1: the motors give less than the map says.
+            if f[i] > q.max_thrust * q.thrust_scale:
                 raise ParameterError(
                     f"quads[{i}].max_thrust: hover needs {f[i]:.4g} N but the limit is "
-                    f"{q.max_thrust:.4g} N")
+                    f"{q.max_thrust * q.thrust_scale:.4g} N")
     return HoverEquilibrium(tensions=T, thrusts=f,
                             thrust_vectors=np.outer(f, [0.0, 0.0, 1.0]))
 
@@ -90,7 +91,7 @@ def hover_headroom_check(params, max_thrust_fraction, headroom=HOVER_HEADROOM):
     hover = hover_equilibrium(params, check_thrust_limits=False)
     out = []
     for i, (q, f) in enumerate(zip(params.quads, hover.thrusts)):
-        usable = max_thrust_fraction * q.max_thrust / headroom
+        usable = max_thrust_fraction * q.max_thrust * q.thrust_scale / headroom
         if f > usable:
             out.append((i, q.name, float(f), float(usable)))
     return out
@@ -98,7 +99,8 @@ def hover_headroom_check(params, max_thrust_fraction, headroom=HOVER_HEADROOM):
 
 def payload_capacity_kg(quad, max_thrust_fraction, headroom=HOVER_HEADROOM, gravity=9.81):
     """The share of a payload (kg) one quad can hover with ``headroom`` under the clamp."""
-    return max(max_thrust_fraction * quad.max_thrust / headroom / gravity - quad.mass, 0.0)
+    return max(max_thrust_fraction * quad.max_thrust * quad.thrust_scale / headroom / gravity
+               - quad.mass, 0.0)
 
 
 def hover_headroom_refusal(params, clamp, headroom=HOVER_HEADROOM):

@@ -99,8 +99,12 @@ class QuadParams:
     mass: float = 0.052
     # Rotational inertia J_i about the centre of mass, body frame, kg m^2 (3x3).
     inertia: list[list[float]] = field(default_factory=_identity_inertia)
-    # Largest collective thrust the motors can give, N.
+    # Largest collective thrust the motors can give, N, by the drone's thrust map.
     max_thrust: float = 1.0
+    # The motors' thrust per newton the thrust map promises, as calibration measured it
+    # (qpdrake identify; 1: the map is right). The ground asks thrust / thrust_scale of the
+    # map, so the drone makes what the controllers want.
+    thrust_scale: float = 1.0
     # Largest body moment magnitude about body x, y, z, N m.
     max_moment: list[float] = field(default_factory=lambda: [0.01, 0.01, 0.002])
     # Largest tilt the onboard controller accepts (firmware "max inclination"), deg.
@@ -259,6 +263,7 @@ def _validate_system(p):
         _positive(q.mass, f"quads[{i}].mass")
         validate_inertia(q.inertia, f"quads[{i}].inertia")
         _positive(q.max_thrust, f"quads[{i}].max_thrust")
+        _positive(q.thrust_scale, f"quads[{i}].thrust_scale")
         mm = _matrix(q.max_moment, (3,), f"quads[{i}].max_moment")
         if np.any(mm <= 0):
             raise ParameterError(f"quads[{i}].max_moment: must be positive, got {mm.tolist()}")

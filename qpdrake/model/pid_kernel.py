@@ -11,17 +11,27 @@ from ..common import jit
 
 # pid_params layout, per quad: kp (3), ki (3), kd (3), integral_limit (3), max_moment (3),
 # max_thrust, i.e. roll, pitch, yaw in that order (rad, rad s, N m, N), and the motors'
-# thrust per newton commanded (1 as modelled; a sweep's truth.thrust_scale).
+# thrust per newton the ground asks for (1 where its calibrated map is right; a sweep's
+# truth.thrust_scale).
 _PID_PER_QUAD = 17
 
 
-def pack_pid_params(quads, thrust_scale=1.0):
-    """One float vector of every quad's onboard PID gains and limits, layout above;
-    thrust_scale: the motors' true thrust per newton the firmware commands."""
+def pack_pid_params(quads, ground_scales=None):
+    """One float vector of every quad's onboard PID gains and limits, layout above.
+
+    ``quads``' thrust_scale is what their motors truly give per newton of the map;
+    ``ground_scales`` (one per quad; None: the same, the ground's map is right; ones: a
+    firmware that gets the map's newtons, hwsim's) is what the ground believes and divides
+    its wanted thrust by. The kernel takes the wanted thrust, so its clamp sits at
+    max_thrust x ground and the motors' factor is true / ground: the firmware's clamp on
+    thrust / ground and the motors' factor on it, without a division per step."""
+    ground = [q.thrust_scale for q in quads] if ground_scales is None else ground_scales
+    if len(ground) != len(quads):
+        raise ValueError(f"pack_pid_params: {len(quads)} quads, {len(ground)} ground scales")
     rows = [np.concatenate([q.attitude_pid.kp, q.attitude_pid.ki, q.attitude_pid.kd,
-                            q.attitude_pid.integral_limit, q.max_moment, [q.max_thrust],
-                            [thrust_scale]])
-            for q in quads]
+                            q.attitude_pid.integral_limit, q.max_moment,
+                            [q.max_thrust * g], [q.thrust_scale / g]])
+            for q, g in zip(quads, ground)]
     return np.asarray(rows, float).ravel()
 
 

@@ -141,6 +141,8 @@ class TruthSettings:
                                           for c in getattr(body.drag, name)])
         for q in p.quads:
             q.mass *= self.quad_mass_scale
+            # The motors' true thrust per newton of the map, over what the model believes.
+            q.thrust_scale *= self.thrust_scale
             q.inertia = (np.asarray(q.inertia, float) * self.quad_inertia_scale).tolist()
             pid = q.attitude_pid
             pid.kp = [k * self.pid_gain_scale for k in pid.kp]

@@ -53,15 +53,19 @@ class CompiledVehicles(LeafSystem):
     largest RK4 step, s; hybrid: cables may go slack and jerk taut (model.stepper), else
     they stay taut; floor: a model.floor.FloorContact, or None for none; floor_z: its
     height, m; faults: a model.truth.TruthSettings whose command_loss, command_latency_frames,
-    command_jitter_s and thrust_scale fault the link and the motors (None: none), chosen
+    command_jitter_s fault the link (None: none; its thrust_scale is in the world's quads), chosen
     by (its seed, frame number) so a rerun is the same flight; wind: a
     model.wind.WindSettings (None: still air), held over each frame at its value at the
-    frame's start (gusts are far slower than the 100 Hz frames).
+    frame's start (gusts are far slower than the 100 Hz frames); ground_thrust_scales: the
+    thrust_scale the ground believes each quad has and divides its thrust by (the model's
+    calibration; None: the world's own, the ground is right).
     """
 
     def __init__(self, params, mocap=None, compute_delay_s=0.002, step_s=0.001, hybrid=False,
-                 floor=None, floor_z=0.0, faults=None, wind=None):
+                 floor=None, floor_z=0.0, faults=None, wind=None, ground_thrust_scales=None):
         super().__init__()
+        self._ground_scales = None if ground_thrust_scales is None else \
+            np.asarray(ground_thrust_scales, float)
         self.params = params
         self.n = n = params.n
         # The plant object serves its layout, hover state and parameters; it is not in the
@@ -118,7 +122,7 @@ class CompiledVehicles(LeafSystem):
 
     def _world_vectors(self, params, faults, wind):
         """The numeric parameters' values for a world: params (SystemParams), faults
-        (TruthSettings: thrust_scale and the link's loss, jitter and seed), wind
+        (TruthSettings: the link's loss, jitter and seed), wind
         (WindSettings)."""
         if params.n != self.n:
             raise ValueError(f"CompiledVehicles: built for {self.n} quads, the world has "
@@ -131,7 +135,7 @@ class CompiledVehicles(LeafSystem):
             # kernel.pack_params: masses, inertias, cables, attachments, drag.
             bodies=kernel.pack_params(params.arrays()),
             # pid_kernel.pack_pid_params: the onboard gains, limits and thrust map.
-            pids=pid_kernel.pack_pid_params(params.quads, thrust_scale=faults.thrust_scale),
+            pids=pid_kernel.pack_pid_params(params.quads, self._ground_scales),
             # MocapFrames.geometry: attachment points and cable lengths, m.
             mocap=self.frames.geometry(params),
             # The link loses a fraction of the ground's command frames (drones hold the

@@ -78,11 +78,14 @@ class SimulatedVehicles(Diagram):
 
     params: the world they are made of (SystemParams); mocap: MocapSettings; hybrid, floor,
     floor_z as PayloadQuadsPlant takes them; wind: a model.wind.WindSettings (None: still
-    air). A hybrid plant adds the outputs ``cable_taut`` and ``cable_jerks`` (model/hybrid.py).
-    ``plant`` is the PayloadQuadsPlant inside, which holds the simulated state."""
+    air); ground_thrust_scales: as CompiledVehicles takes them. A hybrid plant adds the
+    outputs ``cable_taut`` and ``cable_jerks`` (model/hybrid.py). ``plant`` is the PayloadQuadsPlant inside, which holds the simulated state."""
 
-    def __init__(self, params, mocap=None, hybrid=False, floor=None, floor_z=0.0, wind=None):
+    def __init__(self, params, mocap=None, hybrid=False, floor=None, floor_z=0.0, wind=None,
+                 ground_thrust_scales=None):
         super().__init__()
+        # The thrust_scale the ground believes each quad has (None: the world's own).
+        self._ground_scales = ground_thrust_scales
         builder = DiagramBuilder()
         plant, pid = add_plant_and_pids(builder, params, hybrid=hybrid, floor=floor,
                                         floor_z=floor_z, wind=wind)
@@ -123,7 +126,7 @@ class SimulatedVehicles(Diagram):
         def own(system):
             return self.GetMutableSubsystemContext(system, context)
         self.plant.SetWorld(own(self.plant), params)
-        self.pid.SetGains(own(self.pid), params.quads)
+        self.pid.SetGains(own(self.pid), params.quads, self._ground_scales)
         self.mocap.SetGeometry(own(self.mocap), params)
         if windy:
             self._wind.SetWind(own(self._wind), wind)
