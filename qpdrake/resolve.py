@@ -131,6 +131,10 @@ def resolve(scenario, gains=None):
                             f"truth: the perturbed world is invalid: {msg}") from None
     _check_phases(scenario, nominal, world)
     _check_saved_gains(scenario, nominal.n)
+    try:
+        scenario.excitation.validate(nominal.n, scenario.envelope.max_lean_deg)
+    except ValueError as e:
+        raise ScenarioError(str(e)) from None
     return FlightSetup(scenario=scenario, nominal=nominal, world=world, hover=hover,
                        rates=scenario.link_rates(),
                        engine="hardware" if hardware else scenario.simulation.engine,

@@ -24,6 +24,7 @@ from .control.gains import FollowerGains, LeaderModel
 from .design.gains import GainDesignSettings
 from .model.floor import FloorContact
 from .control.envelope import EnvelopeSettings
+from .control.excitation import ExcitationSettings
 from .model.truth import TruthSettings
 from .common.yaml_files import check_fields
 from .pilot.human_input import Waypoint, waypoint_trajectory
@@ -31,6 +32,7 @@ from .pilot.random_sticks import RandomSticks
 from .link.settings import HardwareSettings, HwsimSettings, LinkConfigError, LinkRates
 from .sim.mocap import MocapSettings
 from .model.params import ParameterError, SystemParams
+from .model.calibration import SystemCalibration
 from .model.crazyflie import BUILT_IN as CRAZYFLIE_PROFILES
 from .model.crazyflie import CrazyflieProfileError, load_crazyflie_profile
 from .model.presets import (make_system, mdf_strip_payload, plutox_quad, regular_polygon_payload,
@@ -68,6 +70,9 @@ class SystemSpec:
     # ("crazyflie21", "crazyflie21_upgrade", "crazyflie21_brushless") or a YAML path
     # relative to the scenario file's folder (model/crazyflie.py).
     quad: str = "plutox"
+    # What calibration flights measured (qpdrake identify writes it), over the preset's
+    # numbers: payload mass, cable lengths, each quad's thrust map and PID gains.
+    calibration: SystemCalibration = field(default_factory=SystemCalibration)
 
     def quad_params(self):
         """The QuadParams of ``quad``; errors name the field."""
@@ -83,7 +88,8 @@ class SystemSpec:
         if self.preset == "custom":
             if self.custom is None:
                 raise ScenarioError("system.custom: preset 'custom' needs the full parameters")
-            return (self.custom if self.air_drag else self.custom.in_vacuum()).validate()
+            sysp = self.custom if self.air_drag else self.custom.in_vacuum()
+            return self._calibrated(sysp)
         if self.preset == "paper_rod":
             sysp = make_system(mdf_strip_payload(), self.quad_params())
         elif self.preset == "paper_triangle":
@@ -100,7 +106,17 @@ class SystemSpec:
             raise ScenarioError(f"system.cable_length: must be positive, got {self.cable_length}")
         for c in sysp.cables:
             c.length = self.cable_length
-        return (sysp if self.air_drag else sysp.in_vacuum()).validate()
+        return self._calibrated(sysp if self.air_drag else sysp.in_vacuum())
+
+    def _calibrated(self, sysp):
+        """``sysp`` with ``calibration``'s measured numbers, validated; errors name the field
+        (a calibration's as ScenarioError, the parameters' as ParameterError)."""
+        sysp = sysp.validate()
+        try:
+            self.calibration.validate(sysp.n)
+        except ParameterError as e:
+            raise ScenarioError(str(e)) from None
+        return self.calibration.apply(sysp).validate()
 
 
 @dataclass
@@ -215,6 +231,9 @@ class Scenario:
     # How the simulated world differs from the model the gains are designed on (sweeps);
     # nominal by default.
     truth: TruthSettings = field(default_factory=TruthSettings)
+    # Calibration inputs added to one drone's commands (qpdrake calibrate writes it;
+    # control/excitation.py); step none: off.
+    excitation: ExcitationSettings = field(default_factory=ExcitationSettings)
 
     def link_rates(self):
         """The ground station's timing (LinkRates) for the vehicles block."""

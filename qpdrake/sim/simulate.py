@@ -20,6 +20,7 @@ from pydrake.systems.primitives import LogVectorOutput, Multiplexer, ZeroOrderHo
 from ..control.loop import connect_followers
 from ..control.phases import FlightPhases, floor_start_state
 from ..control.envelope import Envelope
+from ..control.excitation import Excitation
 from ..design.envelope_model import envelope_model
 from ..common import jit
 from ..pilot.human_input import make_human_input, pilot_land_time
@@ -113,6 +114,20 @@ def add_phases(builder, settings, setup, vehicles, human, envelope, mux):
     return phases
 
 
+def add_excitation(builder, settings, setup, source, phases):
+    """Calibration inputs (control.excitation.Excitation) after ``source`` (the phases, or
+    the commands multiplexer), or None when ``settings.step`` is none: the block whose
+    output then reaches the vehicles."""
+    if settings.step == "none":
+        return None
+    excite = builder.AddNamedSystem("excitation", Excitation(
+        settings, setup.n, setup.hover.thrusts, clocked=phases is not None))
+    builder.Connect(source.get_output_port(0), excite.GetInputPort("commands"))
+    if phases is not None:
+        builder.Connect(phases.GetOutputPort("pilot_clock"), excite.GetInputPort("pilot_clock"))
+    return excite
+
+
 def add_command_hold(builder, setup, vehicles, commands):
     """The command link into the vehicles; returns its ZeroOrderHold, or None when the
     vehicles hold their commands themselves.
@@ -144,9 +159,13 @@ def add_loggers(builder, period, vehicles, commands, phases, envelope):
                  tension="cable_tensions")
     loggers = {key: LogVectorOutput(vehicles.GetOutputPort(name), builder, period)
                for key, name in names.items()}
+    holds = "applied_commands" in contract.extra_outputs
     loggers["commands"] = LogVectorOutput(
-        vehicles.GetOutputPort("applied_commands") if "applied_commands" in
-        contract.extra_outputs else commands, builder, period)
+        vehicles.GetOutputPort("applied_commands") if holds else commands, builder, period)
+    if holds:
+        # The commands as the ground sent them, before the link's latency: what calibration
+        # (qpdrake identify) measures the delay from.
+        loggers["commands_sent"] = LogVectorOutput(commands, builder, period)
     if phases is not None:
         loggers["phase"] = LogVectorOutput(phases.GetOutputPort("phase"), builder, period)
     if envelope is not None:
@@ -178,7 +197,7 @@ def assemble_flight(setup, vehicles, human=None, extras=None):
     builder.Connect(leader, mux.get_input_port(0))
     add_followers(builder, setup, vehicles, mux)
     phases = add_phases(builder, sc.phases, setup, vehicles, human, envelope, mux)
-    commands = phases or mux
+    commands = add_excitation(builder, sc.excitation, setup, phases or mux, phases) or phases or mux
     hold = add_command_hold(builder, setup, vehicles, commands.get_output_port(0))
     loggers = add_loggers(builder, sc.simulation.log_period, vehicles,
                           (hold or commands).get_output_port(0), phases, envelope)
