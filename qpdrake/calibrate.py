@@ -37,8 +37,10 @@ def calibration_scenario(scenario, step, drone):
     start = list(map(float, sc_in.pilot.waypoints[0].position)) if sc_in.pilot.waypoints \
         else target
     points = [Waypoint(time=0.0, position=start)]
-    t = CLIMB_S if start != target else 0.0
-    points.append(Waypoint(time=t, position=target))
+    t = 0.0
+    if start != target:
+        t = CLIMB_S
+        points.append(Waypoint(time=t, position=target))
     ex = sc.excitation
     ex.step, ex.drone = step, int(drone)
     ex.start_s = t + SETTLE_S
