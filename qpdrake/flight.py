@@ -30,13 +30,15 @@ def make_vehicles(setup):
         from .link.hardware_vehicles import HardwareVehicles
         return HardwareVehicles(setup.nominal, sc.hardware, setup.rates)
     sim = sc.simulation
+    # The ground divides its thrust by the model's calibrated map, whatever the world's is.
+    ground = [q.thrust_scale for q in setup.nominal.quads]
     physics = dict(hybrid=sim.cables == "hybrid",
                    floor=sim.floor_contact if sim.floor_contact.enabled else None,
                    floor_z=sim.floor_z, wind=sc.truth.wind)
     if setup.engine == "compiled":
         return CompiledVehicles(setup.world, sc.mocap, sc.compute_delay_s, sim.step_s,
-                                faults=sc.truth, **physics)
-    return SimulatedVehicles(setup.world, sc.mocap, **physics)
+                                faults=sc.truth, **physics, ground_thrust_scales=ground)
+    return SimulatedVehicles(setup.world, sc.mocap, **physics, ground_thrust_scales=ground)
 
 
 def build_diagram(setup, human=None, extras=None):
@@ -83,7 +85,9 @@ def write_outputs(folder, scenario, scenario_name, flight, logs, info, replay=Tr
     """Write the run's files (docs/outputs.md) and the scenario it flew, gains included
     (scenario.yaml: ``qpdrake simulate --scenario_file`` on it flies the same again);
     returns (metrics dict, a note on the diagram picture or None)."""
-    result = outputs.write_outputs(folder, scenario_name, flight, logs, info, replay=replay)
+    text = dump_scenario(with_gains(scenario, flight.gains), scenario_name or "scenario")
+    result = outputs.write_outputs(folder, scenario_name, flight, logs, info, replay=replay,
+                                   scenario_text=text)      # flight.mcap attaches it too
     with open(os.path.join(folder, "scenario.yaml"), "w") as f:
-        f.write(dump_scenario(with_gains(scenario, flight.gains), scenario_name or "scenario"))
+        f.write(text)
     return result

@@ -125,19 +125,36 @@ def _tension_plot(plt, folder, n, logs):
     plt.close(fig)
 
 
-def write_outputs(folder, scenario_name, flight, logs, info, replay=True):
-    """Write metrics.json, trajectory.npz, the plots, replay.html and the diagram into
-    ``folder``; returns (metrics dict, a note on the diagram picture or None). The
+# What a run reports beyond its logs, copied into metrics.json (phase_events: take-off and
+# landing; the rest: hardware only).
+RUN_KEYS = ("phase_events", "preflight_wall_s", "link", "safety_events", "safety_log",
+            "kernels_compiled_in_flight")
+
+
+def judge_and_plot(folder, params, layout, logs, info, scenario_name, floor_z=0.0,
+                   envelope=None):
+    """metrics.json's content (docs/outputs.md) from a flight's ``logs`` and its run
+    ``info`` (sim/run_tail.py), and its plots written into ``folder``: what ``qpdrake
+    simulate`` and ``qpdrake plot`` (a flight.mcap read back) both write. params: the world
+    it is judged on; floor_z, envelope: as in sim.metrics.flight_metrics."""
+    metrics = flight_metrics(layout, params, logs, info, floor_z, envelope)
+    metrics["scenario"] = scenario_name
+    for key in RUN_KEYS:
+        if key in info:
+            metrics[key] = info[key]
+    _plots(folder, params, layout, logs)
+    return metrics
+
+
+def write_outputs(folder, scenario_name, flight, logs, info, replay=True, scenario_text=None):
+    """Write metrics.json, trajectory.npz, the plots, replay.html, the diagram and
+    flight.mcap (sim/flight_log.py; ``scenario_text``, the scenario as run, attached to it)
+    into ``folder``; returns (metrics dict, a note on the diagram picture or None). The
     scenario itself is written one layer up (flight.write_outputs)."""
     os.makedirs(folder, exist_ok=True)
     layout = flight.layout
-    metrics = flight_metrics(layout, flight.params, logs, info, flight.floor_z, flight.envelope)
-    metrics["scenario"] = scenario_name
-    # phase_events: take-off and landing; the rest: hardware only
-    for key in ("phase_events", "preflight_wall_s", "link", "safety_events", "safety_log",
-                "kernels_compiled_in_flight"):
-        if key in info:
-            metrics[key] = info[key]
+    metrics = judge_and_plot(folder, flight.params, layout, logs, info, scenario_name,
+                             flight.floor_z, flight.envelope)
     t, X = logs["true_state"]
     modes = logs["cable_taut"][1] if "cable_taut" in logs else None
     psi_q, psi_R, _, _ = performance(layout, flight.params, X, modes)
@@ -148,10 +165,10 @@ def write_outputs(folder, scenario_name, flight, logs, info, replay=True):
         # link_health: on hardware only; cable_*: hybrid cables; phase: take-off and landing
         if name in logs:
             arrays[f"{name}_t"], arrays[name] = logs[name]
-    if "link_health" in logs:
-        arrays["link_health_names"] = np.array(flight.vehicles.health_names())
+    health = flight.vehicles.health_names() if "link_health" in logs else None
+    if health is not None:
+        arrays["link_health_names"] = np.array(health)
     np.savez(os.path.join(folder, "trajectory.npz"), **arrays)
-    _plots(folder, flight.params, layout, logs)
     if replay:
         from .replay import write_replay_html
         write_replay_html(os.path.join(folder, "replay.html"), flight.params, layout, t, X,
@@ -161,4 +178,11 @@ def write_outputs(folder, scenario_name, flight, logs, info, replay=True):
         metrics["diagram_note"] = message
     with open(os.path.join(folder, "metrics.json"), "w") as f:
         json.dump(metrics, f, indent=2)
+    from .flight_log import write_flight_log
+    # The hardware's records of what came in (link/ground.py), when it flew.
+    records = {k: info[k] for k in ("mocap_frames", "telemetry") if k in info}
+    write_flight_log(os.path.join(folder, "flight.mcap"), flight.params, layout, logs,
+                     scenario_text=scenario_text, scenario_name=scenario_name,
+                     metrics=metrics, start_unix_s=info.get("start_unix_s"),
+                     health_names=health, records=records)
     return metrics, message

@@ -4,6 +4,8 @@ before the CrashMonitor, and the run's tail, its logs and the info every run rep
 (docs/outputs.md).
 """
 
+import time
+
 from .monitors import report_compilations
 
 
@@ -29,7 +31,8 @@ def run_tail(flight, context, crash, compiled_before, wall_s):
     """(logs, info) of a finished run of ``flight`` (a FlightDiagram) in ``context`` (the
     simulator's root context): each logger's (times s, data samples x size), and
     duration_s (the Diagram's time reached), wall_s (as the caller timed it, s), crashed,
-    crash_reason, crash_time_s (``crash``: its CrashMonitor), kernels_compiled_in_flight
+    crash_reason, crash_time_s (``crash``: its CrashMonitor), start_unix_s (when the run
+    began, unix s: wall_s before now), kernels_compiled_in_flight
     (since ``compiled_before``, jit.compilations() at the start) and, with take-off and
     landing, phase_events."""
     logs = {}
@@ -37,6 +40,7 @@ def run_tail(flight, context, crash, compiled_before, wall_s):
         log = logger.FindLog(context)
         logs[name] = (log.sample_times().copy(), log.data().T.copy())
     info = dict(duration_s=float(context.get_time()), wall_s=wall_s,
+                start_unix_s=time.time() - wall_s,      # flight time 0 on the unix clock
                 crashed=crash.reason is not None, crash_reason=crash.reason,
                 crash_time_s=crash.time,
                 kernels_compiled_in_flight=report_compilations(compiled_before))

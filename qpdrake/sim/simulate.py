@@ -155,8 +155,10 @@ def add_loggers(builder, period, vehicles, commands, phases, envelope):
     hold them, when they do), the flight phase and the envelope's activity, every
     ``period`` s."""
     contract = vehicles.contract
+    # cable_stretch: each cable's measured |attachment - quad| over its length, so a log
+    # holds where the mocap saw the quads (qpdrake identify measures the cables with it).
     names = dict(true_state="true_state", measured_state="measured_state",
-                 tension="cable_tensions")
+                 tension="cable_tensions", cable_stretch="cable_stretch")
     loggers = {key: LogVectorOutput(vehicles.GetOutputPort(name), builder, period)
                for key, name in names.items()}
     holds = "applied_commands" in contract.extra_outputs
