@@ -227,12 +227,51 @@ def _cutting_motors(crash, sup):
     return judge
 
 
+def hardware_records(frames, telemetry, wall0, unix0):
+    """The link's records (GroundLink.records) as flight.mcap takes them (sim/flight_log.py),
+    on the flight's clock: ``wall0`` the link's clock (s) and ``unix0`` the unix time at
+    flight time 0.
+
+    mocap_frames: t (arrival, flight s), body (0 payload, 1 + i quad i), capture_s (the
+    mocap's clock), arrival_unix_s, gap (frames missing before it), stale (k,), position
+    (k, 3) m, quaternion (k, 4) [w, x, y, z]; telemetry: t, drone, kind, armed, failsafe
+    (heartbeats; nan otherwise), battery_v (nan otherwise), text (k,)."""
+    from scipy.spatial.transform import Rotation
+    k = len(frames)
+    arrival = np.array([f[4] for f in frames], float) - wall0
+    R = np.array([f[3] for f in frames], float).reshape(k, 3, 3)
+    quat = Rotation.from_matrix(R).as_quat()[:, [3, 0, 1, 2]] if k else np.zeros((0, 4))
+    quat *= np.where(quat[:, :1] < 0, -1.0, 1.0)          # w >= 0, as model/linalg's
+    mocap = dict(t=arrival, body=np.array([f[0] for f in frames], int),
+                 capture_s=np.array([f[1] for f in frames], float),
+                 arrival_unix_s=unix0 + arrival,
+                 gap=np.array([f[5] for f in frames], int),
+                 stale=np.array([f[6] for f in frames], bool),
+                 position=np.array([f[2] for f in frames], float).reshape(k, 3), quaternion=quat)
+    hb = [e[3] if e[2] == "heartbeat" else (math.nan, math.nan) for e in telemetry]
+    tele = dict(t=np.array([e[0] for e in telemetry], float) - wall0,
+                drone=np.array([e[1] for e in telemetry], int),
+                kind=np.array([e[2] for e in telemetry], str),
+                armed=np.array([h[0] for h in hb], float),
+                failsafe=np.array([h[1] for h in hb], float),
+                battery_v=np.array([e[3] if e[2] == "battery" else math.nan
+                                    for e in telemetry], float),
+                text=np.array([e[4] for e in telemetry], str))
+    return dict(mocap_frames=mocap, telemetry=tele)
+
+
 def _hardware_info(hv, preflight_s, realtime_scheduling):
     """What a hardware run reports beyond every run's info (sim/run_tail.py): the wall time
-    before take-off, the safety layer's actions, and the link's numbers."""
+    before take-off, the safety layer's actions, the link's numbers, and its records of
+    what came in (hardware_records) with the unix time of flight time 0 they are on."""
     sup = hv.supervisor
     lat = np.array(hv.latencies)
+    # hv's clock at flight time 0 (HardwareVehicles.start_clock): the logs' time origin.
+    wall0 = hv._wall0
+    unix0 = time.time() - (hv.clock() - wall0)
     return dict(
+        start_unix_s=unix0,
+        **hardware_records(*hv.ground_link.records(), wall0, unix0),
         preflight_wall_s=preflight_s,
         safety_events=[e.line() for e in sup.events],
         safety_log=[dict(unix_s=e.unix_s, flight_s=e.flight_s, drone=e.drone, action=e.action,

@@ -9,7 +9,9 @@ It owns the socket and everything that comes in or goes out on it:
 - ``heartbeat``: the GCS heartbeat to every drone at ``hardware.heartbeat_hz``;
 - ``send_arm``, ``send_commands``: arm or disarm every drone; each drone's command
   through the safety layer (a setpoint, or a disarm);
-- ``missing``, ``mark_flight_start``: what has not been heard yet; count the flight only.
+- ``missing``, ``mark_flight_start``: what has not been heard yet; count the flight only;
+- ``records``: every mocap frame and telemetry item as received (flight.mcap's
+  ``/mocap/frames`` and ``/telemetry``), the last RECORD_S of them.
 
 ``HardwareVehicles`` (the Drake system, link/hardware_vehicles.py) owns one as ``.ground_link``
 and calls it from its per-frame step; the ground run (link/ground.py) uses it directly to
@@ -26,6 +28,14 @@ import numpy as np
 from . import messages as msgs
 from .mavwire import RECEIVE_BUFFER_BYTES, LinkCounters, MavEndpoint, load_key, parse_address
 from .safety import Mode
+
+# How much of what came in the ground keeps for the flight log, s: bounded, so a long wait
+# on the ground cannot grow it without end (about 0.5 kB a frame: 270 MB for 30 min of
+# three bodies at 100 Hz at the most; a flight of minutes keeps a tenth of that).
+RECORD_S = 1800.0
+# Telemetry items kept a second per drone at most, for that bound (battery, texts and
+# heartbeat changes come at a few Hz).
+_TELEMETRY_HZ = 10.0
 
 
 def _text(text):
@@ -92,6 +102,8 @@ class _Body:
         return float((self.p[2] - self.p_prev[2]) / (self.t - self.t_prev))
 
     def take(self, t, p, R, arrival, rate_hz):
+        """Take a frame captured at ``t`` (s, the mocap's clock) that arrived at ``arrival``
+        (s, ours); returns (frames missing before it, stale: older than the newest one)."""
         d = self._delays                      # sliding-window minimum (monotonic queue)
         delay = arrival - t
         while d and d[-1][1] >= delay:
@@ -101,14 +113,17 @@ class _Body:
             d.popleft()
         if self.t is not None and t <= self.t:
             self.stale += 1        # out of order or duplicate: a newer frame is already in
-            return
+            return 0, True
+        gap = 0
         if self.t is not None:
-            self.gaps += max(0, round((t - self.t) * rate_hz) - 1)
+            gap = max(0, round((t - self.t) * rate_hz) - 1)
+            self.gaps += gap
             self.t_prev, self.p_prev, self.R_prev = self.t, self.p, self.R
         else:
             self.t_prev, self.p_prev, self.R_prev = t, p, R
         self.t, self.p, self.R, self.arrival = t, p, R, arrival
         self.frames += 1
+        return gap, False
 
 
 class GroundLink:
@@ -130,6 +145,8 @@ class GroundLink:
         self.endpoint = None
         self.receive_buffer_bytes = None      # the socket's, as the OS granted it, once open
         self.counters = LinkCounters()
+        self._record_sizes = (int(RECORD_S * mocap_rate_hz * (n + 1)),
+                              int(RECORD_S * _TELEMETRY_HZ * n))
         self._reset()
 
     def _reset(self):
@@ -142,6 +159,12 @@ class GroundLink:
         self.poses_forwarded = 0        # ATT_POS_MOCAP sent on to the drones (forward_poses)
         self.dropped_before_flight = 0  # datagrams the ground's socket dropped before it
         self._last_heartbeat = -math.inf
+        # What came in, as received (records): per mocap frame (body, capture s, p, R,
+        # arrival s, frames missing before it, stale); per telemetry item (arrival s,
+        # drone, kind, value, text), heartbeats only when armed or failsafe change.
+        self._frames = collections.deque(maxlen=self._record_sizes[0])
+        self._telemetry = collections.deque(maxlen=self._record_sizes[1])
+        self._heard_state = [None] * self.n       # each drone's last (armed, failsafe)
 
     @property
     def is_open(self):
@@ -191,6 +214,9 @@ class GroundLink:
             self.heard[i] = r.arrival
             hb = msgs.decode_heartbeat(msg) if msg.get_type() == "HEARTBEAT" else None
             if hb is not None:
+                if hb != self._heard_state[i]:
+                    self._heard_state[i] = hb
+                    self._telemetry.append((r.arrival, i, "heartbeat", hb, ""))
                 self.reported_armed[i] = hb[0]
                 self.supervisor.drone_reports(i, hb[0])
                 if hb[1]:
@@ -198,9 +224,12 @@ class GroundLink:
                                            "is CRITICAL")
             elif msg.get_type() == "STATUSTEXT":
                 # A bridge's own actions (PlutoX TCP drops, landing the drone itself).
-                self.supervisor.record(i, "drone says", _text(msg.text), once=False)
+                text = _text(msg.text)
+                self.supervisor.record(i, "drone says", text, once=False)
+                self._telemetry.append((r.arrival, i, "statustext", None, text))
             elif msg.get_type() == "SYS_STATUS" and msg.voltage_battery != 0xFFFF:
                 self.battery_v[i] = msg.voltage_battery / 1000.0
+                self._telemetry.append((r.arrival, i, "battery", self.battery_v[i], ""))
 
     def _take_pose(self, msg, arrival):
         comp = msg.get_srcComponent()
@@ -209,7 +238,17 @@ class GroundLink:
         if pose is None or not 0 <= body <= self.n:
             self.endpoint.reject_invalid()
             return
-        self.bodies[body].take(*pose, arrival, self.mocap_rate)
+        gap, stale = self.bodies[body].take(*pose, arrival, self.mocap_rate)
+        self._frames.append((body, pose[0], pose[1], pose[2], arrival, gap, stale))
+
+    def records(self):
+        """(frames, telemetry): what came in since ``open``, oldest first (the last RECORD_S
+        of it): each mocap frame as (body: 0 payload, 1 + i quad i; capture time s on the
+        mocap's clock; p (3,) m; R (3, 3); arrival s on our clock; frames missing before
+        it; stale), each telemetry item as (arrival s, drone, kind: "heartbeat" (value
+        (armed, failsafe), when they change), "battery" (value V) or "statustext" (text),
+        value, text)."""
+        return list(self._frames), list(self._telemetry)
 
     def heartbeat(self, now):
         """Send every drone our GCS heartbeat if one is due at ``now`` (s, on our clock)."""
