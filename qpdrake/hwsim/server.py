@@ -115,6 +115,11 @@ class Hwsim:
         self.compiled_in_flight = None         # set when run() ends
         self.realtime_scheduling = False       # SCHED_FIFO granted to run()'s loop
         self.log_t, self.log_x = [], []
+        # Beside each logged state: the cable modes (1 taut), tensions (N) and the commands
+        # the firmwares gave the PIDs (roll, pitch, yaw rad, thrust N per drone), for
+        # flight.mcap; buffered here and written at the end, never in the loop.
+        self.log_taut, self.log_tension, self.log_commands = [], [], []
+        self.start_unix_s = None      # the unix time of flight time 0 (the release)
         self._stop = False
         self._view = None
 
@@ -282,6 +287,7 @@ class Hwsim:
         physics_dt = 1.0 / self.s.physics_rate_hz
         start, k, attacks, ended_at, flown = self.clock(), 0, 0, None, False
         unix_start = time.time()
+        self._unix_of = lambda t_clock: unix_start + (t_clock - start)
         last_step, took = -math.inf, False
         while not self._stop:
             k += 1
@@ -326,6 +332,9 @@ class Hwsim:
                 # a PlantState it was validated again (to 1e-9), and a slack cable at its
                 # length, |r_i| past 1 by under 1e-6, stopped hwsim mid-flight.
                 self.log_x.append(self.physics.x.copy())
+                self.log_taut.append(self.physics.taut.copy())
+                self.log_tension.append(self.physics.tension.copy())
+                self.log_commands.append(self.physics.commands.copy())
             armed = any(f.armed for f in self.firmware)
             flown = flown or armed
             # The flight ends when every drone that flew is disarmed again (on the floor,
@@ -337,6 +346,8 @@ class Hwsim:
             if ended_at is not None and now - ended_at > 1.0:
                 break          # keep answering a second more, so the ground sees the end
         self.compiled_in_flight = report_compilations(compiled_before)
+        if self.released_at is not None:
+            self.start_unix_s = self._unix_of(self.released_at)
 
     def summary(self):
         return dict(
@@ -375,6 +386,25 @@ class Hwsim:
         np.savez_compressed(os.path.join(output_dir, "hwsim_trajectory.npz"),
                             t=np.array(self.log_t), true_state=np.array(self.log_x),
                             state_names=np.array(self.layout.names()))
+        if self.log_t:
+            self.write_flight_log(os.path.join(output_dir, "flight.mcap"))
+
+    def write_flight_log(self, path):
+        """flight.mcap of hwsim's truth (sim/flight_log.py): the true state, cable modes and
+        tensions at its log rate and the commands its firmwares gave, its summary as the
+        metadata record ``hwsim`` and the scenario it served attached."""
+        from pydrake.common.yaml import yaml_dump_typed
+        from ..sim.flight_log import write_flight_log
+        t, n = np.array(self.log_t), self.n
+        logs = dict(true_state=(t, np.array(self.log_x)),
+                    tension=(t, np.array(self.log_tension).reshape(-1, n)),
+                    cable_taut=(t, np.array(self.log_taut).reshape(-1, n)),
+                    commands=(t, np.array(self.log_commands).reshape(-1, 4 * n)))
+        text = yaml_dump_typed(data=self.scenario, schema=type(self.scenario),
+                               child_name="hwsim")
+        write_flight_log(path, self.physics.params, self.layout, logs, scenario_text=text,
+                         scenario_name="hwsim", start_unix_s=self.start_unix_s,
+                         metadata={"hwsim": json.dumps(self.summary())}, source="hwsim")
 
     def close(self):
         for ep in self.drone_eps + [self.mocap_ep]:
