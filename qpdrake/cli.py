@@ -42,6 +42,7 @@ examples:
 
 def _parser():
     from . import __version__
+    from .cli_logs import add_foxglove_argument, add_parsers
     parser = argparse.ArgumentParser(prog="qpdrake", description=DESCRIPTION, epilog=EPILOG,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--version", action="version", version=f"qpdrake {__version__}")
@@ -79,6 +80,7 @@ def _parser():
     sim.add_argument("--output_dir", required=True, help="folder for the results")
     sim.add_argument("--no_replay", action="store_true", help="skip the 3-D replay HTML")
     sim.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_foxglove_argument(sim)
 
     sw = sub.add_parser("sweep", help="fly a scenario many times against a perturbed world "
                         "(a sweep file's samples) on Dask; writes runs.parquet and report.md")
@@ -125,6 +127,7 @@ def _parser():
     fly.add_argument("--output_dir", default="out/fly", help="folder for the results and "
                      "sticks.csv (default out/fly)")
     fly.add_argument("--no_meshcat", action="store_true", help="no live 3-D view")
+    add_foxglove_argument(fly)
 
     pb = sub.add_parser("pluto-bridge", help="drive PlutoX drones over MSP/TCP from the ground's "
                         "signed MAVLink (one bridge per drone, all in this process)")
@@ -163,6 +166,7 @@ def _parser():
 
     key = sub.add_parser("keygen", help="create a new MAVLink signing key file (mode 600)")
     key.add_argument("file", help="where to write it (must not exist; keep it out of the repo)")
+    add_parsers(sub)                     # the flight-log commands (cli_logs.py)
     return parser
 
 
@@ -231,6 +235,10 @@ def _scenarios(args):
 
 def main(argv=None):
     args = _parser().parse_args(argv)
+    from .cli_logs import run
+    status = run(args)
+    if status is not None:
+        return status
     if args.command == "scenarios":
         return _scenarios(args)
     if args.command == "linearize":
@@ -286,7 +294,8 @@ def _load_or_report(args):
 
 
 def _simulate(args):
-    from .flight import fly, write_outputs
+    from .flight import write_outputs
+    from .live_flight import fly_viewed
     from .resolve import design_gains
     setup, status = _load_or_report(args)
     if setup is None:
@@ -295,7 +304,7 @@ def _simulate(args):
     name = args.scenario_name or "scenario"
     print(f"qpdrake simulate: {name}, {scenario.simulation.duration:g} s", file=sys.stderr)
     try:
-        flight, logs, info = fly(design_gains(setup), progress=not args.quiet)
+        flight, logs, info = fly_viewed(design_gains(setup), args.foxglove, not args.quiet)
     except (RuntimeError, ValueError) as e:       # incl. LinkError, LinkConfigError
         print(f"qpdrake simulate: {e}", file=sys.stderr)
         return 1
@@ -340,7 +349,8 @@ def _fly(args):
         metrics, info, _ = fly_live(setup, kind, args.output_dir,
                                     replay_file=rest[0] if rest else None, profile=profile,
                                     duration=args.duration, meshcat=not args.no_meshcat,
-                                    scenario_name=args.scenario_name or "fly")
+                                    scenario_name=args.scenario_name or "fly",
+                                    foxglove=args.foxglove)
     except (GamepadError, StickProfileError, RecordedInputError, RuntimeError,
             ValueError) as e:
         print(f"qpdrake fly: {e}", file=sys.stderr)

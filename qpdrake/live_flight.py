@@ -3,6 +3,7 @@
     input (gamepad | keyboard | replay FILE) --> leader commands  (live_input.py)
     the scenario's diagram (simulated vehicles, or ``vehicles: hardware``)
     LiveView: Meshcat (URL printed) and a terminal line of errors, tensions, link health
+    LiveLog (``foxglove``: a port): flight.mcap's channels live to Foxglove (sim/live_log.py)
     InputRecorder: the leader's commands -> OUT/sticks.csv (replays with qpdrake simulate)
 
 It ends at ``duration`` s, on the key ``q`` (keyboard input; on real drones ``q`` lands
@@ -80,16 +81,47 @@ class LiveView(LeafSystem):
         self.stream.flush()
 
 
+def live_server(port, who):
+    """(server, foxglove context) on 127.0.0.1:``port`` (sim/live_log.py), its address said
+    on stderr; (None, None) when ``port`` is None (no live view asked for)."""
+    if port is None:
+        return None, None
+    from .sim.live_log import start_live_server
+    server, context = start_live_server(port)
+    print(f"{who}: Foxglove live view at ws://127.0.0.1:{server.port} (Foxglove: Open "
+          f"connection, Foxglove WebSocket)", file=sys.stderr, flush=True)
+    return server, context
+
+
+def fly_viewed(setup, foxglove=None, progress=True):
+    """flight.fly(setup) (a FlightSetup with its gains), with flight.mcap's channels live on
+    Foxglove port ``foxglove`` while it flies (None: no live view); returns (flight, logs,
+    info). The hardware ground station (``qpdrake simulate`` with ``vehicles: hardware``)
+    flies through here."""
+    from .flight import build_diagram, fly
+    server, context = live_server(foxglove, "qpdrake simulate")
+    if server is None:
+        return fly(setup, progress=progress)
+    from .sim.live_log import add_live_log
+    try:
+        flight = build_diagram(setup, extras=lambda builder, vehicles, _human: add_live_log(
+            builder, setup, vehicles, context))
+        return fly(setup, progress=progress, flight=flight)
+    finally:
+        server.stop()
+
+
 def fly_live(setup, input_kind, output_dir, replay_file=None, profile=None, duration=None,
              meshcat=True, source=None, keyboard=None, realtime_rate=1.0, readout=sys.stderr,
-             scenario_name="fly"):
+             scenario_name="fly", foxglove=None):
     """Fly ``setup`` (a FlightSetup, or a Scenario resolved here: qpdrake.resolve) with a
     live person (module docstring); returns (metrics, info).
 
     ``source``: a gamepad-like object with ``read()`` (default: the first SDL gamepad);
-    ``keyboard``: a terminal.Keyboard (default: this terminal)."""
+    ``keyboard``: a terminal.Keyboard (default: this terminal); ``foxglove``: a port to
+    serve the flight's channels on live (None: none)."""
     from .pilot.live_input import InputRecorder, make_live_input
-    from .flight import build_diagram, fly, write_outputs
+    from .flight import build_diagram
     from .pilot.sticks import StickProfile
     from .pilot.keyboard import Keyboard
     from .resolve import FlightSetup, design_gains, resolve
@@ -142,8 +174,24 @@ def fly_live(setup, input_kind, output_dir, replay_file=None, profile=None, dura
             builder.Connect(builder.GetSubsystemByName("envelope").GetOutputPort("active"),
                             lv.GetInputPort("envelope"))
         parts["recorder"] = rec
+        if context is not None:
+            from .sim.live_log import add_live_log
+            add_live_log(builder, setup, vehicles, context)
 
-    flight = build_diagram(setup, human=human, extras=extras)
+    server, context = live_server(foxglove, "qpdrake fly")
+    try:
+        flight = build_diagram(setup, human=human, extras=extras)
+        return _fly_and_write(flight, setup, scenario, input_kind, keyboard, realtime_rate,
+                              readout, output_dir, scenario_name, parts, live)
+    finally:
+        if server is not None:
+            server.stop()
+
+
+def _fly_and_write(flight, setup, scenario, input_kind, keyboard, realtime_rate, readout,
+                   output_dir, scenario_name, parts, live):
+    """fly_live's flight of the built ``flight`` and its outputs (fly_live's return)."""
+    from .flight import fly, write_outputs
     stop = {"why": None}
 
     def on_sigint(*_):
