@@ -16,7 +16,7 @@ ROOT = pathlib.Path(__file__).resolve().parents[1] / "qpdrake"
 LAYERS = ["common", "model", "control", "design", "pilot", "sim", "link", "bridges", "hwsim"]
 TOP = len(LAYERS)
 # Folders of the top layer: what flies whole scenarios (qpdrake.flight) many times.
-TOP_FOLDERS = ["sweep"]
+TOP_FOLDERS = ["sweep", "identify"]
 MAX_LINES = 500
 
 
