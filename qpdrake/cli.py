@@ -5,6 +5,9 @@ import argparse
 import json
 import sys
 
+from .cli_args import load as _load
+from .cli_args import scenario_arguments as _scenario_arguments
+
 
 def _positive(kind, noun):
     """An argparse type: text read as ``kind`` (int or float) and checked to be > 0."""
@@ -168,21 +171,6 @@ def _parser():
     key.add_argument("file", help="where to write it (must not exist; keep it out of the repo)")
     add_parsers(sub)                     # the flight-log commands (cli_logs.py)
     return parser
-
-
-def _scenario_arguments(p):
-    p.add_argument("--scenario_file", default=None,
-                   help="scenario YAML (default: the packaged paper.yaml, diagrams/paper.yaml "
-                   "in the repository)")
-    p.add_argument("--scenario_name", default=None, help="which named scenario in the file")
-    p.add_argument("--scenario_text", default=None,
-                   help="YAML applied on top, e.g. '{leader: {damping: [1, 1, 1]}}'")
-
-
-def _load(args):
-    from .scenario import DEFAULT_SCENARIO_FILE, load_scenario
-    file = args.scenario_file or DEFAULT_SCENARIO_FILE
-    return load_scenario(file, args.scenario_name, args.scenario_text)
 
 
 def _print_report(report):

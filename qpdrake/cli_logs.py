@@ -4,12 +4,18 @@
 calls the library, nothing more.
 
     qpdrake plot LOG.mcap --output_dir D     the plots and metrics.json of a logged flight
+    qpdrake calibrate --step S --drone i ...  one calibration flight, logged (calibrate.py)
+    qpdrake identify LOG.mcap ... --scenario_name S --output_dir D
+                                             the model's numbers from calibration flights
+                                             (identify/), as a scenario patch and report
 """
 
 import argparse
 import json
 import os
 import sys
+
+from .cli_args import scenario_arguments
 
 
 def _port(text):
@@ -38,6 +44,25 @@ def add_parsers(sub):
     plot.add_argument("log", metavar="LOG.mcap", help="the flight log (a run's flight.mcap)")
     plot.add_argument("--output_dir", required=True, help="folder for the plots, metrics.json "
                       "and the scenario.yaml the log carries")
+
+
+    cal = sub.add_parser("calibrate", help="fly one calibration flight of a scenario (its "
+                         "vehicles: simulated, hwsim or real drones) and log it for identify")
+    scenario_arguments(cal)
+    cal.add_argument("--step", required=True, choices=["hover", "thrust", "attitude", "yaw"],
+                     help="what to excite: hover holds at three heights, thrust steps, roll "
+                     "and pitch doublets, or yaw steps (docs/identification.md)")
+    cal.add_argument("--drone", type=int, default=0, help="the drone excited (default 0)")
+    cal.add_argument("--output_dir", required=True, help="folder for the run's files "
+                     "(flight.mcap among them)")
+    cal.add_argument("--quiet", action="store_true", help="no progress bar")
+    ide = sub.add_parser("identify", help="estimate the model's numbers (thrust maps, "
+                         "onboard loops, delay, payload mass, cable lengths, mocap noise) "
+                         "with 95 %% intervals from calibration logs; write a scenario patch")
+    ide.add_argument("logs", nargs="+", metavar="LOG.mcap", help="calibration flights' logs")
+    scenario_arguments(ide)
+    ide.add_argument("--output_dir", required=True, help="folder for patch.yaml, report.md, "
+                     "estimates.json and residuals.png")
 
 
 def run(args):
@@ -127,5 +152,71 @@ def _plot(args):
     return 0
 
 
+def _calibrate(args):
+    from .calibrate import calibration_scenario
+    from .cli_args import load as _load
+    from .flight import fly, write_outputs
+    from .resolve import prepare
+    from .scenario import ScenarioError
+    try:
+        scenario = calibration_scenario(_load(args), args.step, args.drone)
+        setup = prepare(scenario)
+    except (ScenarioError, ValueError) as e:
+        print(f"qpdrake calibrate: {e}", file=sys.stderr)
+        return 2
+    ex = scenario.excitation
+    print(f"qpdrake calibrate: {args.step} on drone {args.drone}: excitation from "
+          f"{ex.start_s:g} s for {ex.duration_s():g} s of the pilot's clock, "
+          f"{scenario.simulation.duration:g} s in all", file=sys.stderr)
+    try:
+        flight, logs, info = fly(setup, progress=not args.quiet)
+    except (RuntimeError, ValueError) as e:       # incl. the link's errors
+        print(f"qpdrake calibrate: {e}", file=sys.stderr)
+        return 1
+    name = f"{args.scenario_name or 'scenario'}_calibrate_{args.step}_{args.drone}"
+    try:
+        metrics, _ = write_outputs(args.output_dir, scenario, name, flight, logs, info,
+                                   replay=False)
+    except OSError as e:
+        print(f"qpdrake calibrate: --output_dir: cannot write {args.output_dir!r} "
+              f"({e.strerror})", file=sys.stderr)
+        return 1
+    if metrics["crashed"]:
+        print(f"qpdrake calibrate: the flight crashed ({metrics['crash_reason']}); identify "
+              "will not use it", file=sys.stderr)
+        return 1
+    print(f"wrote {args.output_dir}/flight.mcap (and the run's files); next: qpdrake identify "
+          f"{args.output_dir}/flight.mcap ...", file=sys.stderr)
+    return 0
+
+
+def _identify(args):
+    from .cli_args import load as _load
+    from .identify.flights import identify_logs
+    from .identify.patch import write_identification
+    from .scenario import ScenarioError
+    try:
+        scenario = _load(args)
+        result, params = identify_logs(args.logs, scenario)
+    except (ScenarioError, ValueError) as e:
+        print(f"qpdrake identify: {e}", file=sys.stderr)
+        return 2
+    try:
+        patch = write_identification(args.output_dir, result, params, scenario.gain_design,
+                                     args.logs, scenario.mocap.rate_hz)
+    except OSError as e:
+        print(f"qpdrake identify: --output_dir: cannot write {args.output_dir!r} "
+              f"({e.strerror})", file=sys.stderr)
+        return 1
+    for name, e in sorted(result.pooled.items()):
+        print(f"  {e}")
+    for w in result.warnings:
+        print(f"qpdrake identify: warning: {w}", file=sys.stderr)
+    print(json.dumps(patch))
+    print(f"wrote {args.output_dir}/ (patch.yaml, report.md, estimates.json, residuals.png); "
+          "redesign with --scenario_text \"$(cat patch.yaml)\"", file=sys.stderr)
+    return 0
+
+
 # Each flight-log command's function (args -> exit status).
-COMMANDS = {"plot": _plot}
+COMMANDS = {"plot": _plot, "calibrate": _calibrate, "identify": _identify}

@@ -429,6 +429,28 @@ def load_scenario(scenario_file=None, scenario_name=None, scenario_text=None):
         raise ScenarioError(f"{where}: {e}") from None
 
 
+def scenario_from_log_text(text, where="the log's scenario.yaml"):
+    """The Scenario of one named scenario's YAML text as a run wrote it (dump_scenario:
+    scenario.yaml, a flight log's attachment; its paths already absolute); errors say where."""
+    try:
+        raw = yaml_load(data=text)
+    except RuntimeError as e:
+        raise ScenarioError(f"{where}: not valid YAML: {e}") from None
+    if not isinstance(raw, dict) or len(raw) != 1:
+        raise ScenarioError(f"{where}: expected one named scenario")
+    (name, body), = raw.items()
+    check_fields(body, Scenario, "", ScenarioError)
+    try:
+        scenario = yaml_load_typed(schema=Scenario, data=text, child_name=name,
+                                   defaults=Scenario())
+    except (RuntimeError, ValueError, TypeError) as e:
+        raise _yaml_error(e, where) from None
+    try:
+        return scenario.validate()
+    except ScenarioError as e:
+        raise ScenarioError(f"{where}: {e}") from None
+
+
 def scenario_names(scenario_file):
     """The top-level names in a scenario file."""
     data = yaml_load(filename=scenario_file) or {}
