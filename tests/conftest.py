@@ -85,7 +85,7 @@ def pytest_terminal_summary(terminalreporter, exitstatus, config):
 # flies beside the other worker's computing, never beside another flight. Every other module
 # stays whole on one worker, so its module-scoped fixtures are built once.
 REALTIME_MODULES = ("test_hardware_e2e", "test_pluto_e2e", "test_crazyflie_e2e", "test_fly",
-                    "test_mocap_bridge")
+                    "test_mocap_bridge", "test_identify_hwsim")
 
 
 def pytest_collection_modifyitems(config, items):

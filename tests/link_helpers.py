@@ -184,21 +184,24 @@ def assert_flew(flight, crash_ok=False):
 
 
 def fly(folder, scenario_name, text, hwsim_args=(), during=None, stdin=None, timeout=120,
-        bridges=False, check=None, crash_ok=False):
+        bridges=False, check=None, crash_ok=False, ground=("simulate", "--no_replay")):
     """hwsim in one process, `qpdrake simulate` (the ground) in another; returns a Flight.
 
     With ``bridges`` (a ``link_text(..., pluto=True)`` scenario) `qpdrake pluto-bridge`
     and `qpdrake mocap-bridge` run between them, each in its own process; with
     ``bridges="crazyflie"`` (``link_text(..., crazyflie=True)``) `qpdrake crazyflie-bridge`
     does, its cflib TOC cache in ``folder/cflib_cache``.
-    ``during(ground_process)`` runs while the ground flies (to send it a signal, say).
+    ``during(ground_process)`` runs while the ground flies (to send it a signal, say);
+    ``ground``: the ground's command and its own arguments (``qpdrake calibrate --step ...``
+    flies a calibration flight instead).
 
     Every flight must end with the ground's exit status 0 (no controller error) and pass
     ``assert_flew`` and ``check(flight)`` (the test's checks of the outcome, such as the
     phase sequence), the first one included. Only a flight in which the machine stalled
     a loop (``machine_stall``) is flown once more; the test's further assertions are on
     the flight returned. Each flight and each retry goes to the suite's flight report."""
-    f = _fly_once(folder, scenario_name, text, hwsim_args, during, stdin, timeout, bridges)
+    f = _fly_once(folder, scenario_name, text, hwsim_args, during, stdin, timeout, bridges,
+                  ground)
     stall = machine_stall(f)
     _report(dict(retried=stall is not None, why=stall, folder=folder, loops=_account(f)))
     assert_flew(f, crash_ok)
@@ -213,7 +216,8 @@ def fly(folder, scenario_name, text, hwsim_args=(), during=None, stdin=None, tim
             os.rename(os.path.join(folder, name), os.path.join(aside, name))
     print(f"link_helpers.fly: machine stall ({stall}); the first flight passed its outcome "
           f"checks and is in {aside}; flying again", file=sys.stderr)
-    f = _fly_once(folder, scenario_name, text, hwsim_args, during, stdin, timeout, bridges)
+    f = _fly_once(folder, scenario_name, text, hwsim_args, during, stdin, timeout, bridges,
+                  ground)
     _report(dict(retried=False, why=None, folder=folder, second_of=aside, loops=_account(f)))
     assert_flew(f, crash_ok)
     if check:
@@ -226,7 +230,8 @@ def fly(folder, scenario_name, text, hwsim_args=(), during=None, stdin=None, tim
 PROCESSES = {}
 
 
-def _fly_once(folder, scenario_name, text, hwsim_args, during, stdin, timeout, bridges):
+def _fly_once(folder, scenario_name, text, hwsim_args, during, stdin, timeout, bridges,
+              ground_command):
     PROCESSES.clear()
     scenario = ["--scenario_name", scenario_name, "--scenario_text", text]
     sim, sim_out = _start(folder, "hwsim", ["hwsim", *scenario, "--duration", "120",
@@ -250,8 +255,8 @@ def _fly_once(folder, scenario_name, text, hwsim_args, during, stdin, timeout, b
                 PROCESSES[name] = p
         ground_out = open(os.path.join(folder, "ground.log"), "w")
         ground = subprocess.Popen(
-            [sys.executable, "-u", "-m", "qpdrake.cli", "simulate", *scenario, "--output_dir",
-             os.path.join(folder, "ground"), "--quiet", "--no_replay"],
+            [sys.executable, "-u", "-m", "qpdrake.cli", ground_command[0], *scenario,
+             *ground_command[1:], "--output_dir", os.path.join(folder, "ground"), "--quiet"],
             stdout=ground_out, stderr=subprocess.STDOUT, env=ENV,
             stdin=stdin if stdin is not None else subprocess.DEVNULL)
         PROCESSES["ground"] = ground

@@ -28,6 +28,7 @@ flight controller), ``faults`` (loss, latency, jitter, cuts, attacks) and
 ``view`` (Meshcat).
 """
 
+import dataclasses
 import json
 import math
 import os
@@ -38,10 +39,12 @@ import time
 from functools import partial
 
 import numpy as np
+from pydrake.common.eigen_geometry import Quaternion
 from pydrake.math import RollPitchYaw, RotationMatrix
 
 from ..common import jit
 from ..model import dynamics
+from ..sim.mocap import MocapFrames
 from ..sim.monitors import report_compilations
 from ..sim.realtime import DeadlineAccount, RealtimePriority
 from ..link import messages as msgs
@@ -111,6 +114,10 @@ class Hwsim:
         self.attacks_hz = attacks_hz
         self.attacker = Attacker(hw, self.key, self.mocap_ep, self.ground)
         self.physics = HwsimPhysics(scenario, params)
+        # The mocap's noise (scenario.mocap), drawn as the simulated vehicles draw it.
+        mocap = scenario.mocap
+        self._noise = MocapFrames(self.physics.params, mocap) if (
+            mocap.position_noise_m > 0 or mocap.orientation_noise_rad > 0) else None
         self.deadlines = DeadlineAccount(1.0 / self.s.io_rate_hz)   # its own loop's ticks
         self.compiled_in_flight = None         # set when run() ends
         self.realtime_scheduling = False       # SCHED_FIFO granted to run()'s loop
@@ -230,23 +237,34 @@ class Hwsim:
         st = self.state()
         stamp = int(now_unix * 1e6)
         xq = dynamics.quad_positions(self.physics.p, st)
+        # What the mocap sends (with its noise); the view draws the truth.
+        seen, xq = self._noisy(st) if self._noise is not None else (st, xq)
         if self.feed:
             if not self._cut(-1, telemetry=True):
                 # First line: the capture time (unix s), as a mocap SDK gives it with each
                 # frame; then the mock backend's body text (mocap_bridge.FeedSource).
                 self.outbound.push(now, ("feed", (f"{stamp * 1e-6!r}\n" + feed_text(
-                    [("payload", st.x0, st.R0)] +
-                    [(f"quad{i}", xq[i], st.R[i]) for i in range(self.n)])).encode()))
+                    [("payload", seen.x0, seen.R0)] +
+                    [(f"quad{i}", xq[i], seen.R[i]) for i in range(self.n)])).encode()))
             if self._view is not None:
                 self._view.draw(st)
             return
         self.mocap_ep.mav.srcComponent = msgs.PAYLOAD_COMPONENT
-        self._queue(now, -1, msgs.pose(stamp, st.x0, st.R0))
+        self._queue(now, -1, msgs.pose(stamp, seen.x0, seen.R0))
         for i in range(self.n):
             self.mocap_ep.mav.srcComponent = msgs.quad_component(i)
-            self._queue(now, -1, msgs.pose(stamp, xq[i], st.R[i]))
+            self._queue(now, -1, msgs.pose(stamp, xq[i], seen.R[i]))
         if self._view is not None:
             self._view.draw(st)
+
+    def _noisy(self, st):
+        """(state with the payload's pose, quad positions) as the noisy mocap sees them; the
+        quads' attitudes in the state's R too (a copy of ``st``)."""
+        geometry = self._noise.geometry(self.physics.params)
+        body = self._noise.measure(0.0, self.physics.x, geometry)[1:].reshape(self.n + 1, -1)
+        R = [RotationMatrix(Quaternion(q / np.linalg.norm(q))).matrix() for q in body[:, 3:7]]
+        st = dataclasses.replace(st, x0=body[0, :3].copy(), R0=R[0], R=np.array(R[1:]))
+        return st, body[1:, :3].copy()
 
     def _telemetry(self, now, heartbeat):
         if self.pluto or self.crazyflie:
