@@ -13,6 +13,8 @@ Every run writes its usual files, flight.mcap among them: ``qpdrake identify`` r
 
 import copy
 
+import numpy as np
+
 from .control.excitation import STEPS
 from .pilot.human_input import Waypoint
 
@@ -54,6 +56,13 @@ def calibration_scenario(scenario, step, drone):
     else:
         t = ex.start_s + ex.duration_s() + SETTLE_S
         points.append(Waypoint(time=t, position=target))
+    # Each calibration flight draws its own mocap noise and link faults, as real flights
+    # do (the same seed would repeat one noise in every flight, and pooling the flights'
+    # estimates as independent would then claim too much); still a function of the seed.
+    mix = np.random.SeedSequence([sc_in.mocap.seed, STEPS.index(step), int(drone)])
+    sc.mocap.seed = int(mix.generate_state(1)[0])
+    sc.truth.seed = int(np.random.SeedSequence([sc_in.truth.seed, STEPS.index(step),
+                                                int(drone)]).generate_state(1)[0])
     sc.pilot.kind = "pilot_model"
     sc.pilot.waypoints = points
     sc.description = (f"calibration flight '{step}' on drone {drone} of: "

@@ -54,11 +54,18 @@ def test_identify_recovers_the_hidden_world_within_its_intervals(identified):
     for i in range(2):
         for axis in ("roll", "pitch"):
             truth[f"quad[{i}].{axis}.gain_scale"] = 0.7
+    # One draw of thirteen 95 % intervals misses one in two runs by design: here each
+    # truth must lie within its 99.9 % interval (3.29 / 1.96 the 95 % half-width, so no
+    # verdict hangs on the draw); that the 95 % ones hold 19 in 20 is for many seeds to
+    # show (tests/test_identify_fits.py, and the 20-seed runs in docs/identification.md).
+    wide = 3.29 / 1.96
     for name, value in truth.items():
         e = result.pooled[name]
-        assert e.contains(value), (name, value, str(e))
-        # and informative: 3 % of the value, the delay within 2 ms, the noise 5 %
-        limit = dict(link_delay=0.002).get(name, 0.03 * abs(value))
+        assert abs(e.value - value) < wide * e.half_width, (name, value, str(e))
+        # and informative: 3 % of the value, the delay within 2 ms, the noise 10 % (it is
+        # measured on the still hover before each excitation only)
+        limit = {"link_delay": 0.002, "mocap.position_noise": 0.1 * value}.get(
+            name, 0.03 * abs(value))
         assert e.half_width < limit, str(e)
     cal = patch["system"]["calibration"]
     np.testing.assert_allclose(cal["thrust_scales"], 1.15, rtol=0.01)

@@ -122,15 +122,14 @@ def _rows(f, span):
     return (f.t >= span[0]) & (f.t < span[1])
 
 
-# What the fits' own intervals (noise only) leave out, found on simulated calibration
-# flights against their known truth (docs/identification.md): pooled over flights, the
-# thrust scales came up to 0.3 % and the payload's mass 1 % off, a gain scale 1 %, the cable
-# lengths 20 um (they are measured from the ground's estimate of where the quads are).
-# Relative floors (a share of the value) or absolute ones (in the estimate's unit), added
-# in quadrature to the pooled standard error.
-FLOORS = {"thrust_scale": ("relative", 0.004), "payload.mass": ("relative", 0.01),
-          "gain_scale": ("relative", 0.008), "length": ("absolute", 5e-5),
-          "link_delay": ("absolute", 0.0005)}
+# What the fits' own intervals (noise only) leave out: the mean bias of each pooled
+# estimate over 20 seeds of simulated calibration flights against their known truth
+# (docs/identification.md): thrust scales 0.1 %, the payload's mass 0.3 %, gain scales
+# 0.2 %, cable lengths 4 um, the delay 36 us. Relative floors (a share of the value) or
+# absolute ones (in the estimate's unit), added in quadrature to the pooled standard error.
+FLOORS = {"thrust_scale": ("relative", 0.001), "payload.mass": ("relative", 0.003),
+          "gain_scale": ("relative", 0.002), "length": ("absolute", 1e-5),
+          "link_delay": ("absolute", 5e-5)}
 
 
 def _floor(name, value):
@@ -244,7 +243,10 @@ def identify_flights(flights, params):
                                        params.payload.attachment_points, t=f.t[quiet])
             for e in cables.estimates:
                 ident.estimates.append(keep(e.name, e, tag))
-            noise = fit_mocap_noise(f.t[quiet], f.x0[quiet])
+            # The noise on the hover before the excitation only: the doublets' jerks and
+            # the held heights' moves would leak into the differences.
+            still = _rows(f, f.quiet)
+            noise = fit_mocap_noise(f.t[still], f.x0[still])
             for e in noise.estimates:
                 ident.estimates.append(keep(f"mocap.{e.name}", e, tag))
     pooled = {}
