@@ -114,3 +114,16 @@ def test_each_calibration_flight_flies_safely_and_moves_its_drone(step):
     else:
         z = np.array([s.x0[2] for s in states])
         assert np.ptp(z) > 0.35          # three held heights, 0.2 m apart
+
+
+def test_calibrate_and_identify_name_what_is_wrong(tmp_path, capsys):
+    from qpdrake.cli import main
+    bad = tmp_path / "x.mcap"
+    bad.write_text("not a log")
+    assert main(["identify", str(bad), "--scenario_name", ROD,
+                 "--output_dir", str(tmp_path / "id")]) == 2
+    assert "x.mcap: not an MCAP file" in capsys.readouterr().err
+    assert main(["calibrate", "--scenario_name", ROD, "--step", "attitude", "--drone", "7",
+                 "--output_dir", str(tmp_path / "c")]) == 2
+    assert "excitation.drone: expected a drone index in [0, 1], got 7" in capsys.readouterr().err
+    assert not (tmp_path / "c").exists() and not (tmp_path / "id").exists()
