@@ -306,7 +306,7 @@ def _simulate(args):
     if note:
         print(f"qpdrake simulate: {note}", file=sys.stderr)
     print(json.dumps(metrics, indent=2))
-    print(f"wrote {args.output_dir}/ (metrics.json, trajectory.npz, *.png, "
+    print(f"wrote {args.output_dir}/ (metrics.json, trajectory.npz, flight.mcap, *.png, "
           f"{'' if args.no_replay else 'replay.html, '}diagram, scenario.yaml)", file=sys.stderr)
     return 0
 
